@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# Installs everything careful needs on a fresh Debian machine with the Rust toolchain.
+# Idempotent: a second run checks stamps and returns in seconds.
+#
+#   scripts/setup.sh            system packages + Python venv (numpy, scipy, onnxruntime, opencv-python)
+#   scripts/setup.sh --yarp     also real YARP 3.5 (for interop tests; a 15-40 min build, cached)
+#
+# Environment: CAREFUL_CACHE (default ~/.cache/careful) holds the venvs and the ONNX Runtime library.
+set -euo pipefail
+
+CACHE="${CAREFUL_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/careful}"
+VENV="$CACHE/venv"
+YARP_VENV="$CACHE/yarp-venv"
+ORT_VERSION=1.31.1
+want_yarp=0
+for a in "$@"; do
+  case "$a" in
+    --yarp) want_yarp=1 ;;
+    *) echo "setup.sh: unknown option $a (use --yarp)" >&2; exit 2 ;;
+  esac
+done
+
+say() { echo "[setup] $*" >&2; }
+die() { echo "[setup] error: $*" >&2; exit 1; }
+mkdir -p "$CACHE"
+
+# --- Debian packages -------------------------------------------------------
+APT_PKGS=(clang libclang-dev pkg-config cmake libopencv-video-dev libopencv-dnn-dev
+          libopencv-imgcodecs-dev libace-dev swig unzip)
+missing=()
+for p in "${APT_PKGS[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  command -v apt-get >/dev/null || die "apt-get not found; install by hand: ${missing[*]}"
+  SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
+  say "installing Debian packages: ${missing[*]}"
+  $SUDO apt-get update -qq || die "apt-get update failed (network? proxy?)"
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" \
+    || die "apt-get install ${missing[*]} failed"
+fi
+
+# --- Python venv with the reference and runtime packages --------------------
+PY_PKGS=(numpy scipy "onnxruntime==$ORT_VERSION" opencv-python-headless)
+stamp="$VENV/.careful-stamp"
+want_stamp="${PY_PKGS[*]}"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want_stamp" ]; then
+  say "creating Python venv at $VENV"
+  python3 -m venv "$VENV" || die "python3 -m venv failed: install python3-venv"
+  "$VENV/bin/pip" install -q --disable-pip-version-check "${PY_PKGS[@]}" \
+    || die "pip install ${PY_PKGS[*]} failed"
+  echo "$want_stamp" > "$stamp"
+fi
+
+# --- ONNX Runtime shared library (from the PyPI wheel, already in the venv) --
+ORT_LIB=$(ls "$VENV"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.$ORT_VERSION 2>/dev/null | head -1 || true)
+[ -n "$ORT_LIB" ] || die "libonnxruntime.so.$ORT_VERSION not found in the onnxruntime wheel under $VENV"
+mkdir -p "$CACHE/lib"
+ln -sf "$ORT_LIB" "$CACHE/lib/libonnxruntime.so.$ORT_VERSION"
+
+# --- real YARP 3.5 (optional; interop tests) --------------------------------
+if [ "$want_yarp" = 1 ]; then
+  if [ ! -x "$YARP_VENV/bin/yarpserver" ]; then
+    say "building real YARP 3.5.0 from PyPI (yarp-middleware); this takes 15-40 minutes once, then is cached in $YARP_VENV"
+    python3 -m venv "$YARP_VENV"
+    "$YARP_VENV/bin/pip" install -q --disable-pip-version-check --upgrade pip setuptools wheel
+    CMAKE_POLICY_VERSION_MINIMUM=3.5 CMAKE_BUILD_PARALLEL_LEVEL=2 \
+    CXXFLAGS="-include utility -include cstdint -include iterator -include limits -include algorithm -include functional -include string -include memory" \
+      "$YARP_VENV/bin/pip" install --disable-pip-version-check yarp-middleware==3.5.0 > "$CACHE/yarp-build.log" 2>&1 \
+      || { tail -30 "$CACHE/yarp-build.log" >&2; die "building yarp-middleware failed; full log: $CACHE/yarp-build.log"; }
+    [ -x "$YARP_VENV/bin/yarpserver" ] || die "yarp-middleware installed but $YARP_VENV/bin/yarpserver is missing"
+  fi
+fi
+
+# --- environment for cargo and the tests -------------------------------------
+ocv_inc=/usr/include/opencv4
+ocv_libs="opencv_core,opencv_imgproc,opencv_video,opencv_imgcodecs"
+cat > "$CACHE/env.sh" <<ENV
+# Written by scripts/setup.sh; source it before cargo.
+export CAREFUL_CACHE="$CACHE"
+export ORT_DYLIB_PATH="$CACHE/lib/libonnxruntime.so.$ORT_VERSION"
+export CAREFUL_PYTHON="$VENV/bin/python"
+export OPENCV_LINK_LIBS="$ocv_libs"
+export OPENCV_LINK_PATHS="/usr/lib/x86_64-linux-gnu"
+export OPENCV_INCLUDE_PATHS="$ocv_inc,/usr/include/x86_64-linux-gnu/opencv4"
+ENV
+if [ -x "$YARP_VENV/bin/yarpserver" ]; then
+  echo "export CAREFUL_YARP_BIN=\"$YARP_VENV/bin\"" >> "$CACHE/env.sh"
+fi
+echo "$CACHE/env.sh"

@@ -1,0 +1,10 @@
+//! `careful`: reads a person's transport movement from YARP streams (Optotrak markers, the iCub
+//! camera, key presses) and tells a robot, while the movement goes on, whether the object needs
+//! care and whether it is heavy.
+//!
+//! Data flows one way: [`yarp`] ports → `align` → [`segment`] → [`kinematics`] → `infer` → ports.
+//! The protocol layer ([`yarp`]) is sans-IO codecs with a tokio layer on top.
+#![forbid(unsafe_code)]
+
+pub mod cli;
+pub mod yarp;

@@ -1,0 +1,621 @@
+//! `Bottle`: YARP's universal message, and its binary wire form (protocol notes §3.1–3.4).
+//!
+//! Every element carries a type tag; a list whose elements all share one primitive tag is written
+//! "uniform": the list tag carries the element tag and the elements go untagged. Decoding accepts
+//! both forms at any depth; encoding picks uniform exactly when YARP does, so our bytes match real
+//! YARP byte for byte.
+
+use std::fmt;
+
+/// Wire tag of an int8 element.
+pub const TAG_INT8: i32 = 32;
+/// Wire tag of an int16 element.
+pub const TAG_INT16: i32 = 64;
+/// Wire tag of an int32 element.
+pub const TAG_INT32: i32 = 1;
+/// Wire tag of an int64 element.
+pub const TAG_INT64: i32 = 17;
+/// Wire tag of a vocab32 element.
+pub const TAG_VOCAB: i32 = 9;
+/// Wire tag of a float32 element.
+pub const TAG_FLOAT32: i32 = 128;
+/// Wire tag of a float64 element.
+pub const TAG_FLOAT64: i32 = 10;
+/// Wire tag of a string element.
+pub const TAG_STRING: i32 = 4;
+/// Wire tag of a blob element.
+pub const TAG_BLOB: i32 = 12;
+/// Group bit: a list.
+pub const TAG_LIST: i32 = 256;
+/// Group bit: a dictionary (always together with [`TAG_LIST`]).
+pub const TAG_DICT: i32 = 512;
+
+/// Deepest nesting of lists accepted when decoding; deeper input is refused, not recursed into.
+pub const MAX_DEPTH: usize = 64;
+
+/// A vocab32: up to four ASCII characters packed into an int32 (`[ok]`, `[add]`, `[rgb]`).
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct Vocab(pub i32);
+
+impl Vocab {
+    /// Packs up to four characters as YARP's `Vocab32::encode` does (extra characters are dropped).
+    pub fn new(s: &str) -> Vocab {
+        let b = s.as_bytes();
+        let mut v: u32 = 0;
+        for (i, &c) in b.iter().take(4).enumerate() {
+            v |= (c as u32) << (8 * i);
+        }
+        Vocab(v as i32)
+    }
+
+    /// The characters of the vocab, skipping zero bytes as YARP's `Vocab32::decode` does.
+    pub fn as_string(&self) -> String {
+        self.0
+            .to_le_bytes()
+            .iter()
+            .filter(|&&c| c != 0)
+            .map(|&c| c as char)
+            .collect()
+    }
+
+    /// Whether this vocab is the given word.
+    pub fn is(&self, s: &str) -> bool {
+        *self == Vocab::new(s)
+    }
+}
+
+impl fmt::Debug for Vocab {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "[{}]", self.as_string())
+    }
+}
+
+/// One element of a Bottle.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Value {
+    /// 8-bit signed integer (tag 32).
+    Int8(i8),
+    /// 16-bit signed integer (tag 64).
+    Int16(i16),
+    /// 32-bit signed integer (tag 1); what text integers become when they fit.
+    Int32(i32),
+    /// 64-bit signed integer (tag 17).
+    Int64(i64),
+    /// Packed four-character word (tag 9).
+    Vocab(Vocab),
+    /// IEEE single precision (tag 128).
+    Float32(f32),
+    /// IEEE double precision (tag 10); what text decimals become.
+    Float64(f64),
+    /// Length-prefixed string, no NUL (tag 4).
+    String(String),
+    /// Length-prefixed raw bytes (tag 12).
+    Blob(Vec<u8>),
+    /// Nested list (tag 256, plus the element tag when uniform).
+    List(Bottle),
+    /// Dictionary (tag 768): a Bottle of `(key value…)` groups.
+    Dict(Bottle),
+}
+
+impl Value {
+    /// The element's primitive wire tag, or `None` for lists and dicts.
+    pub fn primitive_tag(&self) -> Option<i32> {
+        Some(match self {
+            Value::Int8(_) => TAG_INT8,
+            Value::Int16(_) => TAG_INT16,
+            Value::Int32(_) => TAG_INT32,
+            Value::Int64(_) => TAG_INT64,
+            Value::Vocab(_) => TAG_VOCAB,
+            Value::Float32(_) => TAG_FLOAT32,
+            Value::Float64(_) => TAG_FLOAT64,
+            Value::String(_) => TAG_STRING,
+            Value::Blob(_) => TAG_BLOB,
+            Value::List(_) | Value::Dict(_) => return None,
+        })
+    }
+
+    /// The value as an integer, if it is one of the integer kinds (vocabs excluded).
+    pub fn as_i64(&self) -> Option<i64> {
+        match *self {
+            Value::Int8(v) => Some(v.into()),
+            Value::Int16(v) => Some(v.into()),
+            Value::Int32(v) => Some(v.into()),
+            Value::Int64(v) => Some(v),
+            _ => None,
+        }
+    }
+
+    /// The value as a float, converting any numeric kind (as YARP's `asFloat64`).
+    pub fn as_f64(&self) -> Option<f64> {
+        match *self {
+            Value::Float32(v) => Some(v.into()),
+            Value::Float64(v) => Some(v),
+            _ => self.as_i64().map(|v| v as f64),
+        }
+    }
+
+    /// The string, if this is a string element.
+    pub fn as_str(&self) -> Option<&str> {
+        match self {
+            Value::String(s) => Some(s),
+            _ => None,
+        }
+    }
+
+    /// The vocab, if this is a vocab element.
+    pub fn as_vocab(&self) -> Option<Vocab> {
+        match self {
+            Value::Vocab(v) => Some(*v),
+            _ => None,
+        }
+    }
+
+    /// The nested list, if this is a list (or dict) element.
+    pub fn as_list(&self) -> Option<&Bottle> {
+        match self {
+            Value::List(b) | Value::Dict(b) => Some(b),
+            _ => None,
+        }
+    }
+}
+
+impl From<i32> for Value {
+    fn from(v: i32) -> Self {
+        Value::Int32(v)
+    }
+}
+impl From<i64> for Value {
+    fn from(v: i64) -> Self {
+        Value::Int64(v)
+    }
+}
+impl From<f64> for Value {
+    fn from(v: f64) -> Self {
+        Value::Float64(v)
+    }
+}
+impl From<&str> for Value {
+    fn from(v: &str) -> Self {
+        Value::String(v.to_string())
+    }
+}
+impl From<String> for Value {
+    fn from(v: String) -> Self {
+        Value::String(v)
+    }
+}
+impl From<Vocab> for Value {
+    fn from(v: Vocab) -> Self {
+        Value::Vocab(v)
+    }
+}
+impl From<Bottle> for Value {
+    fn from(v: Bottle) -> Self {
+        Value::List(v)
+    }
+}
+
+/// A YARP Bottle: an ordered list of typed values.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Bottle(pub Vec<Value>);
+
+/// Why bytes could not be decoded as a Bottle.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    /// The input ended before the value did; more bytes may complete it.
+    #[error("truncated: needed {need} more bytes at offset {at}")]
+    Truncated {
+        /// Offset where the missing bytes start.
+        at: usize,
+        /// How many bytes were missing.
+        need: usize,
+    },
+    /// A type tag that YARP does not define.
+    #[error("unknown type tag {tag:#x} at offset {at}")]
+    BadTag {
+        /// Offset of the tag.
+        at: usize,
+        /// The tag value read.
+        tag: i32,
+    },
+    /// A negative element count or byte length.
+    #[error("negative length {len} at offset {at}")]
+    NegativeLength {
+        /// Offset of the length field.
+        at: usize,
+        /// The value read.
+        len: i32,
+    },
+    /// Lists nested deeper than [`MAX_DEPTH`].
+    #[error("lists nested deeper than {MAX_DEPTH}")]
+    TooDeep,
+    /// A string element that is not UTF-8.
+    #[error("string at offset {at} is not valid UTF-8")]
+    NotUtf8 {
+        /// Offset of the string bytes.
+        at: usize,
+    },
+    /// Bytes left over after a complete Bottle where none were expected.
+    #[error("{extra} unexpected bytes after the Bottle ended at offset {at}")]
+    TrailingBytes {
+        /// Where the Bottle ended.
+        at: usize,
+        /// How many bytes followed.
+        extra: usize,
+    },
+}
+
+impl DecodeError {
+    /// Whether more input could complete the value (as opposed to the input being wrong).
+    pub fn is_truncated(&self) -> bool {
+        matches!(self, DecodeError::Truncated { .. })
+    }
+}
+
+/// A bounds-checked little-endian reader over a byte slice.
+pub(crate) struct Cursor<'a> {
+    buf: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Cursor<'a> {
+    pub(crate) fn new(buf: &'a [u8]) -> Self {
+        Cursor { buf, pos: 0 }
+    }
+    pub(crate) fn pos(&self) -> usize {
+        self.pos
+    }
+    pub(crate) fn remaining(&self) -> usize {
+        self.buf.len() - self.pos
+    }
+    pub(crate) fn take(&mut self, n: usize) -> Result<&'a [u8], DecodeError> {
+        if self.remaining() < n {
+            return Err(DecodeError::Truncated {
+                at: self.pos,
+                need: n - self.remaining(),
+            });
+        }
+        let s = &self.buf[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(s)
+    }
+    fn array<const N: usize>(&mut self) -> Result<[u8; N], DecodeError> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(N)?);
+        Ok(a)
+    }
+    pub(crate) fn i32(&mut self) -> Result<i32, DecodeError> {
+        Ok(i32::from_le_bytes(self.array()?))
+    }
+    fn len(&mut self) -> Result<usize, DecodeError> {
+        let at = self.pos;
+        let len = self.i32()?;
+        usize::try_from(len).map_err(|_| DecodeError::NegativeLength { at, len })
+    }
+}
+
+impl Bottle {
+    /// An empty Bottle.
+    pub fn new() -> Self {
+        Bottle(Vec::new())
+    }
+
+    /// Appends a value and returns the Bottle, for building messages in one expression.
+    pub fn with(mut self, v: impl Into<Value>) -> Self {
+        self.0.push(v.into());
+        self
+    }
+
+    /// Appends a value.
+    pub fn push(&mut self, v: impl Into<Value>) {
+        self.0.push(v.into());
+    }
+
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    /// Whether the Bottle has no elements.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// The element at `i`, if any.
+    pub fn get(&self, i: usize) -> Option<&Value> {
+        self.0.get(i)
+    }
+
+    /// The elements.
+    pub fn iter(&self) -> std::slice::Iter<'_, Value> {
+        self.0.iter()
+    }
+
+    /// The tag YARP gives this Bottle as a list: 256, plus the shared primitive tag when every
+    /// element has the same one.
+    pub fn list_tag(&self) -> i32 {
+        TAG_LIST + self.uniform_tag().unwrap_or(0)
+    }
+
+    fn uniform_tag(&self) -> Option<i32> {
+        let first = self.0.first()?.primitive_tag()?;
+        self.0
+            .iter()
+            .all(|v| v.primitive_tag() == Some(first))
+            .then_some(first)
+    }
+
+    /// The binary wire form (tag, count, elements).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.encoded_len());
+        self.encode(&mut out);
+        out
+    }
+
+    /// Appends the binary wire form to `out`.
+    pub fn encode(&self, out: &mut Vec<u8>) {
+        let uniform = self.uniform_tag();
+        out.extend_from_slice(&(TAG_LIST + uniform.unwrap_or(0)).to_le_bytes());
+        out.extend_from_slice(&(self.0.len() as i32).to_le_bytes());
+        for v in &self.0 {
+            encode_value(v, uniform.is_none(), out);
+        }
+    }
+
+    /// Length in bytes of the binary wire form.
+    pub fn encoded_len(&self) -> usize {
+        let tagged = self.uniform_tag().is_none();
+        8 + self.0.iter().map(|v| value_len(v, tagged)).sum::<usize>()
+    }
+
+    /// Decodes exactly one Bottle filling all of `bytes`.
+    pub fn decode(bytes: &[u8]) -> Result<Bottle, DecodeError> {
+        let (b, used) = Bottle::decode_prefix(bytes)?;
+        if used != bytes.len() {
+            return Err(DecodeError::TrailingBytes {
+                at: used,
+                extra: bytes.len() - used,
+            });
+        }
+        Ok(b)
+    }
+
+    /// Decodes one Bottle from the start of `bytes`, returning it and the bytes it used.
+    ///
+    /// A [`DecodeError::Truncated`] means the bytes so far are a valid beginning; this is how a
+    /// streaming reader (an RPC reply) knows to read more.
+    pub fn decode_prefix(bytes: &[u8]) -> Result<(Bottle, usize), DecodeError> {
+        let mut c = Cursor::new(bytes);
+        let b = decode_bottle(&mut c, 0)?;
+        Ok((b, c.pos()))
+    }
+}
+
+impl FromIterator<Value> for Bottle {
+    fn from_iter<I: IntoIterator<Item = Value>>(iter: I) -> Self {
+        Bottle(iter.into_iter().collect())
+    }
+}
+
+fn encode_value(v: &Value, tagged: bool, out: &mut Vec<u8>) {
+    if tagged {
+        let tag = match v {
+            Value::List(b) => b.list_tag(),
+            Value::Dict(_) => TAG_LIST | TAG_DICT,
+            other => other.primitive_tag().unwrap_or(0),
+        };
+        out.extend_from_slice(&tag.to_le_bytes());
+    }
+    match v {
+        Value::Int8(x) => out.extend_from_slice(&x.to_le_bytes()),
+        Value::Int16(x) => out.extend_from_slice(&x.to_le_bytes()),
+        Value::Int32(x) => out.extend_from_slice(&x.to_le_bytes()),
+        Value::Int64(x) => out.extend_from_slice(&x.to_le_bytes()),
+        Value::Vocab(x) => out.extend_from_slice(&x.0.to_le_bytes()),
+        Value::Float32(x) => out.extend_from_slice(&x.to_le_bytes()),
+        Value::Float64(x) => out.extend_from_slice(&x.to_le_bytes()),
+        Value::String(s) => {
+            out.extend_from_slice(&(s.len() as i32).to_le_bytes());
+            out.extend_from_slice(s.as_bytes());
+        }
+        Value::Blob(b) => {
+            out.extend_from_slice(&(b.len() as i32).to_le_bytes());
+            out.extend_from_slice(b);
+        }
+        Value::List(b) => {
+            // The element tag already said "list of <tag>"; what follows is count and elements.
+            let uniform = b.uniform_tag();
+            out.extend_from_slice(&(b.0.len() as i32).to_le_bytes());
+            for e in &b.0 {
+                encode_value(e, uniform.is_none(), out);
+            }
+        }
+        Value::Dict(b) => b.encode(out),
+    }
+}
+
+fn value_len(v: &Value, tagged: bool) -> usize {
+    let tag = if tagged { 4 } else { 0 };
+    tag + match v {
+        Value::Int8(_) => 1,
+        Value::Int16(_) => 2,
+        Value::Int32(_) | Value::Vocab(_) | Value::Float32(_) => 4,
+        Value::Int64(_) | Value::Float64(_) => 8,
+        Value::String(s) => 4 + s.len(),
+        Value::Blob(b) => 4 + b.len(),
+        Value::List(b) => b.encoded_len() - 4,
+        Value::Dict(b) => b.encoded_len(),
+    }
+}
+
+fn decode_bottle(c: &mut Cursor<'_>, depth: usize) -> Result<Bottle, DecodeError> {
+    let at = c.pos();
+    let tag = c.i32()?;
+    // YARP reads the specialisation of a top-level Bottle as `tag & 0xFF` without checking the
+    // list bit; we do the same, but refuse tags that are not a list at all (garbage, not data).
+    if tag & (TAG_LIST | TAG_DICT) == 0 {
+        return Err(DecodeError::BadTag { at, tag });
+    }
+    decode_list_body(c, tag & 0xFF, depth)
+}
+
+fn decode_list_body(c: &mut Cursor<'_>, sub: i32, depth: usize) -> Result<Bottle, DecodeError> {
+    if depth >= MAX_DEPTH {
+        return Err(DecodeError::TooDeep);
+    }
+    let count = c.len()?;
+    // Never trust the count for allocation: each element takes at least one byte.
+    let mut items = Vec::with_capacity(count.min(c.remaining()));
+    for _ in 0..count {
+        let v = if sub != 0 {
+            decode_untagged(c, sub, depth)?
+        } else {
+            let at = c.pos();
+            let tag = c.i32()?;
+            decode_tagged(c, tag, at, depth)?
+        };
+        items.push(v);
+    }
+    Ok(Bottle(items))
+}
+
+fn decode_tagged(c: &mut Cursor<'_>, tag: i32, at: usize, depth: usize) -> Result<Value, DecodeError> {
+    if tag & TAG_DICT != 0 {
+        return Ok(Value::Dict(decode_bottle(c, depth + 1)?));
+    }
+    if tag & TAG_LIST != 0 {
+        if tag & !(TAG_LIST | 0xFF) != 0 {
+            return Err(DecodeError::BadTag { at, tag });
+        }
+        return Ok(Value::List(decode_list_body(c, tag & 0xFF, depth + 1)?));
+    }
+    decode_primitive(c, tag, at)
+}
+
+fn decode_untagged(c: &mut Cursor<'_>, tag: i32, depth: usize) -> Result<Value, DecodeError> {
+    let at = c.pos();
+    decode_tagged(c, tag, at, depth)
+}
+
+fn decode_primitive(c: &mut Cursor<'_>, tag: i32, at: usize) -> Result<Value, DecodeError> {
+    Ok(match tag {
+        TAG_INT8 => Value::Int8(i8::from_le_bytes(c.array()?)),
+        TAG_INT16 => Value::Int16(i16::from_le_bytes(c.array()?)),
+        TAG_INT32 => Value::Int32(i32::from_le_bytes(c.array()?)),
+        TAG_INT64 => Value::Int64(i64::from_le_bytes(c.array()?)),
+        TAG_VOCAB => Value::Vocab(Vocab(i32::from_le_bytes(c.array()?))),
+        TAG_FLOAT32 => Value::Float32(f32::from_le_bytes(c.array()?)),
+        TAG_FLOAT64 => Value::Float64(f64::from_le_bytes(c.array()?)),
+        TAG_STRING => {
+            let n = c.len()?;
+            let start = c.pos();
+            let bytes = c.take(n)?;
+            let s = std::str::from_utf8(bytes).map_err(|_| DecodeError::NotUtf8 { at: start })?;
+            Value::String(s.to_string())
+        }
+        TAG_BLOB => {
+            let n = c.len()?;
+            Value::Blob(c.take(n)?.to_vec())
+        }
+        _ => return Err(DecodeError::BadTag { at, tag }),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hex(s: &str) -> Vec<u8> {
+        s.split_whitespace()
+            .map(|h| u8::from_str_radix(h, 16).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn protocol_note_examples() {
+        let b = Bottle::new().with(1).with(2).with(3);
+        assert_eq!(b.to_bytes(), hex("01 01 00 00 03 00 00 00 01 00 00 00 02 00 00 00 03 00 00 00"));
+        let b = Bottle::new().with(1).with("hello").with(2.5);
+        assert_eq!(
+            b.to_bytes(),
+            hex("00 01 00 00 03 00 00 00 01 00 00 00 01 00 00 00 04 00 00 00 05 00 00 00 68 65 6C 6C 6F 0A 00 00 00 00 00 00 00 00 00 04 40")
+        );
+        let b = Bottle::new().with(Bottle::new().with(1).with(2)).with("x");
+        assert_eq!(
+            b.to_bytes(),
+            hex("00 01 00 00 02 00 00 00 01 01 00 00 02 00 00 00 01 00 00 00 02 00 00 00 04 00 00 00 01 00 00 00 78")
+        );
+        let b = Bottle::new().with(Vocab::new("ok"));
+        assert_eq!(b.to_bytes(), hex("09 01 00 00 01 00 00 00 6F 6B 00 00"));
+        assert_eq!(Bottle::new().to_bytes(), hex("00 01 00 00 00 00 00 00"));
+    }
+
+    #[test]
+    fn upstream_word_counts() {
+        // tests/libYARP_os/BottleTest.cpp "testing standard compliance"
+        let b = Bottle::new()
+            .with(Vocab::new("go"))
+            .with(Bottle::new().with(10).with(20).with(30).with(40));
+        assert_eq!(b.to_bytes().len(), 10 * 4);
+        let b = Bottle::new().with(10).with(20).with(30).with(40);
+        assert_eq!(b.to_bytes().len(), 6 * 4);
+    }
+
+    #[test]
+    fn small_ints_pack_tightly_in_uniform_lists() {
+        let b = Bottle(vec![Value::Int8(-1), Value::Int8(2)]);
+        assert_eq!(b.to_bytes(), hex("20 01 00 00 02 00 00 00 FF 02"));
+        let b = Bottle(vec![Value::Int16(-2), Value::Int16(300)]);
+        assert_eq!(b.to_bytes(), hex("40 01 00 00 02 00 00 00 FE FF 2C 01"));
+        assert_eq!(Bottle::decode(&b.to_bytes()).unwrap(), b);
+    }
+
+    #[test]
+    fn dict_round_trip() {
+        let d = Bottle::new()
+            .with(Bottle::new().with("a").with(1))
+            .with(Bottle::new().with("b").with(2.5));
+        let b = Bottle::new().with(Value::Dict(d)).with(7);
+        let bytes = b.to_bytes();
+        assert_eq!(&bytes[8..12], &768i32.to_le_bytes());
+        assert_eq!(Bottle::decode(&bytes).unwrap(), b);
+        assert_eq!(b.encoded_len(), bytes.len());
+    }
+
+    #[test]
+    fn count_larger_than_input_is_truncation_not_allocation() {
+        let bytes = hex("01 01 00 00 FF FF FF 7F 01 00 00 00");
+        let e = Bottle::decode(&bytes).unwrap_err();
+        assert!(e.is_truncated(), "{e}");
+    }
+
+    #[test]
+    fn bad_input_is_refused() {
+        assert!(matches!(
+            Bottle::decode(&hex("00 01 00 00 01 00 00 00 07 00 00 00")),
+            Err(DecodeError::BadTag { at: 8, tag: 7 })
+        ));
+        assert!(matches!(
+            Bottle::decode(&hex("00 01 00 00 FF FF FF FF")),
+            Err(DecodeError::NegativeLength { .. })
+        ));
+        assert!(matches!(
+            Bottle::decode(&hex("00 01 00 00 00 00 00 00 00")),
+            Err(DecodeError::TrailingBytes { at: 8, extra: 1 })
+        ));
+        let mut deep = Vec::new();
+        deep.extend_from_slice(&256i32.to_le_bytes());
+        for _ in 0..100 {
+            deep.extend_from_slice(&1i32.to_le_bytes());
+            deep.extend_from_slice(&256i32.to_le_bytes());
+        }
+        assert_eq!(Bottle::decode(&deep), Err(DecodeError::TooDeep));
+    }
+
+    #[test]
+    fn vocab_chars() {
+        assert_eq!(Vocab::new("add").0.to_le_bytes(), [0x61, 0x64, 0x64, 0]);
+        assert_eq!(Vocab::new("mono").as_string(), "mono");
+        assert!(Vocab::new("rgb").is("rgb"));
+    }
+}

@@ -1,0 +1,8 @@
+//! The YARP 3.5 wire protocol, written from the protocol notes and checked against real traffic.
+//!
+//! Sans-IO codecs first (`bottle`, `text`, `stamp`, `command`, `carrier`, `image`, `names`,
+//! `conf`): pure functions from bytes to values and back. The tokio layer (`net`) only moves bytes
+//! and owns connections.
+
+pub mod bottle;
+pub mod text;

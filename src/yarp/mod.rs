@@ -5,4 +5,6 @@
 //! and owns connections.
 
 pub mod bottle;
+pub mod image;
+pub mod stamp;
 pub mod text;

@@ -35,9 +35,9 @@ if [ ${#missing[@]} -gt 0 ]; then
   command -v apt-get >/dev/null || die "apt-get not found; install by hand: ${missing[*]}"
   SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
   say "installing Debian packages: ${missing[*]}"
-  $SUDO apt-get update -qq || die "apt-get update failed (network? proxy?)"
+  $SUDO apt-get update -qq > "$CACHE/apt.log" 2>&1 || die "apt-get update failed (network? proxy?)"
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" \
-    || die "apt-get install ${missing[*]} failed"
+    > "$CACHE/apt.log" 2>&1 || { tail -20 "$CACHE/apt.log" >&2; die "apt-get install ${missing[*]} failed (log: $CACHE/apt.log)"; }
 fi
 
 # --- Python venv with the reference and runtime packages --------------------
@@ -58,6 +58,20 @@ ORT_LIB=$(ls "$VENV"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.
 mkdir -p "$CACHE/lib"
 ln -sf "$ORT_LIB" "$CACHE/lib/libonnxruntime.so.$ORT_VERSION"
 
+# --- environment for cargo and the tests -------------------------------------
+ocv_inc=/usr/include/opencv4
+ocv_libs="opencv_core,opencv_imgproc,opencv_video,opencv_imgcodecs"
+multiarch=$(dpkg-architecture -qDEB_HOST_MULTIARCH 2>/dev/null || gcc -dumpmachine)
+cat > "$CACHE/env.sh" <<ENV
+# Written by scripts/setup.sh; source it before cargo.
+export CAREFUL_CACHE="$CACHE"
+export ORT_DYLIB_PATH="$CACHE/lib/libonnxruntime.so.$ORT_VERSION"
+export CAREFUL_PYTHON="$VENV/bin/python"
+export OPENCV_LINK_LIBS="$ocv_libs"
+export OPENCV_LINK_PATHS="/usr/lib/$multiarch"
+export OPENCV_INCLUDE_PATHS="$ocv_inc,/usr/include/$multiarch/opencv4"
+ENV
+
 # --- real YARP 3.5 (optional; interop tests) --------------------------------
 if [ "$want_yarp" = 1 ]; then
   if [ ! -x "$YARP_VENV/bin/yarpserver" ]; then
@@ -71,19 +85,6 @@ if [ "$want_yarp" = 1 ]; then
     [ -x "$YARP_VENV/bin/yarpserver" ] || die "yarp-middleware installed but $YARP_VENV/bin/yarpserver is missing"
   fi
 fi
-
-# --- environment for cargo and the tests -------------------------------------
-ocv_inc=/usr/include/opencv4
-ocv_libs="opencv_core,opencv_imgproc,opencv_video,opencv_imgcodecs"
-cat > "$CACHE/env.sh" <<ENV
-# Written by scripts/setup.sh; source it before cargo.
-export CAREFUL_CACHE="$CACHE"
-export ORT_DYLIB_PATH="$CACHE/lib/libonnxruntime.so.$ORT_VERSION"
-export CAREFUL_PYTHON="$VENV/bin/python"
-export OPENCV_LINK_LIBS="$ocv_libs"
-export OPENCV_LINK_PATHS="/usr/lib/x86_64-linux-gnu"
-export OPENCV_INCLUDE_PATHS="$ocv_inc,/usr/include/x86_64-linux-gnu/opencv4"
-ENV
 if [ -x "$YARP_VENV/bin/yarpserver" ]; then
   echo "export CAREFUL_YARP_BIN=\"$YARP_VENV/bin\"" >> "$CACHE/env.sh"
 fi

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The whole test suite: set-up (idempotent), formatting, lints, every test.
+#
+#   scripts/test.sh                  everything, installing real YARP 3.5 for the interop tests if missing
+#   CAREFUL_SKIP_YARP=1 scripts/test.sh   quick local run: no YARP build; interop tests then say they were skipped
+#
+# Extra arguments go to the test runner (e.g. a test-name filter).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+setup_args=(--yarp)
+[ "${CAREFUL_SKIP_YARP:-0}" = 1 ] && setup_args=()
+env_file=$(scripts/setup.sh "${setup_args[@]}")
+# shellcheck disable=SC1090
+. "$env_file"
+if [ "${CAREFUL_SKIP_YARP:-0}" = 1 ]; then
+  unset CAREFUL_YARP_BIN
+  echo "[test] CAREFUL_SKIP_YARP=1: interop tests against real YARP will report themselves skipped" >&2
+fi
+
+echo "[test] cargo fmt --check" >&2
+cargo fmt --check
+echo "[test] cargo clippy --all-targets -- -D warnings" >&2
+cargo clippy --quiet --all-targets -- -D warnings
+echo "[test] tests" >&2
+if cargo nextest --version >/dev/null 2>&1; then
+  cargo test --quiet --doc
+  cargo nextest run --no-fail-fast "$@"
+else
+  cargo test --no-fail-fast "$@"
+fi

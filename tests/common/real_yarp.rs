@@ -1,0 +1,203 @@
+//! Real YARP 3.5 processes for interop tests: an isolated config dir, a `yarpserver` on loopback,
+//! and the `yarp` companion, all stopped by PID when the guard drops.
+//!
+//! The binaries come from `$CAREFUL_YARP_BIN` (set by `scripts/setup.sh --yarp`). When it is not
+//! set, [`RealYarp::available`] says why and the test reports itself skipped.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Where the real YARP binaries are, or why they are not there.
+pub fn yarp_bin() -> Result<PathBuf, String> {
+    let dir = std::env::var_os("CAREFUL_YARP_BIN")
+        .ok_or("CAREFUL_YARP_BIN is not set (run scripts/setup.sh --yarp, or scripts/test.sh without CAREFUL_SKIP_YARP)")?;
+    let dir = PathBuf::from(dir);
+    if dir.join("yarpserver").is_file() && dir.join("yarp").is_file() {
+        Ok(dir)
+    } else {
+        Err(format!("no yarpserver/yarp in CAREFUL_YARP_BIN={}", dir.display()))
+    }
+}
+
+/// Returns the YARP bin dir, or prints a SKIPPED line naming the test and returns `None`.
+pub fn require_yarp(test: &str) -> Option<PathBuf> {
+    match yarp_bin() {
+        Ok(d) => Some(d),
+        Err(why) => {
+            eprintln!("SKIPPED {test}: real YARP 3.5 not available: {why}");
+            println!("SKIPPED {test}: real YARP 3.5 not available");
+            None
+        }
+    }
+}
+
+/// A free TCP port on loopback whose next 20 numbers also look free (YARP allocates from P+2).
+pub fn free_port_block() -> u16 {
+    for _ in 0..200 {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0");
+        let p = l.local_addr().unwrap().port();
+        drop(l);
+        if p > 60000 {
+            continue;
+        }
+        let all_free = (p..p + 20).all(|q| std::net::TcpListener::bind(("127.0.0.1", q)).is_ok());
+        if all_free {
+            return p;
+        }
+    }
+    panic!("no free block of 20 loopback ports found");
+}
+
+/// An isolated YARP world: its own `YARP_CONFIG_HOME` pointing at a name server on loopback.
+pub struct YarpWorld {
+    /// The YARP binaries.
+    pub bin: PathBuf,
+    /// The config dir (holds `yarp.conf`).
+    pub conf: tempfile::TempDir,
+    /// The name server's port.
+    pub port: u16,
+    children: Vec<Child>,
+}
+
+impl YarpWorld {
+    /// A world whose `yarp.conf` names `127.0.0.1:port`, with no server started yet.
+    pub fn new(bin: PathBuf, port: u16) -> YarpWorld {
+        let conf = tempfile::tempdir().expect("tempdir");
+        std::fs::write(conf.path().join("yarp.conf"), format!("127.0.0.1 {port} yarp\n")).unwrap();
+        YarpWorld { bin, conf, port, children: Vec::new() }
+    }
+
+    /// Starts the real `yarpserver --read` on this world's port and waits until it answers.
+    pub fn start_real_server(&mut self) {
+        let child = self
+            .command("yarpserver")
+            .args(["--read", "--socket", &self.port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn yarpserver");
+        self.children.push(child);
+        wait_for_port(self.port, Duration::from_secs(20));
+    }
+
+    /// A command for one of the YARP binaries with this world's environment.
+    pub fn command(&self, name: &str) -> Command {
+        let mut c = Command::new(self.bin.join(name));
+        c.env("YARP_CONFIG_HOME", self.conf.path())
+            .env_remove("YARP_NAMESPACE")
+            .env("YARP_COLORED_OUTPUT", "0")
+            .env("YARP_QUIET", "1")
+            .stdin(Stdio::null());
+        c
+    }
+
+    /// Runs `yarp ARGS…` to completion (with a timeout) and returns its stdout.
+    pub fn yarp(&self, args: &[&str]) -> String {
+        let mut child = self
+            .command("yarp")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn yarp");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Some(_status) = child.try_wait().unwrap() {
+                break;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("yarp {args:?} did not finish in 20 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut out = String::new();
+        child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+        out
+    }
+
+    /// Starts a long-running YARP process (e.g. `yarp read /r`) that is killed on drop.
+    pub fn spawn(&mut self, name: &str, args: &[&str]) -> &mut Child {
+        let child = self
+            .command(name)
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        self.children.push(child);
+        self.children.last_mut().unwrap()
+    }
+
+    /// The config dir, for our own code's conf discovery.
+    pub fn conf_dir(&self) -> &Path {
+        self.conf.path()
+    }
+}
+
+impl Drop for YarpWorld {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Waits until something accepts TCP connections on `127.0.0.1:port`.
+pub fn wait_for_port(port: u16, within: Duration) {
+    let deadline = Instant::now() + within;
+    while Instant::now() < deadline {
+        if TcpStream::connect(("127.0.0.1", port)).is_ok() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    panic!("nothing listening on 127.0.0.1:{port} after {within:?}");
+}
+
+/// Lines of a child's stdout, read on a thread so waiting for one can time out.
+pub struct Lines(std::sync::mpsc::Receiver<String>);
+
+impl Lines {
+    /// Starts reading the child's stdout (which must be piped).
+    pub fn of(child: &mut Child) -> Lines {
+        let out = child.stdout.take().expect("child stdout piped");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Lines(rx)
+    }
+
+    /// The first line for which `pred` holds, within `within`; `None` on timeout or EOF.
+    pub fn until(&self, within: Duration, pred: impl Fn(&str) -> bool) -> Option<String> {
+        let deadline = Instant::now() + within;
+        loop {
+            let left = deadline.checked_duration_since(Instant::now())?;
+            match self.0.recv_timeout(left) {
+                Ok(l) if pred(l.trim_end()) => return Some(l.trim_end().to_string()),
+                Ok(_) => {}
+                Err(_) => return None,
+            }
+        }
+    }
+}
+
+/// Writes one line to a child's stdin.
+pub fn send_line(child: &mut Child, line: &str) {
+    let stdin = child.stdin.as_mut().expect("child stdin piped");
+    writeln!(stdin, "{line}").unwrap();
+    stdin.flush().unwrap();
+}

@@ -121,8 +121,9 @@ impl YarpWorld {
         out
     }
 
-    /// Starts a long-running YARP process (e.g. `yarp read /r`) that is killed on drop.
-    pub fn spawn(&mut self, name: &str, args: &[&str]) -> &mut Child {
+    /// Starts a long-running YARP process (e.g. `yarp read /r`) that is killed on drop; returns
+    /// its index for [`YarpWorld::child`].
+    pub fn spawn(&mut self, name: &str, args: &[&str]) -> usize {
         let child = self
             .command(name)
             .args(args)
@@ -132,7 +133,12 @@ impl YarpWorld {
             .spawn()
             .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
         self.children.push(child);
-        self.children.last_mut().unwrap()
+        self.children.len() - 1
+    }
+
+    /// A process started by [`YarpWorld::spawn`] (or the server, index 0 if started first).
+    pub fn child(&mut self, index: usize) -> &mut Child {
+        &mut self.children[index]
     }
 
     /// The config dir, for our own code's conf discovery.

@@ -74,7 +74,11 @@ pub fn is_complete(text: &str) -> bool {
         }
         if ch == '\\' {
             back = true;
-        } else if !quoted && matches!(ch, ' ' | '\t' | '\n' | '\r') && nested == 0 && nested_alt == 0 {
+        } else if !quoted
+            && matches!(ch, ' ' | '\t' | '\n' | '\r')
+            && nested == 0
+            && nested_alt == 0
+        {
             begun = false;
         }
     }
@@ -294,7 +298,9 @@ fn strtoll_base0(s: &str) -> i64 {
     };
     let mut radix = 10u32;
     if b.get(i) == Some(&b'0') {
-        if matches!(b.get(i + 1), Some(b'x' | b'X')) && b.get(i + 2).is_some_and(|c| c.is_ascii_hexdigit()) {
+        if matches!(b.get(i + 1), Some(b'x' | b'X'))
+            && b.get(i + 2).is_some_and(|c| c.is_ascii_hexdigit())
+        {
             radix = 16;
             i += 2;
         } else {
@@ -333,7 +339,9 @@ fn parse_hex_float(s: &str) -> Option<f64> {
         Some(b'+') => (false, &s[1..]),
         _ => (false, s),
     };
-    let rest = rest.strip_prefix("0x").or_else(|| rest.strip_prefix("0X"))?;
+    let rest = rest
+        .strip_prefix("0x")
+        .or_else(|| rest.strip_prefix("0X"))?;
     let (int, frac) = rest.split_once('.').unwrap_or((rest, ""));
     if int.is_empty() && frac.is_empty() {
         return None;
@@ -364,18 +372,28 @@ pub fn format_float(x: f64) -> String {
 /// C's `%.{prec}g` (glibc output, including `-nan`).
 pub fn format_g(x: f64, prec: usize) -> String {
     if x.is_nan() {
-        return if x.is_sign_negative() { "-nan".into() } else { "nan".into() };
+        return if x.is_sign_negative() {
+            "-nan".into()
+        } else {
+            "nan".into()
+        };
     }
     if x.is_infinite() {
         return if x < 0.0 { "-inf".into() } else { "inf".into() };
     }
     let p = prec.max(1);
     if x == 0.0 {
-        return if x.is_sign_negative() { "-0".into() } else { "0".into() };
+        return if x.is_sign_negative() {
+            "-0".into()
+        } else {
+            "0".into()
+        };
     }
     // Exact, correctly rounded digits in scientific form decide the exponent, as %g specifies.
     let sci = format!("{:.*e}", p - 1, x);
-    let (mant, exp) = sci.split_once('e').expect("Rust {:e} always has an exponent");
+    let (mant, exp) = sci
+        .split_once('e')
+        .expect("Rust {:e} always has an exponent");
     let exp: i32 = exp.parse().expect("Rust {:e} exponent is an integer");
     if exp < -4 || exp >= p as i32 {
         let mant = trim_fraction_zeros(mant);
@@ -401,7 +419,9 @@ fn is_bare(s: &str) -> bool {
         return false;
     }
     s.bytes().enumerate().all(|(i, c)| {
-        c.is_ascii_alphabetic() || c == b'_' || (i > 0 && (c.is_ascii_digit() || c == b'.' || c == b'-'))
+        c.is_ascii_alphabetic()
+            || c == b'_'
+            || (i > 0 && (c.is_ascii_digit() || c == b'.' || c == b'-'))
     })
 }
 
@@ -472,6 +492,8 @@ mod tests {
     use super::*;
 
     #[test]
+    // 3.14159 is a value from a real capture, not an approximation of PI.
+    #[allow(clippy::approx_constant)]
     fn yarp_float_text() {
         // Values seen in real `yarp read` output (yarp-captures/*.log).
         assert_eq!(format_float(3.14159), "3.14158999999999988262");
@@ -526,7 +548,10 @@ mod tests {
     #[test]
     fn printing_quotes_what_needs_it() {
         let b = Bottle::parse_text("42 3.14159 \"hello\" [set] (1 2 3) \"/r\" \"\" \"a-b\" \"1a\"");
-        assert_eq!(b.to_text(), "42 3.14158999999999988262 hello [set] (1 2 3) \"/r\" \"\" a-b \"1a\"");
+        assert_eq!(
+            b.to_text(),
+            "42 3.14158999999999988262 hello [set] (1 2 3) \"/r\" \"\" a-b \"1a\""
+        );
     }
 
     #[test]

@@ -7,4 +7,5 @@
 #![forbid(unsafe_code)]
 
 pub mod cli;
+pub mod dsp;
 pub mod yarp;

@@ -8,4 +8,7 @@
 
 pub mod cli;
 pub mod dsp;
+pub mod kinematics;
+pub mod mocap;
+pub mod resample;
 pub mod yarp;

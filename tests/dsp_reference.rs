@@ -163,3 +163,122 @@ fn sosfiltfilt_matches_scipy_including_its_short_signal_error() {
         "{compared} compared, {refused} refused"
     );
 }
+
+// --- Interpolation, re-sampling and gap filling (NumPy references) -----------------------------
+
+use careful::mocap::{fill_gaps_linear, inpaint, EdgeGaps};
+use careful::resample::{interp1, resample_rows, to_fixed_length, Extrapolation};
+
+fn floats_or_nan(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap_or(f64::NAN))
+        .collect()
+}
+
+fn assert_close_nan(got: &[f64], want: &[f64], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        if w.is_nan() {
+            assert!(g.is_nan(), "{what}[{i}]: got {g}, reference NaN");
+        } else {
+            assert!(
+                (g - w).abs() <= 1e-9 * w.abs().max(1.0),
+                "{what}[{i}]: got {g}, reference {w}"
+            );
+        }
+    }
+}
+
+#[test]
+fn interp1_matches_numpy_interp_and_the_nan_aware_reference() {
+    let d = load("interp.json");
+    let t = floats(&d["src_t"]);
+    let y = floats(&d["src_y"]);
+    let q = floats(&d["dst_t"]);
+    let clamp = interp1(&t, &y, &q, Extrapolation::Clamp).unwrap();
+    assert_close_nan(&clamp, &floats(&d["numpy_interp_clamp"]), "clamp");
+    let nan = interp1(&t, &y, &q, Extrapolation::Nan).unwrap();
+    let want_nan = floats_or_nan(&d["numpy_interp_nan"]);
+    assert!(
+        want_nan.iter().any(|v| v.is_nan()),
+        "reference has out-of-range stamps"
+    );
+    assert_close_nan(&nan, &want_nan, "nan outside");
+
+    // 100 Hz rows to the camera's 22 Hz stamps.
+    let rows: Vec<[f64; 2]> = y.iter().map(|&v| [v, -2.0 * v]).collect();
+    let r = resample_rows(&t, &rows, &q, Extrapolation::Nan).unwrap();
+    let col0: Vec<f64> = r.iter().map(|x| x[0]).collect();
+    let col1: Vec<f64> = r.iter().map(|x| -0.5 * x[1]).collect();
+    assert_close_nan(&col0, &want_nan, "rows col 0");
+    assert_close_nan(&col1, &want_nan, "rows col 1");
+
+    let y_nan = floats_or_nan(&d["y_with_nan"]);
+    let queries = floats(&d["queries"]);
+    let got = interp1(&t, &y_nan, &queries, Extrapolation::Nan).unwrap();
+    assert_close_nan(&got, &floats_or_nan(&d["interp1_nan_aware"]), "nan-aware");
+}
+
+#[test]
+fn fixed_length_transport_matches_numpy() {
+    let d = load("interp.json");
+    for case in d["fixed_length"].as_array().unwrap() {
+        let frames: Vec<[f32; 4]> = rows(&case["frames"])
+            .iter()
+            .map(|r| [r[0] as f32, r[1] as f32, r[2] as f32, r[3] as f32])
+            .collect();
+        let n = case["n"].as_u64().unwrap() as usize;
+        let got = to_fixed_length(&frames, n).unwrap();
+        let want = rows(&case["expected"]);
+        assert_eq!(got.len(), want.len());
+        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+            for dd in 0..4 {
+                // f32 output: one rounding to single precision of the f64 result.
+                let tol = 1e-6 * w[dd].abs().max(1.0);
+                assert!(
+                    (f64::from(g[dd]) - w[dd]).abs() <= tol,
+                    "L {} frame {k}: {} vs {}",
+                    frames.len(),
+                    g[dd],
+                    w[dd]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn gap_filling_matches_numpy_and_inpainting_beats_linear_on_a_curve() {
+    let d = load("gaps.json");
+    let t = floats(&d["t"]);
+    let y = floats_or_nan(&d["y"]);
+    let truth = floats(&d["truth"]);
+    let linear = fill_gaps_linear(&t, &y, EdgeGaps::HoldNearest).unwrap();
+    assert_close_nan(&linear, &floats(&d["linear_hold_edges"]), "linear");
+    let painted = inpaint(&y, EdgeGaps::HoldNearest).unwrap();
+    // Dense normal-equation solve in NumPy vs our banded factorisation: allow for conditioning.
+    let want = floats(&d["inpaint_hold_edges"]);
+    for (i, (g, w)) in painted.iter().zip(&want).enumerate() {
+        assert!(
+            (g - w).abs() <= 1e-7 * w.abs().max(1.0),
+            "inpaint[{i}]: {g} vs {w}"
+        );
+    }
+    // Interior gaps only (edges are held by both methods).
+    let interior = 4..295;
+    let err = |f: &[f64]| -> f64 {
+        interior
+            .clone()
+            .filter(|&i| y[i].is_nan())
+            .map(|i| (f[i] - truth[i]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let (e_lin, e_inp) = (err(&linear), err(&painted));
+    assert!(
+        e_inp < 0.5 * e_lin,
+        "inpaint error {e_inp} vs linear {e_lin}"
+    );
+}

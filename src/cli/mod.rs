@@ -5,7 +5,11 @@ use std::process::ExitCode;
 
 /// Command-line arguments of `careful`.
 #[derive(Parser, Debug)]
-#[command(name = "careful", version, about = "Careful with that: object properties from human movement, over YARP")]
+#[command(
+    name = "careful",
+    version,
+    about = "Careful with that: object properties from human movement, over YARP"
+)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]

@@ -479,7 +479,12 @@ fn decode_list_body(c: &mut Cursor<'_>, sub: i32, depth: usize) -> Result<Bottle
     Ok(Bottle(items))
 }
 
-fn decode_tagged(c: &mut Cursor<'_>, tag: i32, at: usize, depth: usize) -> Result<Value, DecodeError> {
+fn decode_tagged(
+    c: &mut Cursor<'_>,
+    tag: i32,
+    at: usize,
+    depth: usize,
+) -> Result<Value, DecodeError> {
     if tag & TAG_DICT != 0 {
         return Ok(Value::Dict(decode_bottle(c, depth + 1)?));
     }
@@ -534,7 +539,10 @@ mod tests {
     #[test]
     fn protocol_note_examples() {
         let b = Bottle::new().with(1).with(2).with(3);
-        assert_eq!(b.to_bytes(), hex("01 01 00 00 03 00 00 00 01 00 00 00 02 00 00 00 03 00 00 00"));
+        assert_eq!(
+            b.to_bytes(),
+            hex("01 01 00 00 03 00 00 00 01 00 00 00 02 00 00 00 03 00 00 00")
+        );
         let b = Bottle::new().with(1).with("hello").with(2.5);
         assert_eq!(
             b.to_bytes(),

@@ -165,16 +165,15 @@ impl MarkerFrame {
     pub fn from_bottle(b: &Bottle) -> Result<MarkerFrame, MocapError> {
         let nested = b.iter().any(|v| v.as_list().is_some());
         if !nested {
-            let values = b
-                .iter()
-                .enumerate()
-                .map(|(i, v)| number(v, || format!("element {i}")))
-                .collect::<Result<Vec<f64>, _>>();
-            // Report a wrong count before a bad element only when the count is what is wrong.
             if b.len() != 45 && b.len() != 60 {
                 return Err(MocapError::WrongCount(b.len()));
             }
-            return MarkerFrame::from_values(&values?);
+            // A fixed buffer: this runs once per Optotrak frame, 100 times a second.
+            let mut values = [0.0f64; 60];
+            for (i, v) in b.iter().enumerate() {
+                values[i] = number(v, || format!("element {i}"))?;
+            }
+            return MarkerFrame::from_values(&values[..b.len()]);
         }
         if let Some(i) = b.iter().position(|v| v.as_list().is_none()) {
             return Err(MocapError::MixedLayout(i));

@@ -60,6 +60,22 @@ pub enum DspError {
         /// What is wrong with it.
         why: &'static str,
     },
+    /// Zero-phase filtering met a NaN or infinite sample (it would spread over the whole output).
+    #[error("sample {index} is {value}; fill gaps before zero-phase filtering")]
+    NotFinite {
+        /// Index of the first non-finite sample.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// A filter state has a different number of sections than the filter.
+    #[error("filter has {sections} sections but the state has {state}")]
+    StateLength {
+        /// Sections in the filter.
+        sections: usize,
+        /// Entries in the state.
+        state: usize,
+    },
     /// A section's steady state is undefined (its denominator sums to zero: a pole at z = 1).
     #[error("section {0} has a pole at z = 1, so it has no steady state for a constant input")]
     NoSteadyState(usize),
@@ -399,27 +415,52 @@ fn section_step(s: &[f64; 6], state: &mut [f64; 2], x: f64) -> f64 {
     y
 }
 
-/// Runs the cascade over `x` from the given per-section state, updating it (SciPy's
-/// `sosfilt(sos, x, zi=state)` returning `zf` in `state`).
-///
-/// `state` must have one entry per section; a shorter one is extended with zeros. Sections are
-/// used as given, with `a0` taken as 1: build them with [`Sos::new`] or [`butter`].
-pub fn sosfilt_with_state(sos: &Sos, x: &[f64], state: &mut Vec<[f64; 2]>) -> Vec<f64> {
-    state.resize(sos.0.len(), [0.0; 2]);
-    x.iter()
-        .map(|&xn| {
+/// The sections with `a0 == 1`, borrowed when they already are (as every design here is).
+fn normalised(sos: &Sos) -> std::borrow::Cow<'_, [[f64; 6]]> {
+    if sos.0.iter().all(|s| s[3] == 1.0) {
+        std::borrow::Cow::Borrowed(&sos.0)
+    } else {
+        std::borrow::Cow::Owned(
             sos.0
+                .iter()
+                .map(|s| {
+                    let a0 = s[3];
+                    [s[0] / a0, s[1] / a0, s[2] / a0, 1.0, s[4] / a0, s[5] / a0]
+                })
+                .collect(),
+        )
+    }
+}
+
+/// Runs the cascade over `x` from the given per-section state, updating it (SciPy's
+/// `sosfilt(sos, x, zi=state)` returning `zf` in `state`). Sections with `a0 != 1` are
+/// normalised first (SciPy refuses them); `a0 == 0` is refused by [`Sos::new`], not here.
+pub fn sosfilt_with_state(
+    sos: &Sos,
+    x: &[f64],
+    state: &mut [[f64; 2]],
+) -> Result<Vec<f64>, DspError> {
+    if state.len() != sos.0.len() {
+        return Err(DspError::StateLength {
+            sections: sos.0.len(),
+            state: state.len(),
+        });
+    }
+    let sections = normalised(sos);
+    Ok(x.iter()
+        .map(|&xn| {
+            sections
                 .iter()
                 .zip(state.iter_mut())
                 .fold(xn, |v, (s, st)| section_step(s, st, v))
         })
-        .collect()
+        .collect())
 }
 
 /// Causal filtering from rest, as SciPy's `sosfilt(sos, x)`.
 pub fn sosfilt(sos: &Sos, x: &[f64]) -> Vec<f64> {
     let mut state = vec![[0.0; 2]; sos.0.len()];
-    sosfilt_with_state(sos, x, &mut state)
+    sosfilt_with_state(sos, x, &mut state).expect("state sized to the sections")
 }
 
 /// Per-section state for the steady response to a unit step, as SciPy's `sosfilt_zi(sos)`.
@@ -454,6 +495,8 @@ pub fn sosfilt_zi(sos: &Sos) -> Result<Vec<[f64; 2]>, DspError> {
 ///
 /// SciPy raises `ValueError` when `len(x) <= padlen`; so do we ([`DspError::SignalTooShort`]),
 /// never silently shortening the padding. Use [`sosfiltfilt_padded`] to choose a shorter pad.
+/// A NaN or infinite sample is refused ([`DspError::NotFinite`]) where SciPy would return all
+/// NaN: the backward pass spreads it over the whole output.
 pub fn sosfiltfilt(sos: &Sos, x: &[f64]) -> Result<Vec<f64>, DspError> {
     sosfiltfilt_padded(sos, x, sos.default_padlen())
 }
@@ -468,6 +511,12 @@ pub fn sosfiltfilt_padded(sos: &Sos, x: &[f64], padlen: usize) -> Result<Vec<f64
     if n <= padlen {
         return Err(DspError::SignalTooShort { len: n, padlen });
     }
+    if let Some(index) = x.iter().position(|v| !v.is_finite()) {
+        return Err(DspError::NotFinite {
+            index,
+            value: x[index],
+        });
+    }
     let zi = sosfilt_zi(sos)?;
     // Odd extension: 2*x[0] - x[padlen..0:-1], x, 2*x[-1] - x[-2..-(padlen+2):-1].
     let mut ext = Vec::with_capacity(n + 2 * padlen);
@@ -477,10 +526,10 @@ pub fn sosfiltfilt_padded(sos: &Sos, x: &[f64], padlen: usize) -> Result<Vec<f64
 
     let scaled = |v: f64| -> Vec<[f64; 2]> { zi.iter().map(|z| [z[0] * v, z[1] * v]).collect() };
     let mut state = scaled(ext[0]);
-    let mut y = sosfilt_with_state(sos, &ext, &mut state);
+    let mut y = sosfilt_with_state(sos, &ext, &mut state)?;
     y.reverse();
     let mut state = scaled(y[0]);
-    let mut y = sosfilt_with_state(sos, &y, &mut state);
+    let mut y = sosfilt_with_state(sos, &y, &mut state)?;
     y.reverse();
     Ok(y[padlen..padlen + n].to_vec())
 }
@@ -494,9 +543,10 @@ pub struct CausalFilter {
 
 impl CausalFilter {
     /// A filter starting from rest (zero state), as `sosfilt(sos, x)`.
+    /// Sections with `a0 != 1` are normalised.
     pub fn new(sos: &Sos) -> CausalFilter {
         CausalFilter {
-            sections: sos.0.clone(),
+            sections: normalised(sos).into_owned(),
             state: vec![[0.0; 2]; sos.0.len()],
         }
     }
@@ -605,6 +655,12 @@ mod tests {
         let err = sosfiltfilt(&sos, &[1.0; 9]).unwrap_err();
         assert_eq!(err, DspError::SignalTooShort { len: 9, padlen: 9 });
         assert_eq!(sosfiltfilt(&sos, &[1.0; 10]).unwrap().len(), 10);
+        let mut x = [1.0; 20];
+        x[13] = f64::NAN;
+        assert!(matches!(
+            sosfiltfilt(&sos, &x),
+            Err(DspError::NotFinite { index: 13, .. })
+        ));
     }
 
     #[test]
@@ -626,6 +682,28 @@ mod tests {
         let mut f = CausalFilter::new(&sos);
         let online: Vec<f64> = x.iter().map(|&v| f.step(v)).collect();
         assert_eq!(batch, online);
+    }
+
+    #[test]
+    fn unnormalised_sections_filter_like_normalised_ones() {
+        let sos = butter_lowpass(4, 5.0, 100.0).unwrap();
+        let scaled = Sos(sos.0.iter().map(|s| s.map(|c| 3.0 * c)).collect());
+        let x: Vec<f64> = (0..60).map(|i| (i as f64 * 0.37).cos()).collect();
+        let want = sosfilt(&sos, &x);
+        let got = sosfilt(&scaled, &x);
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-12);
+        }
+        let mut f = CausalFilter::new(&scaled);
+        assert!((f.step(x[0]) - want[0]).abs() < 1e-12);
+        let mut short_state = vec![[0.0; 2]; 1];
+        assert_eq!(
+            sosfilt_with_state(&sos, &x, &mut short_state),
+            Err(DspError::StateLength {
+                sections: 2,
+                state: 1
+            })
+        );
     }
 
     #[test]

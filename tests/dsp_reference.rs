@@ -123,8 +123,8 @@ fn sosfilt_matches_scipy_from_rest_and_from_steady_state() {
         let zi = sosfilt_zi(&sos).unwrap();
         let mut state: Vec<[f64; 2]> = zi.iter().map(|z| [z[0] * x[0], z[1] * x[0]]).collect();
         let mid = x.len() / 2;
-        let mut y = sosfilt_with_state(&sos, &x[..mid], &mut state);
-        y.extend(sosfilt_with_state(&sos, &x[mid..], &mut state));
+        let mut y = sosfilt_with_state(&sos, &x[..mid], &mut state).unwrap();
+        y.extend(sosfilt_with_state(&sos, &x[mid..], &mut state).unwrap());
         assert_close_scaled(&y, &want_steady, &format!("{what}, split batch"));
     }
 }

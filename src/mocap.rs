@@ -913,3 +913,106 @@ mod tests {
         assert!(fresh.push(f64::NAN, None, &mut out).is_err());
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A sample stream: strictly increasing times near 100 Hz, occluded with some probability.
+    fn stream() -> impl Strategy<Value = Vec<(f64, Option<f64>)>> {
+        prop::collection::vec(
+            (
+                0.005f64..0.02,
+                prop::option::weighted(0.7, -500.0f64..500.0),
+            ),
+            1..200,
+        )
+        .prop_map(|steps| {
+            let mut t = 0.0;
+            steps
+                .into_iter()
+                .map(|(dt, x)| {
+                    t += dt;
+                    (t, x)
+                })
+                .collect()
+        })
+    }
+
+    proptest! {
+        #[test]
+        fn online_rule_reports_every_sample_once_in_order(samples in stream(), max_gap in 0.0f64..0.2) {
+            let mut g = OnlineGapFiller::new(max_gap);
+            let mut out = Vec::new();
+            for &(t, x) in &samples {
+                g.push(t, x.map(|x| [x, -x, 1.0]), &mut out).unwrap();
+            }
+            g.flush(&mut out);
+            prop_assert_eq!(out.len(), samples.len());
+            for (s, o) in samples.iter().zip(&out) {
+                prop_assert_eq!(s.0, o.t);
+                match (s.1, o.sample) {
+                    (Some(x), GapSample::Seen(p)) => prop_assert_eq!(p, [x, -x, 1.0]),
+                    (None, GapSample::Filled(_)) | (None, GapSample::Missing) => {}
+                    (a, b) => prop_assert!(false, "input {:?} became {:?}", a, b),
+                }
+            }
+        }
+
+        #[test]
+        fn online_bridging_equals_offline_linear_fill(samples in stream()) {
+            // With a gap limit longer than the recording, every interior gap is bridged and
+            // the online values are the offline interp1 values.
+            let mut g = OnlineGapFiller::new(1e9);
+            let mut out = Vec::new();
+            for &(t, x) in &samples {
+                g.push(t, x.map(|x| [x, 0.0, 0.0]), &mut out).unwrap();
+            }
+            g.flush(&mut out);
+            let t: Vec<f64> = samples.iter().map(|s| s.0).collect();
+            let y: Vec<f64> = samples.iter().map(|s| s.1.unwrap_or(f64::NAN)).collect();
+            if let Ok(offline) = fill_gaps_linear(&t, &y, EdgeGaps::LeaveMissing) {
+                for (o, want) in out.iter().zip(&offline) {
+                    match o.sample.position() {
+                        Some(p) => prop_assert!((p[0] - want).abs() <= 1e-9 * want.abs().max(1.0)),
+                        None => prop_assert!(want.is_nan()),
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn decoding_arbitrary_numbers_never_panics(v in prop::collection::vec(prop::num::f64::ANY, 0..70)) {
+            let b = Bottle(v.iter().map(|&x| Value::Float64(x)).collect());
+            let r = MarkerFrame::from_bottle(&b);
+            prop_assert_eq!(r.is_ok(), MarkerFrame::from_values(&v).is_ok());
+            if let Ok(f) = r {
+                for m in &f.markers {
+                    if let Some(p) = m.position() {
+                        prop_assert!(p.iter().all(|c| c.is_finite() && c.abs() <= MISSING_ABOVE));
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn inpaint_keeps_seen_samples_and_fills_all(y in prop::collection::vec(prop::option::weighted(0.6, -1e3f64..1e3), 1..300)) {
+            let y: Vec<f64> = y.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+            match inpaint(&y, EdgeGaps::HoldNearest) {
+                Ok(out) => {
+                    for (o, v) in out.iter().zip(&y) {
+                        prop_assert!(o.is_finite());
+                        if !v.is_nan() {
+                            prop_assert_eq!(o, v);
+                        }
+                    }
+                }
+                Err(e) => {
+                    prop_assert_eq!(e, MocapError::NeverSeen);
+                    prop_assert!(y.iter().all(|v| v.is_nan()));
+                }
+            }
+        }
+    }
+}

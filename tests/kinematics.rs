@@ -165,3 +165,23 @@ fn streaming_and_batch_agree_and_reset_restarts_acceleration() {
     assert_eq!(streamed, velocities(&p, 0.5));
     assert_eq!(streamed[2], [10.0, 0.0, -2.0]);
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn features_are_always_finite_and_within_caps(
+            v in prop::collection::vec(prop::array::uniform3(prop::num::f64::ANY), 1..50)
+        ) {
+            for f in features(&v) {
+                prop_assert!(all_finite(&f), "{:?}", f);
+                prop_assert!(f.speed >= 0.0);
+                prop_assert!((0.0..=CURVATURE_MAX).contains(&f.curvature));
+                prop_assert!(f.radius > 0.0 && f.radius <= RADIUS_MAX);
+                prop_assert!(f.angular_velocity >= 0.0);
+            }
+        }
+    }
+}

@@ -7,4 +7,8 @@
 #![forbid(unsafe_code)]
 
 pub mod cli;
+pub mod dsp;
+pub mod kinematics;
+pub mod mocap;
+pub mod resample;
 pub mod yarp;

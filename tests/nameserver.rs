@@ -627,3 +627,74 @@ fn real_yarp_tools_work_against_our_server() {
     drop(world);
     rt.block_on(h.shutdown());
 }
+
+/// `careful yarp server --write-conf` and `careful yarp name …` as a person would run them,
+/// finding each other through the conf file in an isolated `YARP_CONFIG_HOME`.
+#[test]
+fn cli_server_and_name_commands_find_each_other() {
+    use std::process::{Command, Stdio};
+    let exe = env!("CARGO_BIN_EXE_careful");
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let out = Command::new(exe)
+            .args(args)
+            .env("YARP_CONFIG_HOME", dir.path())
+            .env_remove("YARP_NAMESPACE")
+            .stdin(Stdio::null())
+            .output()
+            .expect("run careful");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (ok, _, err) = run(&["yarp", "name", "list"]);
+    assert!(!ok);
+    assert!(
+        err.contains("yarp.conf") && err.contains("careful yarp server"),
+        "{err}"
+    );
+
+    let mut server = Command::new(exe)
+        .args(["yarp", "server", "--socket", "0", "--write-conf"])
+        .env("YARP_CONFIG_HOME", dir.path())
+        .env_remove("YARP_NAMESPACE")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn server");
+    let conf_file = dir.path().join("yarp.conf");
+    let mut text = String::new();
+    for _ in 0..400 {
+        text = std::fs::read_to_string(&conf_file).unwrap_or_default();
+        if text.ends_with('\n') {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    let addr = conf::parse_conf(&text, &conf_file).expect("server wrote its conf file");
+    assert_eq!(addr.host, "127.0.0.1");
+
+    let (ok, out, err) = run(&["yarp", "name", "register", "/cli/x"]);
+    assert!(ok, "{err}");
+    let r = Registration::parse_line(out.trim()).unwrap();
+    assert_eq!((r.name.as_str(), r.port), ("/cli/x", addr.port + 2));
+    let (ok, out, _) = run(&["yarp", "name", "query", "/cli/x"]);
+    assert!(ok);
+    assert_eq!(Registration::parse_line(out.trim()).unwrap(), r);
+    let (_, out, _) = run(&["yarp", "name", "list"]);
+    let listed: Vec<String> = out
+        .lines()
+        .filter_map(|l| Registration::parse_line(l).ok())
+        .map(|r| r.name)
+        .collect();
+    assert_eq!(listed, ["/cli/x", "/root", "fallback"]);
+    assert_eq!(out.lines().last(), Some("*** end of message"));
+    assert!(run(&["yarp", "name", "unregister", "/cli/x"]).0);
+    let (ok, _, err) = run(&["yarp", "name", "query", "/cli/x"]);
+    assert!(!ok && err.contains("not registered"), "{err}");
+    let _ = server.kill();
+    let _ = server.wait();
+}

@@ -46,6 +46,7 @@ pub enum NameCommand {
     Query {
         /// Port name.
         name: String,
+        /// Which name server to ask.
         #[command(flatten)]
         server: ServerChoice,
     },
@@ -57,6 +58,7 @@ pub enum NameCommand {
         host: Option<String>,
         /// Port number to register.
         port: Option<u16>,
+        /// Which name server to ask.
         #[command(flatten)]
         server: ServerChoice,
     },
@@ -64,6 +66,7 @@ pub enum NameCommand {
     Unregister {
         /// Port name.
         name: String,
+        /// Which name server to ask.
         #[command(flatten)]
         server: ServerChoice,
     },

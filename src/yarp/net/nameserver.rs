@@ -148,10 +148,10 @@ impl NameServerHandle {
         let _ = self.task.await;
     }
 
-    /// Waits until the server stops (it only stops through [`NameServerHandle::shutdown`] or
-    /// a fatal accept error).
-    pub async fn wait(&mut self) {
-        let _ = (&mut self.task).await;
+    /// Waits until the server stops by itself (only a panic in its accept loop does that);
+    /// use [`NameServerHandle::shutdown`] to stop it.
+    pub async fn wait(self) {
+        let _ = self.task.await;
     }
 }
 

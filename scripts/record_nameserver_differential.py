@@ -35,6 +35,8 @@ RAW = [
 TEXT_ACK = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /nope", "register /ta", "help"]
 TCP = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /root", "register /tb",
        "register /tc tcp 1.2.3.4 30000"]
+# Whole text_ack conversations that are not a `d` message: `*` is what `yarp ping` sends.
+TEXT_ACK_BYTES = [("describe", b"CONNACK <ping>\r\n*\r\n"), ("describe as /me", b"CONNACK /me\r\n*\r\n")]
 ACK = b"YA\x00\x00\x00\x00RP"
 
 
@@ -107,6 +109,9 @@ def main():
             req = text_ack_request(line)
             rep = converse(port, req, lambda o: o.endswith(b"<ACK>\r\n"))
             rows.append({"transport": "text_ack", "request": line, "request_hex": req.hex(), "reply_hex": rep.hex()})
+        for label, req in TEXT_ACK_BYTES:
+            rep = converse(port, req, lambda o: o.endswith(b"<ACK>\r\n"))
+            rows.append({"transport": "text_ack", "request": label, "request_hex": req.hex(), "reply_hex": rep.hex()})
         for line in TCP:
             req = tcp_request(line)
             rep = converse(port, req, lambda o: len(o) > 16 and o.endswith(ACK))

@@ -107,6 +107,8 @@ impl NameServer {
             db: db.clone(),
             config,
             local_port: local_addr.port(),
+            own_host: host,
+            own_port,
         });
         let task = tokio::spawn(accept_loop(listener, ctx, stop_rx));
         Ok(NameServerHandle {
@@ -165,6 +167,9 @@ struct Context {
     db: Arc<Mutex<NameDb>>,
     config: NameServerConfig,
     local_port: u16,
+    /// The server's own registered address, for the `*` description.
+    own_host: String,
+    own_port: u16,
 }
 
 async fn accept_loop(listener: TcpListener, ctx: Arc<Context>, mut stop: watch::Receiver<bool>) {
@@ -476,6 +481,19 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
                     send(&mut stream, b"<ACK>\r\n", ctx).await?;
                 }
                 return Ok(());
+            }
+            '*' => {
+                // What any YARP port answers to `*` on a text connection (`yarp ping`).
+                let carrier = if ack { "text_ack" } else { "text" };
+                let ns = &ctx.config.namespace;
+                out.extend(
+                    format!(
+                        "This is {ns} at tcp://{}:{}/\r\nThere are no outgoing connections\r\n\
+                         There is an input connection from {sender} to {ns} using {carrier}\r\n",
+                        ctx.own_host, ctx.own_port
+                    )
+                    .as_bytes(),
+                );
             }
             _ => debug!(command, "name server: port command ignored"),
         }

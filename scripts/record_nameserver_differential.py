@@ -27,7 +27,7 @@ RAW = [
     "query /nope", "list /a", "list /tmp", "set /a offers tcp text fast_tcp", "set /a ips 127.0.0.1 ::1",
     "get /a offers", "get /a host", "get /a socket", "get /nope x", "check /a offers tcp",
     "check /a offers udp", "route /a /b", "gc", "help", "runners", "announce /a", "announce /a 0",
-    "frob", "", "bot query /a", "bot query /nope", "bot list", "bot get /a offers", "bot set /a k 1 2",
+    "frob", "", "bot announce /a", "bot query /a", "bot query /nope", "bot list", "bot get /a offers", "bot set /a k 1 2",
     "bot register /g", "bot unregister /g", "bot unregister /nope", "bot help", "unregister /a",
     "register /b", "unregister /b", "register /new", "register /b", "set /nope k v", "set /a k",
     "unregister /tmp/port/1", "register ...", "list",

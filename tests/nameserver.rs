@@ -123,10 +123,10 @@ async fn converse(h: &NameServerHandle, request: &[u8], done: impl Fn(&[u8]) -> 
     out
 }
 
-/// 69 requests (every request word, each `register` form, `bot` mode, unknown words, the `*`
-/// description `yarp ping` asks for) sent to a
-/// real yarpserver by scripts/record_nameserver_differential.py over raw lines, `CONNACK` and
-/// `tcp`; our server must answer each byte for byte. Normalisation: our server registers itself
+/// 70 requests (every request word, each `register` form, `bot` mode, unknown words, the `*`
+/// description `yarp ping` asks for) sent to a real yarpserver by
+/// scripts/record_nameserver_differential.py over raw lines, `CONNACK` and `tcp`; our server
+/// must answer each byte for byte. Normalisation: our server registers itself
 /// and allocates from the recorded port 21500 (its socket is ephemeral), and on `tcp` the first
 /// 8 reply bytes (the header reply holding the listening socket's port) are compared as a YARP
 /// number only.
@@ -142,7 +142,7 @@ async fn answers_like_a_real_yarpserver_to_every_request_word() {
     };
     let h = start(config).await;
     let rows = doc["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 69);
+    assert_eq!(rows.len(), 70);
     for row in rows {
         let transport = row["transport"].as_str().unwrap();
         let request = hex(row["request_hex"].as_str().unwrap());

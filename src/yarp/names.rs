@@ -933,6 +933,9 @@ impl NameDb {
                     reply.push(*line);
                 }
             }
+            // yarpserver's subscriber part answers `announce`; with `bot` in front it never sees
+            // the word and the name service does not know it.
+            Request::Announce { .. } if bot => reply.push("old"),
             Request::Announce { .. } => return Ok(Reply::ok()),
             Request::Other(_) => reply.push("old"),
         }

@@ -13,7 +13,7 @@ use std::process::ExitCode;
 /// The `careful yarp` sub-commands.
 #[derive(Subcommand, Debug)]
 pub enum YarpCommand {
-    /// Runs a YARP name server (like `yarpserver`) until Ctrl-C.
+    /// Runs a YARP name server (like `yarpserver`) until Ctrl-C or SIGTERM.
     Server(ServerArgs),
     /// Asks the name server (like `yarp name …`).
     #[command(subcommand)]
@@ -146,9 +146,12 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
         );
     }
     eprintln!("name server {namespace} at tcp://{addr}/ (Ctrl-C stops it)");
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("installing the SIGTERM handler")?;
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
+        _ = term.recv() => {}
+    }
     handle.shutdown().await;
     eprintln!("name server stopped");
     Ok(ExitCode::SUCCESS)

@@ -1301,6 +1301,26 @@ mod tests {
     }
 
     #[test]
+    fn classic_lines_drop_quotes_and_empty_entries() {
+        let mut db = NameDb::new("/root", "127.0.0.1", 10000);
+        let r = db
+            .apply(&Bottle::parse_text("list /nothing-here"), None)
+            .unwrap();
+        assert!(r.is_classic());
+        assert!(r.classic_lines().is_empty());
+        let r = db.apply(&Bottle::parse_text("route /a /b"), None).unwrap();
+        assert_eq!(
+            r.classic_lines(),
+            vec!["port /a route /b = tcp://b".to_string()]
+        );
+        assert!(!Reply::ok().is_classic());
+        assert_eq!(
+            Reply::ok().render(false),
+            Bottle::new().with(Vocab::new("ok")).to_bytes()
+        );
+    }
+
+    #[test]
     fn bottle_mode_replies() {
         let mut db = NameDb::new("/root", "127.0.0.1", 10000);
         run(&mut db, "register /w");

@@ -120,7 +120,8 @@ impl NameServer {
     }
 }
 
-/// A running embedded name server.
+/// A running embedded name server. Dropping the handle stops it (like [`NameServerHandle::shutdown`]
+/// without waiting).
 pub struct NameServerHandle {
     local_addr: SocketAddr,
     stop: watch::Sender<bool>,

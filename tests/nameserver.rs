@@ -599,6 +599,9 @@ fn real_yarp_tools_work_against_our_server() {
     let r = h.lookup("/careful-test/r").unwrap();
     assert!((port + 2..port + 20).contains(&r.port), "{r:?}");
     assert!(h.names().iter().all(|n| n != "/careful-test/stale"));
+    // A YARP port registers before it listens: wait until both accept connections.
+    real_yarp::wait_for_port(r.port, BOUND);
+    real_yarp::wait_for_port(h.lookup("/careful-test/w").unwrap().port, BOUND);
 
     world.yarp(&["connect", "/careful-test/w", "/careful-test/r"]);
     {

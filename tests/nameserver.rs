@@ -565,7 +565,7 @@ fn real_yarp_tools_work_against_our_server() {
             NameServerConfig::default(),
         ))
         .expect("bind");
-    let mut world = real_yarp::YarpWorld::new(bin, port);
+    let world = real_yarp::YarpWorld::new(bin, port);
 
     let list = world.yarp(&["name", "list"]);
     assert!(
@@ -576,13 +576,10 @@ fn real_yarp_tools_work_against_our_server() {
     );
     assert!(list.trim_end().ends_with("*** end of message"), "{list}");
 
-    let reader = world.spawn("yarp", &["read", "/careful-test/r"]);
-    let lines = real_yarp::Lines::of(reader);
-    let mut writer_stdin = world
-        .spawn("yarp", &["write", "/careful-test/w"])
-        .stdin
-        .take()
-        .expect("piped stdin");
+    let mut reader = GroupChild::spawn(world.command("yarp").args(["read", "/careful-test/r"]));
+    let lines = real_yarp::Lines::of(&mut reader.0);
+    let mut writer = GroupChild::spawn(world.command("yarp").args(["write", "/careful-test/w"]));
+    let mut writer_stdin = writer.0.stdin.take().expect("piped stdin");
     // Both register with us (bounded wait: they start asynchronously).
     let registered = (0..400).any(|_| {
         let both = h.lookup("/careful-test/r").is_some() && h.lookup("/careful-test/w").is_some();
@@ -628,8 +625,38 @@ fn real_yarp_tools_work_against_our_server() {
     world.yarp(&["clean"]);
     assert!(h.lookup("/careful-test/stale").is_none(), "{:?}", h.names());
     assert!(h.lookup("/careful-test/r").is_some());
-    drop(world);
+    drop((reader, writer, world));
     rt.block_on(h.shutdown());
+}
+
+/// A child in its own process group, terminated as a group when dropped (also on a failed
+/// assertion): the pip package's `yarp` entry point runs the real binary as a child, which
+/// killing the entry point alone would leave running.
+struct GroupChild(std::process::Child);
+
+impl GroupChild {
+    fn spawn(cmd: &mut std::process::Command) -> GroupChild {
+        use std::os::unix::process::CommandExt;
+        use std::process::Stdio;
+        let child = cmd
+            .process_group(0)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn");
+        GroupChild(child)
+    }
+}
+
+impl Drop for GroupChild {
+    fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", "--", &group])
+            .status();
+        let _ = self.0.wait();
+    }
 }
 
 /// `careful yarp server --write-conf` and `careful yarp name …` as a person would run them,
@@ -660,15 +687,12 @@ fn cli_server_and_name_commands_find_each_other() {
         "{err}"
     );
 
-    let mut server = Command::new(exe)
-        .args(["yarp", "server", "--socket", "0", "--write-conf"])
-        .env("YARP_CONFIG_HOME", dir.path())
-        .env_remove("YARP_NAMESPACE")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn server");
+    let server = GroupChild::spawn(
+        Command::new(exe)
+            .args(["yarp", "server", "--socket", "0", "--write-conf"])
+            .env("YARP_CONFIG_HOME", dir.path())
+            .env_remove("YARP_NAMESPACE"),
+    );
     let conf_file = dir.path().join("yarp.conf");
     let mut text = String::new();
     for _ in 0..400 {
@@ -699,6 +723,5 @@ fn cli_server_and_name_commands_find_each_other() {
     assert!(run(&["yarp", "name", "unregister", "/cli/x"]).0);
     let (ok, _, err) = run(&["yarp", "name", "query", "/cli/x"]);
     assert!(!ok && err.contains("not registered"), "{err}");
-    let _ = server.kill();
-    let _ = server.wait();
+    drop(server);
 }

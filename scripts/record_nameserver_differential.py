@@ -36,7 +36,13 @@ TEXT_ACK = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /
 TCP = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /root", "register /tb",
        "register /tc tcp 1.2.3.4 30000"]
 # Whole text_ack conversations that are not a `d` message: `*` is what `yarp ping` sends.
-TEXT_ACK_BYTES = [("describe", b"CONNACK <ping>\r\n*\r\n"), ("describe as /me", b"CONNACK /me\r\n*\r\n")]
+# Admin messages (key `a`): `[ver]` is what `yarp exists` checks.
+TEXT_ACK_BYTES = [
+    ("describe", b"CONNACK <ping>\r\n*\r\n"),
+    ("describe as /me", b"CONNACK /me\r\n*\r\n"),
+    ("admin [ver]", b"CONNACK admin\r\na\r\n[ver]\r\n"),
+    ("admin unknown", b"CONNACK admin\r\na\r\nfoo\r\n"),
+]
 ACK = b"YA\x00\x00\x00\x00RP"
 
 

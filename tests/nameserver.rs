@@ -123,8 +123,8 @@ async fn converse(h: &NameServerHandle, request: &[u8], done: impl Fn(&[u8]) -> 
     out
 }
 
-/// 70 requests (every request word, each `register` form, `bot` mode, unknown words, the `*`
-/// description `yarp ping` asks for) sent to a real yarpserver by
+/// 72 requests (every request word, each `register` form, `bot` mode, unknown words, the `*`
+/// description `yarp ping` asks for, the `[ver]` admin message `yarp exists` sends) sent to a real yarpserver by
 /// scripts/record_nameserver_differential.py over raw lines, `CONNACK` and `tcp`; our server
 /// must answer each byte for byte. Normalisation: our server registers itself
 /// and allocates from the recorded port 21500 (its socket is ephemeral), and on `tcp` the first
@@ -142,7 +142,7 @@ async fn answers_like_a_real_yarpserver_to_every_request_word() {
     };
     let h = start(config).await;
     let rows = doc["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 70);
+    assert_eq!(rows.len(), 72);
     for row in rows {
         let transport = row["transport"].as_str().unwrap();
         let request = hex(row["request_hex"].as_str().unwrap());
@@ -609,6 +609,16 @@ fn real_yarp_tools_work_against_our_server() {
     let got = lines.until(BOUND, |l| l.contains("hello"));
     assert_eq!(got.as_deref(), Some("1 2.5 hello (3 4)"));
 
+    // `yarp exists` connects to the port and checks its `[ver]` admin answer.
+    for (name, expected) in [
+        ("/root", true),
+        ("/careful-test/r", true),
+        ("/careful-test/none", false),
+    ] {
+        let status = status_within(world.command("yarp").args(["exists", name]), BOUND);
+        assert_eq!(status.success(), expected, "yarp exists {name}");
+    }
+
     // `yarp clean` removes a registration nobody answers at, and keeps the live ones.
     let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let dead_port = dead.local_addr().unwrap().port();
@@ -627,6 +637,28 @@ fn real_yarp_tools_work_against_our_server() {
     assert!(h.lookup("/careful-test/r").is_some());
     drop((reader, writer, world));
     rt.block_on(h.shutdown());
+}
+
+/// Runs a command to its end, killing it if it takes longer than `limit`.
+fn status_within(cmd: &mut std::process::Command, limit: Duration) -> std::process::ExitStatus {
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{cmd:?} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// A child in its own process group, terminated as a group when dropped (also on a failed

@@ -439,10 +439,23 @@ impl TextInput {
     }
 }
 
-fn admin_refusal() -> Bottle {
+/// The port-admin answer (key `a`): `[ver]` as every YARP port answers it (what `yarp exists`
+/// checks), and YARP's refusal for anything else; connections are not administered here.
+fn admin_reply(cmd: &Bottle) -> Bottle {
+    if cmd
+        .get(0)
+        .and_then(|v| v.as_vocab())
+        .is_some_and(|v| v.is("ver"))
+    {
+        return Bottle::new()
+            .with(Vocab::new("ver"))
+            .with(1)
+            .with(2)
+            .with(3);
+    }
     Bottle::new()
         .with(Vocab::new("fail"))
-        .with("this name server takes no admin commands")
+        .with("send [help] for list of valid commands")
 }
 
 /// Transport (C) over `CONNACK` (with replies and `<ACK>`) or `CONNECT` (neither).
@@ -471,9 +484,9 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
                 }
             }
             'a' => {
-                let _ = input.bottle(&mut stream).await?;
+                let cmd = Bottle::parse_text(&input.bottle(&mut stream).await?);
                 if ack {
-                    out.extend(admin_refusal().to_text().as_bytes());
+                    out.extend(admin_reply(&cmd).to_text().as_bytes());
                     out.extend(b"\r\n");
                 }
             }
@@ -614,8 +627,8 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
                 }
             }
             b'a' => {
-                Bottle::decode_prefix(body)?;
-                admin_refusal().encode(&mut out);
+                let (cmd, _) = Bottle::decode_prefix(body)?;
+                admin_reply(&cmd).encode(&mut out);
             }
             b'q' => {
                 if ack {

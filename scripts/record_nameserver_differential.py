@@ -35,6 +35,17 @@ RAW = [
 TEXT_ACK = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /nope", "register /ta", "help"]
 TCP = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /root", "register /tb",
        "register /tc tcp 1.2.3.4 30000"]
+# Whole raw conversations testing the name_ser framing: no line end; two requests on one
+# connection; a Bottle left open across a line end (the next 12 bytes are swallowed); a
+# missing space after NAME_SERVER; an empty request; a backslash continuation.
+RAW_BYTES = [
+    ("no line end", b"NAME_SERVER query /root"),
+    ("two requests", b"NAME_SERVER query /root\nNAME_SERVER query /nope\n"),
+    ("open list", b"NAME_SERVER query (a\nb)\n"),
+    ("no space", b"NAME_SERVERquery /root\n"),
+    ("empty", b"NAME_SERVER \r\n"),
+    ("continuation", b"NAME_SERVER query /root\\\nNAME_SERVER query /root\n"),
+]
 # Whole text_ack conversations that are not a `d` message: `*` is what `yarp ping` sends.
 # Admin messages (key `a`): `[ver]` is what `yarp exists` checks.
 TEXT_ACK_BYTES = [
@@ -111,6 +122,9 @@ def main():
             req = raw_request(line)
             rep = converse(port, req, lambda o: False, half_close=True)
             rows.append({"transport": "raw", "request": line, "request_hex": req.hex(), "reply_hex": rep.hex()})
+        for label, req in RAW_BYTES:
+            rep = converse(port, req, lambda o: False, half_close=True)
+            rows.append({"transport": "raw", "request": label, "request_hex": req.hex(), "reply_hex": rep.hex()})
         for line in TEXT_ACK:
             req = text_ack_request(line)
             rep = converse(port, req, lambda o: o.endswith(b"<ACK>\r\n"))

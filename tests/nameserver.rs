@@ -123,8 +123,9 @@ async fn converse(h: &NameServerHandle, request: &[u8], done: impl Fn(&[u8]) -> 
     out
 }
 
-/// 72 requests (every request word, each `register` form, `bot` mode, unknown words, the `*`
-/// description `yarp ping` asks for, the `[ver]` admin message `yarp exists` sends) sent to a real yarpserver by
+/// 78 requests (every request word, each `register` form, `bot` mode, unknown words, framing
+/// edge cases of `name_ser`, the `*` description `yarp ping` asks for, the `[ver]` admin
+/// message `yarp exists` sends) sent to a real yarpserver by
 /// scripts/record_nameserver_differential.py over raw lines, `CONNACK` and `tcp`; our server
 /// must answer each byte for byte. Normalisation: our server registers itself
 /// and allocates from the recorded port 21500 (its socket is ephemeral), and on `tcp` the first
@@ -142,7 +143,7 @@ async fn answers_like_a_real_yarpserver_to_every_request_word() {
     };
     let h = start(config).await;
     let rows = doc["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 72);
+    assert_eq!(rows.len(), 78);
     for row in rows {
         let transport = row["transport"].as_str().unwrap();
         let request = hex(row["request_hex"].as_str().unwrap());

@@ -7,6 +7,7 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -102,8 +103,10 @@ impl YarpWorld {
         c.env("YARP_CONFIG_HOME", self.conf.path())
             .env_remove("YARP_NAMESPACE")
             .env("YARP_COLORED_OUTPUT", "0")
-            .env("YARP_QUIET", "1")
-            .stdin(Stdio::null());
+            .env_remove("YARP_QUIET") // it silences `yarp connect`, whose output the tests read
+            .stdin(Stdio::null())
+            // The pip entry points run the real binary as a child: kill whole groups.
+            .process_group(0);
         c
     }
 
@@ -122,8 +125,7 @@ impl YarpWorld {
                 break;
             }
             if Instant::now() > deadline {
-                let _ = child.kill();
-                let _ = child.wait();
+                kill_group(&mut child);
                 panic!("yarp {args:?} did not finish in 20 s");
             }
             std::thread::sleep(Duration::from_millis(20));
@@ -166,11 +168,26 @@ impl YarpWorld {
 
 impl Drop for YarpWorld {
     fn drop(&mut self) {
-        for c in &mut self.children {
-            let _ = c.kill();
-            let _ = c.wait();
+        // Clients first, the name server (if ours started one, index 0) last.
+        for c in self.children.iter_mut().rev() {
+            kill_group(c);
         }
     }
+}
+
+/// Ends a child started in its own process group, and everything it started.
+pub fn kill_group(child: &mut Child) {
+    let group = format!("-{}", child.id());
+    let _ = Command::new("kill").args(["-TERM", "--", &group]).status();
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
+    let _ = child.wait();
 }
 
 /// Waits until something accepts TCP connections on `127.0.0.1:port`.

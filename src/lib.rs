@@ -8,4 +8,7 @@
 
 pub mod cli;
 pub mod dsp;
+pub mod flow;
+pub mod plot;
+pub mod segment;
 pub mod yarp;

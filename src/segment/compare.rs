@@ -9,8 +9,12 @@ use super::online::{OnlineDetector, OnlineError, OnlineEvent, OnlineParams};
 pub struct TrialSpeed<'a> {
     /// Sample times, seconds, increasing.
     pub t: &'a [f64],
-    /// Speed norm at each time.
+    /// Speed norm at each time, as the offline rule gets it.
     pub speed: &'a [f64],
+    /// The speed the online detector gets at the same times, when it differs (flow: the causal
+    /// [`crate::flow::FlowStage`] output, where offline uses the zero-phase track); `None` =
+    /// the same as `speed`.
+    pub online: Option<&'a [f64]>,
 }
 
 /// Summary of a set of values: count, median, 90th percentile, maximum.
@@ -54,7 +58,8 @@ impl Distribution {
 pub struct OnlineVsOffline {
     /// Trials given.
     pub trials: usize,
-    /// Trials the offline rule refused, with the reason (trial index, reason).
+    /// Trials the offline rule refused, with the reason (trial index, reason); also trials whose
+    /// online speed has a different length than their times.
     pub offline_refused: Vec<(usize, Unsegmentable)>,
     /// Trials the offline rule segmented where the online detector announced no start.
     pub online_missed_start: Vec<usize>,
@@ -96,6 +101,15 @@ pub fn compare_online_offline(
     };
     let (mut se, mut rse, mut ee, mut sd, mut ed) = (vec![], vec![], vec![], vec![], vec![]);
     'trials: for (n, trial) in trials.iter().enumerate() {
+        let online_speed = trial.online.unwrap_or(trial.speed);
+        if online_speed.len() != trial.t.len() {
+            let why = Unsegmentable::LengthMismatch {
+                times: trial.t.len(),
+                speeds: online_speed.len(),
+            };
+            out.offline_refused.push((n, why));
+            continue;
+        }
         let seg = match segment_offline(trial.t, trial.speed, offline) {
             Ok(seg) => seg,
             Err(why) => {
@@ -105,7 +119,7 @@ pub fn compare_online_offline(
         };
         detector.reset();
         let (mut start, mut end) = (None, None);
-        for (&t, &s) in trial.t.iter().zip(trial.speed) {
+        for (&t, &s) in trial.t.iter().zip(online_speed) {
             match detector.push(t, s) {
                 Ok(Some(d)) => match d.event {
                     OnlineEvent::TransportStart { t } => start = Some((t, d.at)),

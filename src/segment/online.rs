@@ -49,37 +49,50 @@ pub struct OnlineParams {
     pub start_fraction: f64,
     /// A reach peak must reach this speed (input units) to count: below it is noise at rest.
     pub min_peak_speed: f64,
+    /// Delay of causal filtering done upstream (e.g. the flow stage's low-pass), seconds;
+    /// subtracted from reported times together with this detector's own filter delay.
+    pub upstream_delay_s: f64,
     /// Samples kept for re-dating (bounds memory; ~80 s at 100 Hz).
     pub max_history: usize,
 }
 
 impl OnlineParams {
-    /// For MoCap hand speed in m/s at 100 Hz: a 2nd-order 5 Hz causal low-pass (45 ms DC delay,
-    /// against 83 ms for the offline rule's 4th order), reach peaks of at least 0.05 m/s.
+    /// For MoCap hand speed in m/s at 100 Hz: a 2nd-order 8 Hz causal low-pass (28 ms DC delay;
+    /// 5 Hz as offline would cost 45 ms for bounds only ~2 ms closer), pause under 7 % and start
+    /// over 10 % of the reach peak, reach peaks of at least 0.05 m/s. On the test profiles the
+    /// start is announced 65 ms (median) after the offline bound, the end 31 ms.
     pub fn mocap() -> OnlineParams {
         OnlineParams {
             sample_rate_hz: 100.0,
             lowpass_order: 2,
-            lowpass_cutoff_hz: 5.0,
+            lowpass_cutoff_hz: 8.0,
             bound_fraction: 0.05,
-            pause_fraction: 0.10,
-            start_fraction: 0.15,
+            pause_fraction: 0.07,
+            start_fraction: 0.10,
             min_peak_speed: 0.05,
+            upstream_delay_s: 0.0,
             max_history: 8192,
         }
     }
 
-    /// For flow speed in px/frame at 22 Hz, already low-passed at 4 Hz by the flow stage: no
-    /// further filter, reach peaks of at least 0.3 px/frame.
+    /// For flow speed in px/frame at 22 Hz, already low-passed at 4 Hz by the flow stage
+    /// ([`crate::flow::FlowParams::default`]): no further filter, that low-pass's delay
+    /// compensated, the same pause and start fractions as [`OnlineParams::mocap`], reach peaks
+    /// of at least 0.3 px/frame.
     pub fn flow() -> OnlineParams {
+        let flow = crate::flow::FlowParams::default();
+        let upstream_delay_s = flow
+            .lowpass()
+            .map_or(0.0, |sos| dc_group_delay_samples(&sos) / flow.frame_rate_hz);
         OnlineParams {
             sample_rate_hz: 22.0,
             lowpass_order: 0,
             lowpass_cutoff_hz: 5.0,
             bound_fraction: 0.05,
-            pause_fraction: 0.10,
-            start_fraction: 0.15,
+            pause_fraction: 0.07,
+            start_fraction: 0.10,
             min_peak_speed: 0.3,
+            upstream_delay_s,
             max_history: 2048,
         }
     }
@@ -207,6 +220,11 @@ impl OnlineDetector {
         if !(p.min_peak_speed > 0.0 && p.min_peak_speed.is_finite()) {
             return Err(OnlineError::BadParam("min_peak_speed must be > 0"));
         }
+        if !(p.upstream_delay_s >= 0.0 && p.upstream_delay_s.is_finite()) {
+            return Err(OnlineError::BadParam(
+                "upstream_delay_s must be finite and >= 0",
+            ));
+        }
         if p.max_history < 16 {
             return Err(OnlineError::BadParam("max_history must be at least 16"));
         }
@@ -219,9 +237,10 @@ impl OnlineDetector {
                 p.sample_rate_hz,
             )?)
         };
-        let delay_s = sos
-            .as_ref()
-            .map_or(0.0, |s| dc_group_delay_samples(s) / p.sample_rate_hz);
+        let delay_s = p.upstream_delay_s
+            + sos
+                .as_ref()
+                .map_or(0.0, |s| dc_group_delay_samples(s) / p.sample_rate_hz);
         Ok(OnlineDetector {
             params,
             sos,
@@ -241,7 +260,7 @@ impl OnlineDetector {
         &self.params
     }
 
-    /// The filter delay subtracted from reported times, seconds.
+    /// The filter delay (own and upstream) subtracted from reported times, seconds.
     pub fn filter_delay(&self) -> f64 {
         self.delay_s
     }

@@ -11,7 +11,9 @@ the paper's rule with SciPy, written independently of the Rust code:
   outwards from peak 2 (linear interpolation between the samples around the crossing);
   reach start / depart end: 5 % of peak 1 before it / of peak 3 after it.
 
-Writes tests/data/segment/offline_cases.json. Run with $CAREFUL_PYTHON:
+Writes tests/data/segment/offline_cases.json, and tests/data/plot/synthetic_trial.csv (a
+trial in the `careful plot trial` CSV format: MoCap speed at 100 Hz, flow speed at 22 Hz).
+Run with $CAREFUL_PYTHON:
   $CAREFUL_PYTHON scripts/make_segment_vectors.py
 """
 
@@ -112,8 +114,28 @@ def main():
     os.makedirs(os.path.dirname(OUT), exist_ok=True)
     with open(OUT, "w") as f:
         json.dump({"generator": "scripts/make_segment_vectors.py", "cases": cases}, f)
+    write_plot_csv()
     for c in cases:
         print(c["name"], c.get("reason", "ok"), c.get("transport_start"), c.get("transport_end"), len(c["peaks"]))
+
+
+def write_plot_csv():
+    bumps = [(0.6, 1.0, 0.8), (2.0, 1.3, 0.7), (3.7, 1.0, 0.9)]
+    tm, sm = profile(100.0, 5.4, bumps, noise=0.01, seed=101)
+    tf, sf = profile(22.0, 5.4, bumps, noise=0.0, seed=102)
+    rng = np.random.default_rng(103)
+    sf = np.abs(5.0 * sf + rng.normal(0.0, 0.08, size=sf.shape))
+    tf = tf + 0.004  # the camera clock is not the Optotrak's
+    rows = [(t, f"{t:.4f},{s:.5f},") for t, s in zip(tm, sm)]
+    rows += [(t, f"{t:.4f},,{s:.5f}") for t, s in zip(tf, sf)]
+    rows.sort()
+    path = os.path.join(os.path.dirname(OUT), "..", "plot", "synthetic_trial.csv")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        f.write("# synthetic trial from scripts/make_segment_vectors.py: minimum-jerk reach, transport\n")
+        f.write("# (starts 2.0 s after the first sample, lasts 1.3 s) and depart; MoCap m/s, flow px/frame\n")
+        f.write("t,mocap_speed,flow_speed\n")
+        f.write("\n".join(r[1] for r in rows) + "\n")
 
 
 if __name__ == "__main__":

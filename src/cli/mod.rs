@@ -3,6 +3,8 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod plot;
+
 /// Command-line arguments of `careful`.
 #[derive(Parser, Debug)]
 #[command(
@@ -21,6 +23,8 @@ pub struct Cli {
 pub enum Command {
     /// Runs the end-to-end demo on embedded defaults (no robot, no outside name server).
     Demo,
+    /// Draws a trial (speed profiles, phases, transport bounds) to SVG or PNG.
+    Plot(plot::PlotArgs),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
@@ -28,5 +32,12 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Demo => ExitCode::SUCCESS,
+        Command::Plot(args) => match plot::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("careful plot: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
     }
 }

@@ -1,0 +1,67 @@
+//! `careful plot`: draws recordings. `careful plot trial <file.csv> --out trial.svg` draws one
+//! trial as the paper's Fig. 3 (format of the CSV in [`crate::plot`]).
+
+use crate::plot::{read_trial_csv, TrialPlot};
+use crate::segment::OfflineParams;
+use anyhow::Context as _;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+
+/// Arguments of `careful plot`.
+#[derive(Args, Debug)]
+pub struct PlotArgs {
+    /// What to draw.
+    #[command(subcommand)]
+    pub what: PlotWhat,
+}
+
+/// The things `careful plot` draws.
+#[derive(Subcommand, Debug)]
+pub enum PlotWhat {
+    /// One trial: MoCap and flow speed, phases shaded, transport bounds marked.
+    Trial(TrialArgs),
+}
+
+/// Arguments of `careful plot trial`.
+#[derive(Args, Debug)]
+pub struct TrialArgs {
+    /// CSV with header `t,mocap_speed,flow_speed` (seconds; empty cell = no sample).
+    pub input: PathBuf,
+    /// Output file, `.svg` or `.png`.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Title (default: the input file name).
+    #[arg(long)]
+    pub title: Option<String>,
+}
+
+/// Runs `careful plot`.
+pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
+    match &args.what {
+        PlotWhat::Trial(a) => {
+            let name = a.input.display().to_string();
+            let text =
+                std::fs::read_to_string(&a.input).with_context(|| format!("reading {name}"))?;
+            let trial = read_trial_csv(&text, &name)?;
+            let title = a.title.clone().unwrap_or_else(|| {
+                a.input
+                    .file_name()
+                    .map_or(name.clone(), |f| f.to_string_lossy().into_owned())
+            });
+            let plot = TrialPlot::new(&title, &trial, &OfflineParams::default());
+            plot.save(&a.out)?;
+            for (source, s) in [("mocap", &plot.mocap), ("flow", &plot.flow)] {
+                match s.as_ref().map(|s| &s.segmentation) {
+                    Some(Ok(seg)) => println!(
+                        "{source}: transport {:.3} .. {:.3} s",
+                        seg.transport.start, seg.transport.end
+                    ),
+                    Some(Err(why)) => println!("{source}: not segmented: {why}"),
+                    None => {}
+                }
+            }
+            println!("wrote {}", a.out.display());
+            Ok(())
+        }
+    }
+}

@@ -184,6 +184,14 @@ pub enum FlowError {
         /// Bytes needed.
         need: usize,
     },
+    /// A grey output buffer whose length is not width × height.
+    #[error("grey buffer holds {have} bytes, the image needs {need}")]
+    GreyBufferSize {
+        /// Bytes in the buffer.
+        have: usize,
+        /// Bytes needed.
+        need: usize,
+    },
     /// A frame time that is not finite or not after the previous frame's; the frame is dropped.
     #[error("frame time {t} is not finite or not after the previous frame ({previous})")]
     BadTime {
@@ -304,7 +312,7 @@ impl FlowEstimator {
             self.size = Some((w, h));
             self.have_prev = false;
         }
-        write_gray(image, self.next.data_bytes_mut()?)?;
+        gray_into(image, self.next.data_bytes_mut()?)?;
         if let Some(from) = changed {
             std::mem::swap(&mut self.prev, &mut self.next);
             self.have_prev = true;
@@ -366,9 +374,15 @@ pub fn moving_mean(field: &[Vec2f], threshold: f32) -> FrameFlow {
 
 /// Writes `image` as tightly packed 8-bit grey into `out` (width × height bytes), top row first,
 /// with the same BT.601 integer weights as [`Image::to_gray8`], so a mono image made by
-/// `to_gray8` gives exactly the grey of its colour original.
-fn write_gray(image: &Image, out: &mut [u8]) -> Result<(), FlowError> {
+/// `to_gray8` gives exactly the grey of its colour original. No allocation.
+pub fn gray_into(image: &Image, out: &mut [u8]) -> Result<(), FlowError> {
     let (w, h) = (image.width as usize, image.height as usize);
+    if out.len() != w * h {
+        return Err(FlowError::GreyBufferSize {
+            have: out.len(),
+            need: w * h,
+        });
+    }
     let (ri, bi) = match image.code {
         PixelCode::MONO => (0, 0),
         PixelCode::RGB | PixelCode::RGBA => (0, 2),

@@ -1,0 +1,242 @@
+//! Per-frame cost of the whole flow stage at 320×240 (grey conversion, Farneback, threshold,
+//! moving-region mean, 4 Hz low-pass) on a fixed sequence of textured frames, and of the bare
+//! Farneback call; with `$CAREFUL_PYTHON` set, the same Farneback call with the same parameters
+//! on the same frames in opencv-python (`scripts/bench_flow_opencv.py`), and the ratio.
+//!
+//! Run: `cargo bench --bench flow` (optional: `-- --frames 120 --repeats 3`).
+
+use careful::flow::texture::{render, Patch, Texture};
+use careful::flow::{FarnebackParams, FlowParams, FlowStage};
+use careful::yarp::image::{Image, PixelCode};
+use opencv::core::{Mat, Scalar, CV_32FC2, CV_8UC1};
+use opencv::prelude::*;
+use std::io::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+const W: u32 = 320;
+const H: u32 = 240;
+
+/// A hand-sized textured patch carried along a minimum-jerk path over a textured background,
+/// out and back, with a small global shift of the background (camera shake) every 7th frame.
+fn sequence(frames: usize) -> Vec<Image> {
+    let bg = Texture::random(2020);
+    let tex = Texture::random(2021);
+    (0..frames)
+        .map(|k| {
+            let phase = (k % 60) as f64 / 59.0;
+            let tau = if phase < 0.5 {
+                2.0 * phase
+            } else {
+                2.0 - 2.0 * phase
+            };
+            let s = 10.0 * tau.powi(3) - 15.0 * tau.powi(4) + 6.0 * tau.powi(5);
+            let patch = Patch {
+                texture: tex.clone(),
+                x: 30.0 + 180.0 * s,
+                y: 80.0 + 40.0 * s,
+                width: 80.0,
+                height: 60.0,
+            };
+            let shake = if k % 7 == 0 { 0.7 } else { 0.0 };
+            render(W, H, PixelCode::RGB, &bg, (shake, 0.0), Some(&patch)).expect("render")
+        })
+        .collect()
+}
+
+fn write_pgm(path: &Path, img: &Image) -> std::io::Result<()> {
+    let grey = img.to_gray8().expect("grey");
+    let mut f = std::fs::File::create(path)?;
+    write!(f, "P5\n{} {}\n255\n", img.width, img.height)?;
+    f.write_all(&grey)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// ms per frame of the whole stage, median over repeats.
+fn bench_stage(frames: &[Image], repeats: usize) -> f64 {
+    let runs = (0..repeats)
+        .map(|_| {
+            let mut stage = FlowStage::new(FlowParams::default()).expect("stage");
+            stage.push(&frames[0], 0.0).expect("first");
+            let start = Instant::now();
+            for (k, f) in frames.iter().enumerate().skip(1) {
+                let s = stage.push(f, k as f64 / 22.0).expect("push");
+                std::hint::black_box(s);
+            }
+            start.elapsed().as_secs_f64() * 1e3 / (frames.len() - 1) as f64
+        })
+        .collect();
+    median(runs)
+}
+
+/// ms per frame of the bare Farneback call on pre-converted grey Mats, median over repeats.
+fn bench_farneback(frames: &[Image], repeats: usize) -> f64 {
+    let p = FarnebackParams::default();
+    let greys: Vec<Mat> = frames
+        .iter()
+        .map(|f| {
+            let g = f.to_gray8().expect("grey");
+            let mut m =
+                Mat::new_rows_cols_with_default(H as i32, W as i32, CV_8UC1, Scalar::all(0.0))
+                    .expect("mat");
+            m.data_bytes_mut().expect("bytes").copy_from_slice(&g);
+            m
+        })
+        .collect();
+    let mut flow = Mat::new_rows_cols_with_default(H as i32, W as i32, CV_32FC2, Scalar::all(0.0))
+        .expect("mat");
+    let runs = (0..repeats)
+        .map(|_| {
+            let start = Instant::now();
+            for w in greys.windows(2) {
+                opencv::video::calc_optical_flow_farneback(
+                    &w[0],
+                    &w[1],
+                    &mut flow,
+                    p.pyr_scale,
+                    p.levels,
+                    p.winsize,
+                    p.iterations,
+                    p.poly_n,
+                    p.poly_sigma,
+                    p.flags(),
+                )
+                .expect("farneback");
+            }
+            start.elapsed().as_secs_f64() * 1e3 / (greys.len() - 1) as f64
+        })
+        .collect();
+    median(runs)
+}
+
+/// ms per frame of the stage's own work around Farneback: grey conversion into a reused
+/// buffer, and threshold + mean over a flow field, median over repeats.
+fn bench_overhead(frames: &[Image], repeats: usize) -> (f64, f64) {
+    let mut grey = vec![0u8; (W * H) as usize];
+    let mut stage =
+        careful::flow::FlowEstimator::new(FarnebackParams::default(), 0.5).expect("est");
+    stage.push(&frames[0]).expect("first");
+    stage.push(&frames[1]).expect("second");
+    let field: Vec<opencv::core::Vec2f> = stage.field().data_typed().expect("field").to_vec();
+    let (mut g, mut m) = (Vec::new(), Vec::new());
+    for _ in 0..repeats {
+        let start = Instant::now();
+        for f in frames {
+            careful::flow::gray_into(f, &mut grey).expect("grey");
+            std::hint::black_box(&grey);
+        }
+        g.push(start.elapsed().as_secs_f64() * 1e3 / frames.len() as f64);
+        let start = Instant::now();
+        for _ in frames {
+            std::hint::black_box(careful::flow::moving_mean(
+                std::hint::black_box(&field),
+                0.5,
+            ));
+        }
+        m.push(start.elapsed().as_secs_f64() * 1e3 / frames.len() as f64);
+    }
+    (median(g), median(m))
+}
+
+fn python(dir: &Path, threads: i32, repeats: usize) -> Option<(f64, f64)> {
+    let py = std::env::var("CAREFUL_PYTHON").ok()?;
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_flow_opencv.py");
+    let p = FarnebackParams::default();
+    let out = std::process::Command::new(py)
+        .arg(script)
+        .arg(dir)
+        .args([
+            "--threads",
+            &threads.to_string(),
+            "--repeats",
+            &repeats.to_string(),
+        ])
+        .args([
+            "--pyr-scale",
+            &p.pyr_scale.to_string(),
+            "--levels",
+            &p.levels.to_string(),
+        ])
+        .args([
+            "--winsize",
+            &p.winsize.to_string(),
+            "--iterations",
+            &p.iterations.to_string(),
+        ])
+        .args([
+            "--poly-n",
+            &p.poly_n.to_string(),
+            "--poly-sigma",
+            &p.poly_sigma.to_string(),
+        ])
+        .args([
+            "--threshold",
+            &FlowParams::default().magnitude_threshold.to_string(),
+        ])
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        eprintln!(
+            "python bench failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        return None;
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let field = |key: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+    };
+    if let Some(v) = text.lines().find(|l| l.starts_with("opencv ")) {
+        println!("  python: {v}");
+    }
+    Some((
+        field("farneback_ms_per_frame")?,
+        field("stage_ms_per_frame")?,
+    ))
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let opt = |name: &str, default: usize| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let (n, repeats) = (opt("--frames", 120), opt("--repeats", 3));
+    println!(
+        "flow stage at {W}x{H}, {n} frames, {repeats} repeats (median), Farneback {:?}",
+        FarnebackParams::default()
+    );
+    let frames = sequence(n);
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (k, f) in frames.iter().enumerate() {
+        write_pgm(&dir.path().join(format!("{k:05}.pgm")), f).expect("pgm");
+    }
+    let default_threads = opencv::core::get_num_threads().unwrap_or(-1);
+    for threads in [default_threads, 1] {
+        opencv::core::set_num_threads(threads).expect("threads");
+        let stage = bench_stage(&frames, repeats);
+        let farneback = bench_farneback(&frames, repeats);
+        let (grey, mean) = bench_overhead(&frames, repeats);
+        println!("OpenCV threads {threads}:");
+        println!("  ours, around Farneback: grey conversion {grey:.3} ms/frame, threshold + mean {mean:.3} ms/frame");
+        println!("  ours (Rust, system OpenCV {}): stage {stage:.3} ms/frame, Farneback alone {farneback:.3} ms/frame",
+            opencv::core::get_version_string().unwrap_or_default());
+        match python(dir.path(), threads, repeats) {
+            Some((py_farneback, py_stage)) => println!(
+                "  opencv-python: Farneback {py_farneback:.3} ms/frame, Farneback + threshold + mean {py_stage:.3} ms/frame\n  ratio ours / python: Farneback {:.2}, stage {:.2}",
+                farneback / py_farneback,
+                stage / py_stage
+            ),
+            None => println!("  (set CAREFUL_PYTHON to compare with opencv-python)"),
+        }
+    }
+}

@@ -3,7 +3,7 @@
 
 Reads the grey PGM frames the Rust bench wrote (sorted by name), runs
 cv2.calcOpticalFlowFarneback between consecutive frames with the given parameters and prints
-ms per frame (median over repeats) for the bare call, and for the call plus the moving-region
+ms per frame (best of the repeats) for the bare call, and for the call plus the moving-region
 threshold and mean (NumPy) that careful's stage also does.
 
   $CAREFUL_PYTHON scripts/bench_flow_opencv.py DIR [--threads N] [--repeats R] [params…]
@@ -58,8 +58,8 @@ def main():
         return (time.perf_counter() - t) * 1e3 / (len(frames) - 1)
 
     farneback_only()  # warm-up
-    fb = statistics.median(farneback_only() for _ in range(a.repeats))
-    st = statistics.median(stage() for _ in range(a.repeats))
+    fb = min(farneback_only() for _ in range(a.repeats))
+    st = min(stage() for _ in range(a.repeats))
     print(f"opencv {cv2.__version__}, threads {cv2.getNumThreads()}, {len(frames)} frames {frames[0].shape[1]}x{frames[0].shape[0]}")
     print(f"farneback_ms_per_frame {fb:.4f}")
     print(f"stage_ms_per_frame {st:.4f}")

@@ -417,6 +417,27 @@ fn online_events_come_in_order_once_per_trial() {
         );
         assert!(det.finished());
     }
+    // The same trial in mm/s with the mm preset, and with a history far shorter than the trial
+    // (older samples dropped): the same events.
+    let mm: Vec<f64> = tr.speed.iter().map(|s| s * 1000.0).collect();
+    let short = OnlineParams {
+        max_history: 64,
+        ..OnlineParams::mocap_mm()
+    };
+    for params in [OnlineParams::mocap_mm(), short] {
+        let mut d = OnlineDetector::new(params).unwrap();
+        let got: Vec<_> =
+            tr.t.iter()
+                .zip(&mm)
+                .filter_map(|(&t, &s)| d.push(t, s).unwrap())
+                .collect();
+        assert_eq!(got.len(), 3);
+        let OnlineEvent::TransportEnd { t: te, start, .. } = got[2].event else {
+            panic!("{got:?}")
+        };
+        let (true_ts, true_te) = true_transport(&tr);
+        assert!((te - true_te).abs() < 0.03 && (start - true_ts).abs() < 0.03);
+    }
     // Refused samples leave the state alone.
     det.reset();
     det.push(1.0, 0.0).unwrap();
@@ -470,4 +491,45 @@ fn distribution_percentiles_follow_numpy() {
     assert_eq!((d.n, d.max), (10, 10.0));
     assert!((d.median - 5.5).abs() < 1e-12 && (d.p90 - 9.1).abs() < 1e-12);
     assert!(Distribution::of(&[]).median.is_nan());
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+
+    /// Any finite input: no panic, at most one event of each kind, in the state machine's order,
+    /// and the reported transport bounds in order.
+    #[test]
+    fn online_detector_never_panics(
+        speeds in proptest::collection::vec(0.0f64..2.0, 0..600),
+        history in 16usize..200,
+    ) {
+        let params = OnlineParams { max_history: history, ..OnlineParams::mocap() };
+        let mut det = OnlineDetector::new(params).unwrap();
+        let mut kinds = Vec::new();
+        for (k, &s) in speeds.iter().enumerate() {
+            if let Some(d) = det.push(k as f64 * 0.01, s).unwrap() {
+                kinds.push(match d.event {
+                    OnlineEvent::Reach { .. } => 0,
+                    OnlineEvent::TransportStart { .. } => 1,
+                    OnlineEvent::TransportEnd { t, start, .. } => {
+                        proptest::prop_assert!(start <= t);
+                        2
+                    }
+                });
+            }
+        }
+        proptest::prop_assert_eq!(kinds.clone(), (0..kinds.len()).collect::<Vec<_>>());
+    }
+
+    /// Any finite input: the offline rule answers (a segmentation or a reason) without panic,
+    /// and a segmentation has its phases in order.
+    #[test]
+    fn offline_rule_never_panics(speeds in proptest::collection::vec(0.0f64..2.0, 0..400)) {
+        let t: Vec<f64> = (0..speeds.len()).map(|k| k as f64 * 0.01).collect();
+        if let Ok(seg) = segment_offline(&t, &speeds, &OfflineParams::default()) {
+            proptest::prop_assert!(seg.reach.start <= seg.transport.start);
+            proptest::prop_assert!(seg.transport.start < seg.transport.end);
+            proptest::prop_assert!(seg.transport.end <= seg.depart.end);
+        }
+    }
 }

@@ -52,7 +52,9 @@ pub struct OnlineParams {
     /// Delay of causal filtering done upstream (e.g. the flow stage's low-pass), seconds;
     /// subtracted from reported times together with this detector's own filter delay.
     pub upstream_delay_s: f64,
-    /// Samples kept for re-dating (bounds memory; ~80 s at 100 Hz).
+    /// Samples kept for dating bounds (bounds memory; 8192 = 80 s at 100 Hz). When the older
+    /// half is dropped, bounds are dated from what is left, and the re-dated start falls back
+    /// to the announced one if the grasp pause is no longer in it.
     pub max_history: usize,
 }
 
@@ -72,6 +74,15 @@ impl OnlineParams {
             min_peak_speed: 0.05,
             upstream_delay_s: 0.0,
             max_history: 8192,
+        }
+    }
+
+    /// As [`OnlineParams::mocap`] for speeds in mm/s (Optotrak's unit, the dataset's CSV): reach
+    /// peaks of at least 50 mm/s.
+    pub fn mocap_mm() -> OnlineParams {
+        OnlineParams {
+            min_peak_speed: 50.0,
+            ..OnlineParams::mocap()
         }
     }
 
@@ -176,6 +187,8 @@ enum State {
         since: usize,
         max: f64,
         max_at: usize,
+        /// The start as announced (before the delay correction).
+        announced: f64,
     },
     Finished,
 }
@@ -368,27 +381,38 @@ impl OnlineDetector {
                         since,
                         max: s,
                         max_at: i,
+                        announced: start,
                     };
                     Some(OnlineEvent::TransportStart { t: start - d })
                 } else {
                     None
                 }
             }
-            State::Transport { since, max, max_at } => {
+            State::Transport {
+                since,
+                max,
+                max_at,
+                announced,
+            } => {
                 if s > max {
                     self.state = State::Transport {
                         since,
                         max: s,
                         max_at: i,
+                        announced,
                     };
                     None
                 } else if s < p.bound_fraction * max {
                     let level = p.bound_fraction * max;
                     let (t0, s0) = self.at(i - 1);
                     let end = crossing_time(t0, s0, t, s, level);
-                    let start = self
-                        .rise_before(since, max_at, level)
-                        .unwrap_or_else(|| self.slowest(since, max_at));
+                    // Re-date only when the whole pause is still in the history.
+                    let start = if since >= self.offset {
+                        self.rise_before(since, max_at, level)
+                            .unwrap_or_else(|| self.slowest(since, max_at))
+                    } else {
+                        announced
+                    };
                     self.state = State::Finished;
                     Some(OnlineEvent::TransportEnd {
                         t: end - d,

@@ -56,25 +56,43 @@ fn best(mut v: Vec<f64>) -> f64 {
     v[0]
 }
 
-/// ms per frame of the whole stage, best of the repeats (the least disturbed by other load).
-fn bench_stage(frames: &[Image], repeats: usize) -> f64 {
-    let runs = (0..repeats)
-        .map(|_| {
-            let mut stage = FlowStage::new(FlowParams::default()).expect("stage");
-            stage.push(&frames[0], 0.0).expect("first");
-            let start = Instant::now();
-            for (k, f) in frames.iter().enumerate().skip(1) {
-                let s = stage.push(f, k as f64 / 22.0).expect("push");
-                std::hint::black_box(s);
-            }
-            start.elapsed().as_secs_f64() * 1e3 / (frames.len() - 1) as f64
-        })
-        .collect();
-    best(runs)
+/// CPU time of the calling thread in ns (Linux `/proc/thread-self/schedstat`, first field):
+/// unlike wall time, not inflated by other processes sharing the cores.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
 }
 
-/// ms per frame of the bare Farneback call on pre-converted grey Mats, best of the repeats.
-fn bench_farneback(frames: &[Image], repeats: usize) -> f64 {
+/// Runs `body` (which processes `per_run` frames) `repeats` times; best wall and best
+/// calling-thread CPU ms per frame.
+fn measure(repeats: usize, per_run: usize, mut body: impl FnMut()) -> (f64, Option<f64>) {
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    for _ in 0..repeats {
+        let (c0, t0) = (thread_cpu_ns(), Instant::now());
+        body();
+        wall.push(t0.elapsed().as_secs_f64() * 1e3 / per_run as f64);
+        if let (Some(a), Some(b)) = (c0, thread_cpu_ns()) {
+            cpu.push((b - a) as f64 * 1e-6 / per_run as f64);
+        }
+    }
+    let cpu = (!cpu.is_empty()).then(|| best(cpu));
+    (best(wall), cpu)
+}
+
+/// The whole stage per frame: (wall, CPU) ms, best of the repeats.
+fn bench_stage(frames: &[Image], repeats: usize) -> (f64, Option<f64>) {
+    measure(repeats, frames.len() - 1, || {
+        let mut stage = FlowStage::new(FlowParams::default()).expect("stage");
+        stage.push(&frames[0], 0.0).expect("first");
+        for (k, f) in frames.iter().enumerate().skip(1) {
+            let s = stage.push(f, k as f64 / 22.0).expect("push");
+            std::hint::black_box(s);
+        }
+    })
+}
+
+/// The bare Farneback call on pre-converted grey Mats per frame: (wall, CPU) ms.
+fn bench_farneback(frames: &[Image], repeats: usize) -> (f64, Option<f64>) {
     let p = FarnebackParams::default();
     let greys: Vec<Mat> = frames
         .iter()
@@ -89,28 +107,23 @@ fn bench_farneback(frames: &[Image], repeats: usize) -> f64 {
         .collect();
     let mut flow = Mat::new_rows_cols_with_default(H as i32, W as i32, CV_32FC2, Scalar::all(0.0))
         .expect("mat");
-    let runs = (0..repeats)
-        .map(|_| {
-            let start = Instant::now();
-            for w in greys.windows(2) {
-                opencv::video::calc_optical_flow_farneback(
-                    &w[0],
-                    &w[1],
-                    &mut flow,
-                    p.pyr_scale,
-                    p.levels,
-                    p.winsize,
-                    p.iterations,
-                    p.poly_n,
-                    p.poly_sigma,
-                    p.flags(),
-                )
-                .expect("farneback");
-            }
-            start.elapsed().as_secs_f64() * 1e3 / (greys.len() - 1) as f64
-        })
-        .collect();
-    best(runs)
+    measure(repeats, greys.len() - 1, || {
+        for w in greys.windows(2) {
+            opencv::video::calc_optical_flow_farneback(
+                &w[0],
+                &w[1],
+                &mut flow,
+                p.pyr_scale,
+                p.levels,
+                p.winsize,
+                p.iterations,
+                p.poly_n,
+                p.poly_sigma,
+                p.flags(),
+            )
+            .expect("farneback");
+        }
+    })
 }
 
 /// ms per frame of the stage's own work around Farneback: grey conversion into a reused
@@ -142,7 +155,8 @@ fn bench_overhead(frames: &[Image], repeats: usize) -> (f64, f64) {
     (best(g), best(m))
 }
 
-fn python(dir: &Path, threads: i32, repeats: usize) -> Option<(f64, f64)> {
+/// opencv-python's (Farneback, Farneback + threshold + mean) ms per frame, wall and thread CPU.
+fn python(dir: &Path, threads: i32, repeats: usize) -> Option<[f64; 4]> {
     let py = std::env::var("CAREFUL_PYTHON").ok()?;
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_flow_opencv.py");
     let p = FarnebackParams::default();
@@ -195,10 +209,12 @@ fn python(dir: &Path, threads: i32, repeats: usize) -> Option<(f64, f64)> {
     if let Some(v) = text.lines().find(|l| l.starts_with("opencv ")) {
         println!("  python: {v}");
     }
-    Some((
+    Some([
         field("farneback_ms_per_frame")?,
         field("stage_ms_per_frame")?,
-    ))
+        field("farneback_cpu_ms_per_frame")?,
+        field("stage_cpu_ms_per_frame")?,
+    ])
 }
 
 fn main() {
@@ -223,19 +239,47 @@ fn main() {
     let default_threads = opencv::core::get_num_threads().unwrap_or(-1);
     for threads in [default_threads, 1] {
         opencv::core::set_num_threads(threads).expect("threads");
-        let stage = bench_stage(&frames, repeats);
-        let farneback = bench_farneback(&frames, repeats);
+        let (stage, stage_cpu) = bench_stage(&frames, repeats);
+        let (farneback, farneback_cpu) = bench_farneback(&frames, repeats);
         let (grey, mean) = bench_overhead(&frames, repeats);
         println!("OpenCV threads {threads}:");
-        println!("  ours, around Farneback: grey conversion {grey:.3} ms/frame, threshold + mean {mean:.3} ms/frame");
-        println!("  ours (Rust, system OpenCV {}): stage {stage:.3} ms/frame, Farneback alone {farneback:.3} ms/frame",
-            opencv::core::get_version_string().unwrap_or_default());
+        println!(
+            "  ours, around Farneback: grey conversion {grey:.3} ms/frame, threshold + mean {mean:.3} ms/frame"
+        );
+        println!(
+            "  ours (Rust, system OpenCV {}): wall: stage {stage:.3} ms/frame, Farneback alone {farneback:.3} ms/frame",
+            opencv::core::get_version_string().unwrap_or_default()
+        );
+        // With one OpenCV thread all work is on the calling thread: its CPU time is the cost.
+        let cpu = (threads == 1)
+            .then_some(())
+            .and(stage_cpu.zip(farneback_cpu));
+        if let Some((sc, fc)) = cpu {
+            println!(
+                "  ours: thread CPU: stage {sc:.3} ms/frame, Farneback alone {fc:.3} ms/frame"
+            );
+        }
         match python(dir.path(), threads, repeats) {
-            Some((py_farneback, py_stage)) => println!(
-                "  opencv-python: Farneback {py_farneback:.3} ms/frame, Farneback + threshold + mean {py_stage:.3} ms/frame\n  ratio ours / python: Farneback {:.2}, stage {:.2}",
-                farneback / py_farneback,
-                stage / py_stage
-            ),
+            Some([pf, ps, pfc, psc]) => {
+                println!(
+                    "  opencv-python: wall: Farneback {pf:.3} ms/frame, Farneback + threshold + mean {ps:.3} ms/frame"
+                );
+                println!(
+                    "  ratio ours / python, wall: Farneback {:.2}, stage {:.2}",
+                    farneback / pf,
+                    stage / ps
+                );
+                if let Some((sc, fc)) = cpu {
+                    println!(
+                        "  opencv-python: thread CPU: Farneback {pfc:.3} ms/frame, Farneback + threshold + mean {psc:.3} ms/frame"
+                    );
+                    println!(
+                        "  ratio ours / python, thread CPU: Farneback {:.2}, stage {:.2}",
+                        fc / pfc,
+                        sc / psc
+                    );
+                }
+            }
             None => println!("  (set CAREFUL_PYTHON to compare with opencv-python)"),
         }
     }

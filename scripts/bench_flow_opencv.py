@@ -3,7 +3,8 @@
 
 Reads the grey PGM frames the Rust bench wrote (sorted by name), runs
 cv2.calcOpticalFlowFarneback between consecutive frames with the given parameters and prints
-ms per frame (best of the repeats) for the bare call, and for the call plus the moving-region
+ms per frame (best of the repeats; wall time and the calling thread's CPU time, which with
+one OpenCV thread is the whole cost and is not inflated by other load) for the bare call, and for the call plus the moving-region
 threshold and mean (NumPy) that careful's stage also does.
 
   $CAREFUL_PYTHON scripts/bench_flow_opencv.py DIR [--threads N] [--repeats R] [params…]
@@ -12,7 +13,6 @@ threshold and mean (NumPy) that careful's stage also does.
 import argparse
 import glob
 import os
-import statistics
 import time
 
 import cv2
@@ -39,30 +39,38 @@ def main():
         raise SystemExit(f"need at least 2 readable PGM frames in {a.dir}")
     params = (a.pyr_scale, a.levels, a.winsize, a.iterations, a.poly_n, a.poly_sigma, 0)
 
+    pairs = len(frames) - 1
+
+    def timed(body):
+        """(wall, calling-thread CPU) ms per frame of one run of body()."""
+        w, c = time.perf_counter(), time.thread_time()
+        body()
+        return ((time.perf_counter() - w) * 1e3 / pairs, (time.thread_time() - c) * 1e3 / pairs)
+
     def farneback_only():
         flow = None
-        t = time.perf_counter()
         for p, n in zip(frames, frames[1:]):
             flow = cv2.calcOpticalFlowFarneback(p, n, flow, *params)
-        return (time.perf_counter() - t) * 1e3 / (len(frames) - 1)
 
     def stage():
         flow = None
         t2 = a.threshold * a.threshold
-        t = time.perf_counter()
         for p, n in zip(frames, frames[1:]):
             flow = cv2.calcOpticalFlowFarneback(p, n, flow, *params)
             moving = (flow[..., 0] ** 2 + flow[..., 1] ** 2) > t2
             if moving.any():
-                u, v = flow[moving].mean(axis=0)
-        return (time.perf_counter() - t) * 1e3 / (len(frames) - 1)
+                flow[moving].mean(axis=0)
 
-    farneback_only()  # warm-up
-    fb = min(farneback_only() for _ in range(a.repeats))
-    st = min(stage() for _ in range(a.repeats))
+    timed(farneback_only)  # warm-up
+    fb_runs = [timed(farneback_only) for _ in range(a.repeats)]
+    st_runs = [timed(stage) for _ in range(a.repeats)]
+    fb, fbc = min(r[0] for r in fb_runs), min(r[1] for r in fb_runs)
+    st, stc = min(r[0] for r in st_runs), min(r[1] for r in st_runs)
     print(f"opencv {cv2.__version__}, threads {cv2.getNumThreads()}, {len(frames)} frames {frames[0].shape[1]}x{frames[0].shape[0]}")
     print(f"farneback_ms_per_frame {fb:.4f}")
     print(f"stage_ms_per_frame {st:.4f}")
+    print(f"farneback_cpu_ms_per_frame {fbc:.4f}")
+    print(f"stage_cpu_ms_per_frame {stc:.4f}")
 
 
 if __name__ == "__main__":

@@ -10,8 +10,10 @@
 //! Units: `u`, `v` are pixels per frame (x to the right, y down, as OpenCV's flow field), which
 //! is what the paper's V = (u, v, Δt) takes; [`FlowSample::dt`] carries the frame interval.
 //!
-//! The grey conversion, the OpenCV matrices and the flow field are allocated once per image size
-//! and reused for every frame.
+//! The grey frames (two OpenCV matrices swapped each frame) and the flow field are allocated
+//! once per image size and reused; the grey conversion writes straight into them. (OpenCV's
+//! Farneback builds its pyramids and polynomial buffers inside each call; that is beyond reach
+//! from its API.)
 
 use crate::dsp::{butter_lowpass, sosfiltfilt, CausalFilter, DspError, Sos};
 use crate::yarp::image::{Image, PixelCode};

@@ -65,3 +65,49 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(input: PathBuf, out: PathBuf) -> PlotArgs {
+        PlotArgs {
+            what: PlotWhat::Trial(TrialArgs {
+                input,
+                out,
+                title: None,
+            }),
+        }
+    }
+
+    #[test]
+    fn trial_csv_to_svg_and_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("trial.csv");
+        let mut text = String::from("t,mocap_speed,flow_speed\n");
+        for k in 0..300 {
+            let t = k as f64 / 100.0;
+            let bump = |t0: f64| {
+                let tau: f64 = ((t - t0) / 0.6).clamp(0.0, 1.0);
+                16.0 * tau * tau * (1.0 - tau) * (1.0 - tau)
+            };
+            text.push_str(&format!("{t},{},\n", bump(0.3) + bump(1.1) + bump(1.9)));
+        }
+        std::fs::write(&csv, text).unwrap();
+        let out = dir.path().join("trial.svg");
+        run(&args(csv.clone(), out.clone())).unwrap();
+        assert!(std::fs::read_to_string(&out)
+            .unwrap()
+            .contains(">trial.csv</text>"));
+
+        let missing = dir.path().join("nope.csv");
+        let e = run(&args(missing, out.clone())).unwrap_err();
+        assert!(format!("{e:#}").contains("nope.csv"), "{e:#}");
+        std::fs::write(&csv, "t,mocap_speed,flow_speed\n0,x,\n").unwrap();
+        let e = run(&args(csv, out)).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("trial.csv:2: field mocap_speed"),
+            "{e:#}"
+        );
+    }
+}

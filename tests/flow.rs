@@ -273,3 +273,97 @@ fn offline_track_is_zero_phase() {
         Err(FlowError::Filter(_))
     ));
 }
+
+/// Minimum-jerk displacement fraction at normalised time `tau`.
+fn min_jerk(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    10.0 * t.powi(3) - 15.0 * t.powi(4) + 6.0 * t.powi(5)
+}
+
+#[test]
+fn flow_of_a_carried_patch_segments_into_its_phases() {
+    use careful::segment::{
+        segment_offline, OfflineParams, OnlineDetector, OnlineEvent, OnlineParams,
+    };
+    // A textured "hand" patch: reach (1.0 s, 60 px right), transport (1.2 s, 90 px right and
+    // 30 px down), depart (1.0 s, 100 px left), with still pauses between, at 22 Hz.
+    let phases = [
+        (0.5, 1.0, (60.0, 0.0)),
+        (1.9, 1.2, (90.0, 30.0)),
+        (3.5, 1.0, (-100.0, 0.0)),
+    ];
+    let position = |t: f64| {
+        phases
+            .iter()
+            .fold((40.0, 60.0), |(x, y), &(t0, d, (dx, dy))| {
+                let s = min_jerk((t - t0) / d);
+                (x + s * dx, y + s * dy)
+            })
+    };
+    let bg = Texture::random(31);
+    let hand = Texture::random(32);
+    let dt = 1.0 / 22.0;
+    let frames: Vec<(Image, f64)> = (0..(5.2 / dt) as usize)
+        .map(|k| {
+            let t = k as f64 * dt;
+            let (x, y) = position(t);
+            let patch = Patch {
+                texture: hand.clone(),
+                x,
+                y,
+                width: 70.0,
+                height: 60.0,
+            };
+            (frame(PixelCode::RGB, &bg, (0.0, 0.0), Some(&patch)), t)
+        })
+        .collect();
+    let params = FlowParams::default();
+    let track = flow_offline(frames.iter().map(|(i, t)| (i, *t)), &params).unwrap();
+    let seg = segment_offline(&track.t, &track.speed(), &OfflineParams::default())
+        .expect("three phases in the flow speed");
+
+    // Where the true patch speed crosses the level the flow can see: 5 % of the transport peak,
+    // or the magnitude threshold if higher (slower pixels are not "moving"). The flow of frame
+    // pair (k−1, k) is dated at k, half a frame after the middle of the motion it measures.
+    let (t0, d, (dx, dy)) = phases[1];
+    let peak = 1.875 * f64::hypot(dx, dy) / d * dt; // px/frame
+    let level = (0.05 * peak).max(params.magnitude_threshold as f64);
+    // 16 τ² (1 − τ)² = level / peak.
+    let tau = (1.0 - (1.0 - (level / peak).sqrt()).sqrt()) / 2.0;
+    let (start, end) = (t0 + tau * d + dt / 2.0, t0 + (1.0 - tau) * d + dt / 2.0);
+    assert!(
+        (seg.transport.start - start).abs() < 2.0 * dt
+            && (seg.transport.end - end).abs() < 2.0 * dt,
+        "flow transport {:?}, expected about ({start:.3}, {end:.3})",
+        seg.transport
+    );
+    assert!(
+        (seg.peaks[1].speed - peak).abs() < 0.25 * peak,
+        "peak {} vs {peak}",
+        seg.peaks[1].speed
+    );
+
+    // Online: the causal stage and the flow preset announce the same transport.
+    let mut stage = FlowStage::new(params).unwrap();
+    let mut det = OnlineDetector::new(OnlineParams::flow()).unwrap();
+    let (mut on_start, mut on_end) = (None, None);
+    for (img, t) in &frames {
+        if let Some(s) = stage.push(img, *t).unwrap() {
+            match det.push(s.t, s.speed()).unwrap().map(|d| d.event) {
+                Some(OnlineEvent::TransportStart { t }) => on_start = Some(t),
+                Some(OnlineEvent::TransportEnd { t, .. }) => on_end = Some(t),
+                _ => {}
+            }
+        }
+    }
+    let (s, e) = (on_start.expect("online start"), on_end.expect("online end"));
+    eprintln!(
+        "expected ({start:.3}, {end:.3}); offline {:?}; online ({s:.3}, {e:.3})",
+        seg.transport
+    );
+    assert!(
+        (s - seg.transport.start).abs() < 2.0 * dt && (e - seg.transport.end).abs() < 2.0 * dt,
+        "online ({s:.3}, {e:.3}) vs offline {:?}",
+        seg.transport
+    );
+}

@@ -1,5 +1,6 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod plot;
 pub mod yarp_name;
 
 use clap::{Parser, Subcommand};
@@ -26,19 +27,20 @@ pub enum Command {
     /// YARP tools: a name server and name-server queries (`careful yarp server`, `careful yarp name …`).
     #[command(subcommand)]
     Yarp(yarp_name::YarpCommand),
+    /// Draws a trial (speed profiles, phases, transport bounds) to SVG or PNG.
+    Plot(plot::PlotArgs),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.command {
-        Command::Demo => ExitCode::SUCCESS,
-        Command::Yarp(cmd) => match yarp_name::run(cmd) {
-            Ok(code) => code,
-            Err(e) => {
-                eprintln!("careful yarp: {e:#}");
-                ExitCode::FAILURE
-            }
-        },
-    }
+    let (what, result) = match cli.command {
+        Command::Demo => ("demo", Ok(ExitCode::SUCCESS)),
+        Command::Yarp(cmd) => ("yarp", yarp_name::run(cmd)),
+        Command::Plot(args) => ("plot", plot::run(&args).map(|()| ExitCode::SUCCESS)),
+    };
+    result.unwrap_or_else(|e| {
+        eprintln!("careful {what}: {e:#}");
+        ExitCode::FAILURE
+    })
 }

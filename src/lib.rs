@@ -7,4 +7,6 @@
 #![forbid(unsafe_code)]
 
 pub mod cli;
+pub mod session;
+pub mod synth;
 pub mod yarp;

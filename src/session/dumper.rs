@@ -1,0 +1,976 @@
+//! The folder `yarpdatadumper` writes for one port (protocol notes §7): `info.log` (type, stamp
+//! mode, connection events), `data.log` (`SEQ STAMPS PAYLOAD` per message) and, for images, one
+//! numbered file per frame.
+//!
+//! [`DumpFolder::read`] reads such folders from real YARP in every stamp mode; [`DumpWriter`]
+//! writes them as `yarpdatadumper` does for the same input, byte for byte (stamps `%.6f`, Bottle
+//! payloads as `Bottle::toString()`, frames `%08d.ppm`/`.pgm`, the `_00001` directory suffix).
+
+use super::pnm;
+use crate::yarp::bottle::{Bottle, Value, Vocab};
+use crate::yarp::image::{Image, PixelCode};
+use crate::yarp::stamp::Stamp;
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// What a dumper folder stores, as named on `info.log`'s `Type:` line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DumpType {
+    /// Bottles, one per `data.log` line (`--type bottle`).
+    Bottle,
+    /// Images as PPM/PGM files (`--type image`).
+    Image,
+    /// Images as JPEG files (`--type image_jpg`).
+    ImageJpg,
+    /// Images as PNG files (`--type image_png`).
+    ImagePng,
+    /// Float depth images as `.float` files (`--type depth`); readable index only.
+    Depth,
+    /// Compressed float depth images as `.floatzip` (`--type depth_compressed`); index only.
+    DepthCompressed,
+}
+
+impl DumpType {
+    /// The `Type:` value as `yarpdatadumper` writes it, without the trailing `;`.
+    pub fn info_name(self) -> &'static str {
+        match self {
+            DumpType::Bottle => "Bottle",
+            DumpType::Image => "Image",
+            DumpType::ImageJpg => "Image:jpg",
+            DumpType::ImagePng => "Image:png",
+            DumpType::Depth => "Depth",
+            DumpType::DepthCompressed => "DepthCompressed",
+        }
+    }
+
+    /// Parses a `Type:` value (`yarpdataplayer` also accepts `Image:ppm`).
+    pub fn from_info_name(name: &str) -> Option<DumpType> {
+        Some(match name {
+            "Bottle" => DumpType::Bottle,
+            "Image" | "Image:ppm" => DumpType::Image,
+            "Image:jpg" => DumpType::ImageJpg,
+            "Image:png" => DumpType::ImagePng,
+            "Depth" => DumpType::Depth,
+            "DepthCompressed" => DumpType::DepthCompressed,
+            _ => return None,
+        })
+    }
+
+    /// Whether `data.log` payloads name image files.
+    pub fn is_image(self) -> bool {
+        !matches!(self, DumpType::Bottle)
+    }
+}
+
+/// Which stamps `data.log` lines carry, from `info.log`'s `Stamp:` line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StampMode {
+    /// `rx;`: one stamp (the envelope time when valid, else reception time; or always reception
+    /// time with `--rxTime`).
+    Rx,
+    /// `tx;` (`--txTime`): the envelope time, plus the reception time when the envelope is invalid.
+    Tx,
+    /// `tx+rx;` (`--txTime --rxTime`): envelope time then reception time.
+    TxRx,
+}
+
+impl StampMode {
+    /// The `Stamp:` value, without the trailing `;`.
+    pub fn info_name(self) -> &'static str {
+        match self {
+            StampMode::Rx => "rx",
+            StampMode::Tx => "tx",
+            StampMode::TxRx => "tx+rx",
+        }
+    }
+
+    /// The mode `yarpdatadumper` reports for its `--txTime` / `--rxTime` flags.
+    pub fn from_flags(tx_time: bool, rx_time: bool) -> StampMode {
+        match (tx_time, rx_time) {
+            (true, true) => StampMode::TxRx,
+            (true, false) => StampMode::Tx,
+            _ => StampMode::Rx,
+        }
+    }
+
+    /// How many stamp columns a line with this sequence number has.
+    fn columns(self, seq: i32) -> usize {
+        match self {
+            StampMode::Rx => 1,
+            StampMode::Tx => 1 + usize::from(seq < 0),
+            StampMode::TxRx => 2,
+        }
+    }
+}
+
+/// One `[time] /port [connected]` line of `info.log`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConnectionEvent {
+    /// Local time of the event in seconds.
+    pub time: f64,
+    /// The sender's port name.
+    pub port: String,
+    /// `true` for `[connected]`, `false` for `[disconnected]`.
+    pub connected: bool,
+}
+
+/// The contents of `info.log`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InfoLog {
+    /// What the folder stores.
+    pub kind: DumpType,
+    /// The video container when frames also went to a video (`Video:mkv(huffyuv)`).
+    pub video: Option<String>,
+    /// Which stamps the data lines carry.
+    pub stamp_mode: StampMode,
+    /// Connection events in file order.
+    pub events: Vec<ConnectionEvent>,
+}
+
+impl InfoLog {
+    /// The first connected sender: the port `yarpdataplayer` republishes on.
+    pub fn source_port(&self) -> Option<&str> {
+        self.events
+            .iter()
+            .find(|e| e.connected)
+            .map(|e| e.port.as_str())
+    }
+}
+
+/// What one stored message holds.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Payload {
+    /// A Bottle, parsed from its text form.
+    Bottle(Bottle),
+    /// An image file in the folder and the pixel code it was received with.
+    Image {
+        /// File name relative to the folder (`00000000.ppm`).
+        file: String,
+        /// The code tag (`[rgb]`, `[bgr]`, `[mono]`, …).
+        code: PixelCode,
+    },
+}
+
+/// One line of `data.log`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    /// Line number in `data.log` (1-based), for error messages.
+    pub line: usize,
+    /// Envelope count; −1 when the message had no valid envelope.
+    pub seq: i32,
+    /// First stamp column: what `yarpdataplayer` replays by (tx when present, else rx).
+    pub time: f64,
+    /// Second stamp column when present (rx in `tx+rx` mode and for invalid envelopes in `tx`).
+    pub extra_time: Option<f64>,
+    /// The stored message.
+    pub payload: Payload,
+}
+
+impl Entry {
+    /// The envelope the message was sent with, if it had a valid one and the log recorded it.
+    pub fn envelope(&self, mode: StampMode) -> Option<Stamp> {
+        if self.seq < 0 {
+            return None;
+        }
+        match mode {
+            StampMode::Tx | StampMode::TxRx => Some(Stamp::new(self.seq, self.time)),
+            // Default mode writes the envelope time; `--rxTime` alone writes the arrival time
+            // under the same header, so the time is only the best guess here.
+            StampMode::Rx => Some(Stamp::new(self.seq, self.time)),
+        }
+    }
+
+    /// The reception time when the log recorded it separately.
+    pub fn rx_time(&self, mode: StampMode) -> Option<f64> {
+        match mode {
+            StampMode::TxRx => self.extra_time,
+            StampMode::Tx => self.extra_time,
+            StampMode::Rx => (self.seq < 0).then_some(self.time),
+        }
+    }
+}
+
+/// Why a dumper folder could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum DumpError {
+    /// A file could not be opened, read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// A line that does not follow the format.
+    #[error("{} line {line}: {detail}", path.display())]
+    Syntax {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong, naming the field.
+        detail: String,
+    },
+    /// An image file that cannot be decoded or encoded.
+    #[error("{}: {detail}", path.display())]
+    Image {
+        /// The image file.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A payload that does not fit the folder's type.
+    #[error("{}: {detail}", path.display())]
+    Mismatch {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DumpError + '_ {
+    move |source| DumpError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Parses `info.log` text; `path` only names the file in errors.
+pub fn parse_info(text: &str, path: &Path) -> Result<InfoLog, DumpError> {
+    let syntax = |line: usize, detail: String| DumpError::Syntax {
+        path: path.to_path_buf(),
+        line,
+        detail,
+    };
+    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
+    let (n, first) = lines
+        .next()
+        .ok_or_else(|| syntax(1, "empty file, expected \"Type: …;\"".into()))?;
+    let ty = first
+        .strip_prefix("Type: ")
+        .ok_or_else(|| syntax(n, format!("expected \"Type: …;\", found {first:?}")))?;
+    let mut parts = ty.split(';').map(str::trim).filter(|s| !s.is_empty());
+    let ty_name = parts.next().unwrap_or("");
+    let kind = DumpType::from_info_name(ty_name).ok_or_else(|| {
+        syntax(
+            n,
+            format!("field Type {ty_name:?} is not a known dump type"),
+        )
+    })?;
+    let video = parts
+        .next()
+        .map(|v| v.strip_prefix("Video:").unwrap_or(v).to_string());
+    let (n, second) = lines
+        .next()
+        .ok_or_else(|| syntax(2, "missing \"Stamp: …;\" line".into()))?;
+    let st = second
+        .strip_prefix("Stamp: ")
+        .ok_or_else(|| syntax(n, format!("expected \"Stamp: …;\", found {second:?}")))?;
+    let st = st.trim().trim_end_matches(';');
+    let stamp_mode = match st {
+        "rx" => StampMode::Rx,
+        "tx" => StampMode::Tx,
+        "tx+rx" => StampMode::TxRx,
+        other => {
+            return Err(syntax(
+                n,
+                format!("field Stamp {other:?} is not rx, tx or tx+rx"),
+            ))
+        }
+    };
+    let mut events = Vec::new();
+    for (n, line) in lines {
+        let line = line.trim_end_matches('\r');
+        if line.trim().is_empty() {
+            continue;
+        }
+        let rest = line.strip_prefix('[').ok_or_else(|| {
+            syntax(
+                n,
+                format!("expected \"[time] /port [connected]\", found {line:?}"),
+            )
+        })?;
+        let (time_text, rest) = rest
+            .split_once("] ")
+            .ok_or_else(|| syntax(n, "field 1: no \"] \" after the time".into()))?;
+        let time = parse_time(time_text)
+            .ok_or_else(|| syntax(n, format!("field 1 {time_text:?} is not a time")))?;
+        let (port, state) = rest
+            .rsplit_once(' ')
+            .ok_or_else(|| syntax(n, "field 3: missing [connected]/[disconnected]".into()))?;
+        let connected = match state {
+            "[connected]" => true,
+            "[disconnected]" => false,
+            other => {
+                return Err(syntax(
+                    n,
+                    format!("field 3 {other:?} is not [connected] or [disconnected]"),
+                ))
+            }
+        };
+        events.push(ConnectionEvent {
+            time,
+            port: port.to_string(),
+            connected,
+        });
+    }
+    Ok(InfoLog {
+        kind,
+        video,
+        stamp_mode,
+        events,
+    })
+}
+
+fn parse_time(s: &str) -> Option<f64> {
+    if s.is_empty()
+        || !s
+            .bytes()
+            .all(|c| c.is_ascii_digit() || matches!(c, b'.' | b'-' | b'+' | b'e' | b'E'))
+    {
+        return None;
+    }
+    s.parse::<f64>().ok().filter(|t| t.is_finite())
+}
+
+/// Parses `data.log` text for a folder of the given type and stamp mode.
+pub fn parse_data(
+    text: &str,
+    kind: DumpType,
+    mode: StampMode,
+    path: &Path,
+) -> Result<Vec<Entry>, DumpError> {
+    let mut out = Vec::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = i + 1;
+        let raw = raw.strip_suffix('\r').unwrap_or(raw);
+        if raw.trim().is_empty() {
+            continue;
+        }
+        out.push(parse_data_line(raw, line, kind, mode, path)?);
+    }
+    Ok(out)
+}
+
+fn parse_data_line(
+    raw: &str,
+    line: usize,
+    kind: DumpType,
+    mode: StampMode,
+    path: &Path,
+) -> Result<Entry, DumpError> {
+    let syntax = |detail: String| DumpError::Syntax {
+        path: path.to_path_buf(),
+        line,
+        detail,
+    };
+    let mut rest = raw;
+    let next_field = |rest: &mut &str| -> Option<String> {
+        let s = rest.trim_start_matches(' ');
+        if s.is_empty() {
+            return None;
+        }
+        let (tok, tail) = s.split_once(' ').unwrap_or((s, ""));
+        *rest = tail;
+        Some(tok.to_string())
+    };
+    let seq_text =
+        next_field(&mut rest).ok_or_else(|| syntax("field 1: missing sequence number".into()))?;
+    let seq: i32 = seq_text
+        .parse()
+        .map_err(|_| syntax(format!("field 1 {seq_text:?} is not a sequence number")))?;
+    let mut times = [0.0f64; 2];
+    let columns = mode.columns(seq);
+    for (k, slot) in times.iter_mut().enumerate().take(columns) {
+        let field = k + 2;
+        let tok = next_field(&mut rest).ok_or_else(|| {
+            syntax(format!(
+                "field {field}: missing time ({} mode has {columns})",
+                mode.info_name()
+            ))
+        })?;
+        *slot = parse_time(&tok)
+            .ok_or_else(|| syntax(format!("field {field} {tok:?} is not a time")))?;
+    }
+    let payload_field = columns + 2;
+    let payload = if kind.is_image() {
+        let file = next_field(&mut rest)
+            .ok_or_else(|| syntax(format!("field {payload_field}: missing image file name")))?;
+        if file.contains('/') || file.contains('\\') || file == ".." {
+            return Err(syntax(format!(
+                "field {payload_field} {file:?} is not a file name inside the folder"
+            )));
+        }
+        let tag = next_field(&mut rest)
+            .ok_or_else(|| syntax(format!("field {}: missing [pixel code]", payload_field + 1)))?;
+        let code = tag
+            .strip_prefix('[')
+            .and_then(|t| t.strip_suffix(']'))
+            .filter(|t| !t.is_empty() && t.len() <= 4)
+            .ok_or_else(|| {
+                syntax(format!(
+                    "field {} {tag:?} is not a [pixel code]",
+                    payload_field + 1
+                ))
+            })?;
+        Payload::Image {
+            file,
+            code: PixelCode(Vocab::new(code)),
+        }
+    } else {
+        Payload::Bottle(Bottle::parse_text(rest))
+    };
+    Ok(Entry {
+        line,
+        seq,
+        time: times[0],
+        extra_time: (columns == 2).then_some(times[1]),
+        payload,
+    })
+}
+
+/// A dumper folder read from disk: its `info.log` and the index of `data.log`.
+#[derive(Clone, Debug)]
+pub struct DumpFolder {
+    /// The folder.
+    pub dir: PathBuf,
+    /// `info.log`.
+    pub info: InfoLog,
+    /// `data.log`, in file order.
+    pub entries: Vec<Entry>,
+}
+
+impl DumpFolder {
+    /// Reads `info.log` and `data.log` of `dir` (image files are loaded on demand).
+    pub fn read(dir: &Path) -> Result<DumpFolder, DumpError> {
+        let info_path = dir.join("info.log");
+        let info_text = fs::read_to_string(&info_path).map_err(io_err(&info_path))?;
+        let info = parse_info(&info_text, &info_path)?;
+        let data_path = dir.join("data.log");
+        let data_text = fs::read_to_string(&data_path).map_err(io_err(&data_path))?;
+        let entries = parse_data(&data_text, info.kind, info.stamp_mode, &data_path)?;
+        Ok(DumpFolder {
+            dir: dir.to_path_buf(),
+            info,
+            entries,
+        })
+    }
+
+    /// Loads the image an entry names: PPM/PGM with our codec, PNG/JPEG through OpenCV.
+    pub fn load_image(&self, entry: &Entry) -> Result<Image, DumpError> {
+        let Payload::Image { file, .. } = &entry.payload else {
+            return Err(DumpError::Mismatch {
+                path: self.dir.join("data.log"),
+                detail: format!("line {} holds a Bottle, not an image", entry.line),
+            });
+        };
+        load_image_file(&self.dir.join(file))
+    }
+}
+
+/// Loads one frame file, choosing the codec by extension.
+pub fn load_image_file(path: &Path) -> Result<Image, DumpError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    match ext.as_str() {
+        "ppm" | "pgm" | "pnm" => {
+            let bytes = fs::read(path).map_err(io_err(path))?;
+            pnm::decode(&bytes).map_err(|e| DumpError::Image {
+                path: path.to_path_buf(),
+                detail: e.0,
+            })
+        }
+        "png" | "jpg" | "jpeg" => cv::read(path),
+        _ => Err(DumpError::Image {
+            path: path.to_path_buf(),
+            detail: format!("extension {ext:?} is not ppm, pgm, png or jpg"),
+        }),
+    }
+}
+
+/// PNG and JPEG through OpenCV's imgcodecs.
+mod cv {
+    use super::DumpError;
+    use crate::yarp::image::{Image, PixelCode};
+    use opencv::core::{Mat, Vec3b, Vector};
+    use opencv::imgcodecs;
+    use opencv::prelude::*;
+    use std::path::Path;
+
+    fn err(path: &Path, e: impl std::fmt::Display) -> DumpError {
+        DumpError::Image {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        }
+    }
+
+    pub fn read(path: &Path) -> Result<Image, DumpError> {
+        let name = path
+            .to_str()
+            .ok_or_else(|| err(path, "path is not UTF-8"))?;
+        if !path.is_file() {
+            return Err(err(path, "no such image file"));
+        }
+        let mat = imgcodecs::imread(name, imgcodecs::IMREAD_UNCHANGED).map_err(|e| err(path, e))?;
+        if mat.empty() {
+            return Err(err(path, "OpenCV could not decode the image"));
+        }
+        if mat.depth() != opencv::core::CV_8U {
+            return Err(err(path, "only 8-bit images are supported"));
+        }
+        let (w, h) = (mat.cols() as u32, mat.rows() as u32);
+        let ch = mat.channels() as usize;
+        let mat = if mat.is_continuous() {
+            mat
+        } else {
+            mat.try_clone().map_err(|e| err(path, e))?
+        };
+        let data = mat.data_bytes().map_err(|e| err(path, e))?;
+        let (code, packed): (PixelCode, Vec<u8>) = match ch {
+            1 => (PixelCode::MONO, data.to_vec()),
+            3 => (
+                PixelCode::RGB,
+                data.chunks_exact(3)
+                    .flat_map(|p| [p[2], p[1], p[0]])
+                    .collect(),
+            ),
+            4 => (
+                PixelCode::RGB,
+                data.chunks_exact(4)
+                    .flat_map(|p| [p[2], p[1], p[0]])
+                    .collect(),
+            ),
+            n => return Err(err(path, format!("{n} channels not supported"))),
+        };
+        Image::from_packed(code, w, h, &packed).map_err(|e| err(path, e))
+    }
+
+    pub fn write(path: &Path, image: &Image) -> Result<(), DumpError> {
+        let name = path
+            .to_str()
+            .ok_or_else(|| err(path, "path is not UTF-8"))?;
+        let (w, h) = (image.width as i32, image.height as i32);
+        let params = Vector::<i32>::new();
+        let ok = if image.code == PixelCode::MONO {
+            let grey = image.to_gray8().map_err(|e| err(path, e))?;
+            let mat = Mat::new_rows_cols_with_data::<u8>(h, w, &grey).map_err(|e| err(path, e))?;
+            imgcodecs::imwrite(name, &mat, &params)
+        } else {
+            let bgr: Vec<Vec3b> = image
+                .to_rgb8()
+                .map_err(|e| err(path, e))?
+                .chunks_exact(3)
+                .map(|p| Vec3b::from([p[2], p[1], p[0]]))
+                .collect();
+            let mat =
+                Mat::new_rows_cols_with_data::<Vec3b>(h, w, &bgr).map_err(|e| err(path, e))?;
+            imgcodecs::imwrite(name, &mat, &params)
+        }
+        .map_err(|e| err(path, e))?;
+        if ok {
+            Ok(())
+        } else {
+            Err(err(path, "OpenCV could not encode the image"))
+        }
+    }
+}
+
+/// How a [`DumpWriter`] behaves: `yarpdatadumper`'s `--type`, `--txTime`, `--rxTime`, `--overwrite`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DumpOptions {
+    /// What the folder stores.
+    pub kind: DumpType,
+    /// `--txTime`: always write the envelope time.
+    pub tx_time: bool,
+    /// `--rxTime`: always write the reception time.
+    pub rx_time: bool,
+    /// `--overwrite`: reuse the directory instead of adding `_00001`.
+    pub overwrite: bool,
+}
+
+impl DumpOptions {
+    /// Options for a Bottle folder with both stamps, as the project records by default.
+    pub fn bottles() -> DumpOptions {
+        DumpOptions {
+            kind: DumpType::Bottle,
+            tx_time: true,
+            rx_time: true,
+            overwrite: false,
+        }
+    }
+
+    /// Options for a PPM/PGM image folder with both stamps.
+    pub fn images() -> DumpOptions {
+        DumpOptions {
+            kind: DumpType::Image,
+            ..DumpOptions::bottles()
+        }
+    }
+}
+
+/// The directory `yarpdatadumper --dir NAME` (or `--name NAME`) writes to under `base`:
+/// `: * ? | > <` become `_`, and `_00001`, `_00002`, … is appended while the directory exists
+/// (unless `overwrite`).
+pub fn dump_dir(base: &Path, name: &str, overwrite: bool) -> PathBuf {
+    let polished: String = name
+        .chars()
+        .map(|c| {
+            if matches!(c, ':' | '*' | '?' | '|' | '>' | '<') {
+                '_'
+            } else {
+                c
+            }
+        })
+        .collect();
+    let relative = polished.trim_start_matches('/');
+    let template = base.join(relative);
+    if overwrite {
+        return template;
+    }
+    let mut candidate = template.clone();
+    let mut i = 0u32;
+    while candidate.exists() {
+        i += 1;
+        let mut s = template.clone().into_os_string();
+        s.push(format!("_{i:05}"));
+        candidate = PathBuf::from(s);
+    }
+    candidate
+}
+
+/// Writes one port's folder as `yarpdatadumper` does.
+pub struct DumpWriter {
+    dir: PathBuf,
+    opts: DumpOptions,
+    info: BufWriter<File>,
+    data: BufWriter<File>,
+    counter: u64,
+}
+
+impl DumpWriter {
+    /// Creates the folder `dump_dir(base, name, overwrite)` and writes the `info.log` header.
+    pub fn create(base: &Path, name: &str, opts: DumpOptions) -> Result<DumpWriter, DumpError> {
+        DumpWriter::create_at(&dump_dir(base, name, opts.overwrite), opts)
+    }
+
+    /// Creates (or reuses) exactly `dir` and writes the `info.log` header.
+    pub fn create_at(dir: &Path, opts: DumpOptions) -> Result<DumpWriter, DumpError> {
+        if matches!(opts.kind, DumpType::Depth | DumpType::DepthCompressed) {
+            return Err(DumpError::Mismatch {
+                path: dir.to_path_buf(),
+                detail: "writing depth folders is not supported".into(),
+            });
+        }
+        fs::create_dir_all(dir).map_err(io_err(dir))?;
+        let info_path = dir.join("info.log");
+        let data_path = dir.join("data.log");
+        let mut info = BufWriter::new(File::create(&info_path).map_err(io_err(&info_path))?);
+        let data = BufWriter::new(File::create(&data_path).map_err(io_err(&data_path))?);
+        let mode = StampMode::from_flags(opts.tx_time, opts.rx_time);
+        write!(
+            info,
+            "Type: {};\nStamp: {};\n",
+            opts.kind.info_name(),
+            mode.info_name()
+        )
+        .map_err(io_err(&info_path))?;
+        Ok(DumpWriter {
+            dir: dir.to_path_buf(),
+            opts,
+            info,
+            data,
+            counter: 0,
+        })
+    }
+
+    /// The folder being written.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Records a sender connecting (`true`) or disconnecting at local time `time`.
+    pub fn connection(
+        &mut self,
+        time: f64,
+        source: &str,
+        connected: bool,
+    ) -> Result<(), DumpError> {
+        let state = if connected {
+            "[connected]"
+        } else {
+            "[disconnected]"
+        };
+        writeln!(self.info, "[{time:.6}] {source} {state}")
+            .map_err(io_err(&self.dir.join("info.log")))
+    }
+
+    /// The `SEQ STAMPS ` prefix of a data line, following the dumper's stamp rules.
+    fn prefix(&self, envelope: Option<Stamp>, rx_time: f64) -> String {
+        let env = envelope.unwrap_or(Stamp::INVALID);
+        let valid = env.is_valid();
+        let mut s = format!("{} ", env.count);
+        if self.opts.tx_time || (valid && !self.opts.rx_time) {
+            s.push_str(&format!("{:.6} ", env.time));
+        }
+        if self.opts.rx_time || !valid {
+            s.push_str(&format!("{rx_time:.6} "));
+        }
+        s
+    }
+
+    /// Stores a Bottle received with `envelope` at local time `rx_time`.
+    pub fn write_bottle(
+        &mut self,
+        envelope: Option<Stamp>,
+        rx_time: f64,
+        bottle: &Bottle,
+    ) -> Result<(), DumpError> {
+        if self.opts.kind != DumpType::Bottle {
+            return Err(self.mismatch("a Bottle"));
+        }
+        let line = self.prefix(envelope, rx_time);
+        self.counter += 1;
+        writeln!(self.data, "{line}{}", bottle.to_text())
+            .map_err(io_err(&self.dir.join("data.log")))
+    }
+
+    /// Stores a Bottle given as values (for streams of numbers without building a Bottle).
+    pub fn write_values(
+        &mut self,
+        envelope: Option<Stamp>,
+        rx_time: f64,
+        values: &[f64],
+    ) -> Result<(), DumpError> {
+        let b: Bottle = values.iter().map(|&v| Value::Float64(v)).collect();
+        self.write_bottle(envelope, rx_time, &b)
+    }
+
+    /// Stores an image received with `envelope` at local time `rx_time` as the next frame file.
+    pub fn write_image(
+        &mut self,
+        envelope: Option<Stamp>,
+        rx_time: f64,
+        image: &Image,
+    ) -> Result<(), DumpError> {
+        let mono = image.code == PixelCode::MONO;
+        let ext = match self.opts.kind {
+            DumpType::Image if mono => "pgm",
+            DumpType::Image => "ppm",
+            DumpType::ImageJpg if mono => "pgm",
+            DumpType::ImageJpg => "jpg",
+            DumpType::ImagePng => "png",
+            _ => return Err(self.mismatch("an image")),
+        };
+        let file = format!("{:08}.{ext}", self.counter);
+        let path = self.dir.join(&file);
+        match ext {
+            "ppm" | "pgm" => {
+                let bytes = pnm::encode(image).map_err(|e| DumpError::Image {
+                    path: path.clone(),
+                    detail: e.to_string(),
+                })?;
+                fs::write(&path, bytes).map_err(io_err(&path))?;
+            }
+            _ => cv::write(&path, image)?,
+        }
+        let line = self.prefix(envelope, rx_time);
+        self.counter += 1;
+        writeln!(self.data, "{line}{file} [{}]", image.code.name())
+            .map_err(io_err(&self.dir.join("data.log")))
+    }
+
+    fn mismatch(&self, what: &str) -> DumpError {
+        DumpError::Mismatch {
+            path: self.dir.clone(),
+            detail: format!(
+                "cannot store {what} in a {} folder",
+                self.opts.kind.info_name()
+            ),
+        }
+    }
+
+    /// Flushes both logs and returns the folder.
+    pub fn finish(mut self) -> Result<PathBuf, DumpError> {
+        self.info
+            .flush()
+            .map_err(io_err(&self.dir.join("info.log")))?;
+        self.data
+            .flush()
+            .map_err(io_err(&self.dir.join("data.log")))?;
+        Ok(self.dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p() -> PathBuf {
+        PathBuf::from("data.log")
+    }
+
+    #[test]
+    fn stamp_columns_follow_the_mode() {
+        let e = parse_data("5 1.5 a b\n", DumpType::Bottle, StampMode::Rx, &p()).unwrap();
+        assert_eq!((e[0].seq, e[0].time, e[0].extra_time), (5, 1.5, None));
+        assert_eq!(e[0].payload, Payload::Bottle(Bottle::parse_text("a b")));
+        let e = parse_data("-1 0.000000 2.5 x\n", DumpType::Bottle, StampMode::Tx, &p()).unwrap();
+        assert_eq!((e[0].time, e[0].extra_time), (0.0, Some(2.5)));
+        assert_eq!(e[0].rx_time(StampMode::Tx), Some(2.5));
+        let e = parse_data("3 1.0 x\n", DumpType::Bottle, StampMode::Tx, &p()).unwrap();
+        assert_eq!(e[0].envelope(StampMode::Tx), Some(Stamp::new(3, 1.0)));
+    }
+
+    #[test]
+    fn errors_name_line_and_field() {
+        let err = parse_data(
+            "1 2.0 3.0 x\n2 abc 3.0 y\n",
+            DumpType::Bottle,
+            StampMode::TxRx,
+            &p(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert_eq!(err, "data.log line 2: field 2 \"abc\" is not a time");
+        let err = parse_data("x 1.0 a\n", DumpType::Bottle, StampMode::Rx, &p())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("line 1: field 1 \"x\""), "{err}");
+        let err = parse_data(
+            "1 1.0 2.0 f.ppm rgb\n",
+            DumpType::Image,
+            StampMode::TxRx,
+            &p(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("field 5 \"rgb\""), "{err}");
+        let err = parse_data(
+            "1 1.0 ../x.ppm [rgb]\n",
+            DumpType::Image,
+            StampMode::Rx,
+            &p(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("not a file name inside"), "{err}");
+        let err = parse_info("Type: Bottle;\nStamp: both;\n", Path::new("info.log"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("info.log line 2"), "{err}");
+        let err = parse_info(
+            "Type: Bottle;\nStamp: rx;\n[12x] /a [connected]\n",
+            Path::new("info.log"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("line 3: field 1 \"12x\" is not a time"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn info_with_video_and_events() {
+        let info = parse_info(
+            "Type: Image; Video:mkv(huffyuv);\nStamp: rx;\n[1.5] /cam [connected]\n[2.5] /cam [disconnected]\n",
+            Path::new("info.log"),
+        )
+        .unwrap();
+        assert_eq!(info.kind, DumpType::Image);
+        assert_eq!(info.video.as_deref(), Some("mkv(huffyuv)"));
+        assert_eq!(info.source_port(), Some("/cam"));
+        assert_eq!(info.events.len(), 2);
+        assert!(!info.events[1].connected);
+    }
+
+    #[test]
+    fn directory_names_follow_the_dumper() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = dump_dir(tmp.path(), "/careful/mocap:i", false);
+        assert_eq!(d, tmp.path().join("careful/mocap_i"));
+        fs::create_dir_all(&d).unwrap();
+        assert_eq!(
+            dump_dir(tmp.path(), "/careful/mocap:i", false),
+            tmp.path().join("careful/mocap_i_00001")
+        );
+        assert_eq!(dump_dir(tmp.path(), "/careful/mocap:i", true), d);
+    }
+
+    #[test]
+    fn stamp_rules_when_writing() {
+        let tmp = tempfile::tempdir().unwrap();
+        let b = Bottle::parse_text("1 2");
+        let cases = [
+            (false, false, "7 1.000000 1 2\n-1 9.000000 1 2\n", "rx"),
+            (
+                true,
+                false,
+                "7 1.000000 1 2\n-1 0.000000 9.000000 1 2\n",
+                "tx",
+            ),
+            (false, true, "7 9.000000 1 2\n-1 9.000000 1 2\n", "rx"),
+            (
+                true,
+                true,
+                "7 1.000000 9.000000 1 2\n-1 0.000000 9.000000 1 2\n",
+                "tx+rx",
+            ),
+        ];
+        for (i, (tx, rx, want, mode)) in cases.into_iter().enumerate() {
+            let opts = DumpOptions {
+                kind: DumpType::Bottle,
+                tx_time: tx,
+                rx_time: rx,
+                overwrite: false,
+            };
+            let mut w = DumpWriter::create(tmp.path(), &format!("d{i}"), opts).unwrap();
+            w.write_bottle(Some(Stamp::new(7, 1.0)), 9.0, &b).unwrap();
+            w.write_bottle(None, 9.0, &b).unwrap();
+            let dir = w.finish().unwrap();
+            assert_eq!(fs::read_to_string(dir.join("data.log")).unwrap(), want);
+            let folder = DumpFolder::read(&dir).unwrap();
+            assert_eq!(folder.info.stamp_mode.info_name(), mode);
+            assert_eq!(folder.entries.len(), 2);
+        }
+    }
+
+    #[test]
+    fn png_and_jpg_through_opencv() {
+        let tmp = tempfile::tempdir().unwrap();
+        let packed: Vec<u8> = (0..8 * 4 * 3).map(|i| (i * 3) as u8).collect();
+        let img = Image::from_packed(PixelCode::RGB, 8, 4, &packed).unwrap();
+        let opts = DumpOptions {
+            kind: DumpType::ImagePng,
+            ..DumpOptions::images()
+        };
+        let mut w = DumpWriter::create(tmp.path(), "png", opts).unwrap();
+        w.write_image(Some(Stamp::new(0, 1.0)), 1.5, &img).unwrap();
+        let dir = w.finish().unwrap();
+        let folder = DumpFolder::read(&dir).unwrap();
+        assert_eq!(folder.info.kind, DumpType::ImagePng);
+        let back = folder.load_image(&folder.entries[0]).unwrap();
+        assert_eq!(back.to_rgb8().unwrap(), packed, "png is lossless");
+        let opts = DumpOptions {
+            kind: DumpType::ImageJpg,
+            ..DumpOptions::images()
+        };
+        let mut w = DumpWriter::create(tmp.path(), "jpg", opts).unwrap();
+        w.write_image(None, 1.5, &img).unwrap();
+        let dir = w.finish().unwrap();
+        let folder = DumpFolder::read(&dir).unwrap();
+        let back = folder.load_image(&folder.entries[0]).unwrap();
+        assert_eq!((back.width, back.height), (8, 4));
+        let err = load_image_file(&dir.join("missing.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("missing.png"), "{err}");
+    }
+}

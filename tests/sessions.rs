@@ -171,3 +171,23 @@ fn nan_coordinates_survive_the_text_form() {
     assert_eq!(v[2], -3.697314e28);
     let _ = Bottle::new();
 }
+
+#[test]
+fn value_rows_are_written_as_their_bottle_text() {
+    let tmp = tempfile::tempdir().unwrap();
+    let values = [
+        160.36667324265568,
+        0.0,
+        1.0,
+        -3.697314e28,
+        0.000123,
+        1797168795.481794,
+    ];
+    let mut w = DumpWriter::create(tmp.path(), "v", DumpOptions::bottles()).unwrap();
+    w.write_values(Some(Stamp::new(3, 2.0)), 2.5, &values)
+        .unwrap();
+    let dir = w.finish().unwrap();
+    let text = fs::read_to_string(dir.join("data.log")).unwrap();
+    let b: Bottle = values.iter().map(|&v| Value::Float64(v)).collect();
+    assert_eq!(text, format!("3 2.000000 2.500000 {}\n", b.to_text()));
+}

@@ -7,7 +7,7 @@
 //! payloads as `Bottle::toString()`, frames `%08d.ppm`/`.pgm`, the `_00001` directory suffix).
 
 use super::pnm;
-use crate::yarp::bottle::{Bottle, Value, Vocab};
+use crate::yarp::bottle::{Bottle, Vocab};
 use crate::yarp::image::{Image, PixelCode};
 use crate::yarp::stamp::Stamp;
 use std::fs::{self, File};
@@ -748,8 +748,24 @@ impl DumpWriter {
         rx_time: f64,
         values: &[f64],
     ) -> Result<(), DumpError> {
-        let b: Bottle = values.iter().map(|&v| Value::Float64(v)).collect();
-        self.write_bottle(envelope, rx_time, &b)
+        if self.opts.kind != DumpType::Bottle {
+            return Err(self.mismatch("a Bottle"));
+        }
+        // The text of a Bottle of Float64 values is the values joined by spaces; building it
+        // directly avoids the Bottle and uses the fast float path.
+        let mut line = self.prefix(envelope, rx_time);
+        line.reserve(values.len() * 24);
+        for (i, &v) in values.iter().enumerate() {
+            if i > 0 {
+                line.push(' ');
+            }
+            super::floattext::push_float(&mut line, v);
+        }
+        line.push('\n');
+        self.counter += 1;
+        self.data
+            .write_all(line.as_bytes())
+            .map_err(io_err(&self.dir.join("data.log")))
     }
 
     /// Stores an image received with `envelope` at local time `rx_time` as the next frame file.
@@ -783,6 +799,32 @@ impl DumpWriter {
         let line = self.prefix(envelope, rx_time);
         self.counter += 1;
         writeln!(self.data, "{line}{file} [{}]", image.code.name())
+            .map_err(io_err(&self.dir.join("data.log")))
+    }
+
+    /// Stores an already encoded frame file (copied unchanged, renamed to the next counter),
+    /// tagged with the pixel code it was received with.
+    pub fn copy_image_file(
+        &mut self,
+        envelope: Option<Stamp>,
+        rx_time: f64,
+        source: &Path,
+        code: PixelCode,
+    ) -> Result<(), DumpError> {
+        if !self.opts.kind.is_image() {
+            return Err(self.mismatch("an image"));
+        }
+        let ext = source
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("ppm")
+            .to_string();
+        let file = format!("{:08}.{ext}", self.counter);
+        let target = self.dir.join(&file);
+        fs::copy(source, &target).map_err(io_err(source))?;
+        let line = self.prefix(envelope, rx_time);
+        self.counter += 1;
+        writeln!(self.data, "{line}{file} [{}]", code.name())
             .map_err(io_err(&self.dir.join("data.log")))
     }
 

@@ -1,1 +1,377 @@
-//! `session.toml`.
+//! `session.toml`: what a session folder holds besides the dumper folders — the subject, the
+//! trial table (with the labels where known and, for synthetic sessions, the ground truth of
+//! each trial's phases), the streams (port → sub-folder, kind) and where the session came from.
+//!
+//! ```toml
+//! format = 1
+//! subject = 3
+//! labels_known = true
+//!
+//! [source]
+//! kind = "synth"
+//! seed = 42
+//! [source.params]            # every synthetic effect size (`SynthParams`)
+//! not_careful_median_s = 1.47
+//!
+//! [[streams]]
+//! port = "/optotrak/markers:o"
+//! folder = "mocap"
+//! kind = "mocap"
+//! layout = "xyz_visible"
+//!
+//! [[trials]]
+//! trial = 17
+//! block = "Block 1 - repetition 1"
+//! weight = "W1"
+//! carefulness = "NC"
+//! start = "shelf"
+//! shelf_level = "high"
+//! shelf_position = "far_left"
+//! position_label = "H"
+//! position_number = 1
+//! [trials.truth]             # synthetic sessions only
+//! key_press = 1600000012.3
+//! ```
+
+use crate::synth::params::{MarkerLayout, SynthParams};
+use crate::synth::protocol::{Carefulness, ShelfLevel, ShelfPosition, Start, Trial, Weight};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// File name of the session description inside a session folder.
+pub const FILE_NAME: &str = "session.toml";
+
+/// The version of the layout this code writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The kind of data a stream carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StreamKind {
+    /// Optotrak marker frames (Bottles).
+    Mocap,
+    /// Camera images.
+    Camera,
+    /// Key presses, one Bottle per trial start.
+    Keys,
+    /// Anything else (kept, not interpreted).
+    Other,
+}
+
+/// One recorded port.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamEntry {
+    /// The port the data came from.
+    pub port: String,
+    /// Sub-folder (relative to the session folder) in the dumper layout.
+    pub folder: String,
+    /// What it carries.
+    pub kind: StreamKind,
+    /// Marker layout, for mocap streams.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<MarkerLayout>,
+    /// Nominal rate in Hz, when known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
+}
+
+/// Ground truth of one trial's phases, in seconds on the session clock (synthetic sessions).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialTruth {
+    /// The key press that starts the trial.
+    pub key_press: f64,
+    /// The hand leaves rest.
+    pub reach_start: f64,
+    /// The hand reaches the glass.
+    pub reach_end: f64,
+    /// The glass starts moving (speed leaves zero).
+    pub transport_start: f64,
+    /// The glass is set down (speed back to zero).
+    pub transport_end: f64,
+    /// Hand speed first exceeds 5 % of the transport peak (the paper's transport start).
+    pub transport_start_5pc: f64,
+    /// Hand speed last exceeds 5 % of the transport peak (the paper's transport end).
+    pub transport_end_5pc: f64,
+    /// The hand leaves the glass.
+    pub return_start: f64,
+    /// The hand is back at rest.
+    pub return_end: f64,
+    /// The key press of the next trial (end of this one).
+    pub next_key_press: f64,
+    /// Straight-line distance of the transport, mm.
+    pub transport_path_mm: f64,
+}
+
+impl TrialTruth {
+    /// The transport duration as the paper measures it (5 % of peak speed on both sides).
+    pub fn transport_duration(&self) -> f64 {
+        self.transport_end_5pc - self.transport_start_5pc
+    }
+}
+
+/// One row of the trial table in a session.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialEntry {
+    /// Trial number.
+    pub trial: u32,
+    /// Block name.
+    pub block: String,
+    /// Weight class (label).
+    pub weight: Weight,
+    /// Carefulness (label).
+    pub carefulness: Carefulness,
+    /// Where the glass starts.
+    pub start: Start,
+    /// Shelf level.
+    pub shelf_level: ShelfLevel,
+    /// Shelf position.
+    pub shelf_position: ShelfPosition,
+    /// Slot letter.
+    pub position_label: String,
+    /// Slot number.
+    pub position_number: u32,
+    /// Ground truth of the phases (synthetic sessions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TrialTruth>,
+}
+
+impl TrialEntry {
+    /// A row from the protocol table, with optional ground truth.
+    pub fn from_trial(t: &Trial, truth: Option<TrialTruth>) -> TrialEntry {
+        TrialEntry {
+            trial: t.trial,
+            block: t.block.clone(),
+            weight: t.weight,
+            carefulness: t.carefulness,
+            start: t.start,
+            shelf_level: t.shelf_level,
+            shelf_position: t.shelf_position,
+            position_label: t.position_label.clone(),
+            position_number: t.position_number,
+            truth,
+        }
+    }
+
+    /// The protocol row.
+    pub fn to_trial(&self) -> Trial {
+        Trial {
+            trial: self.trial,
+            block: self.block.clone(),
+            weight: self.weight,
+            carefulness: self.carefulness,
+            start: self.start,
+            shelf_level: self.shelf_level,
+            shelf_position: self.shelf_position,
+            position_label: self.position_label.clone(),
+            position_number: self.position_number,
+        }
+    }
+}
+
+/// Where a session came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Source {
+    /// `careful synth`.
+    Synth {
+        /// The seed of the whole experiment.
+        seed: u64,
+        /// Subjects in the experiment.
+        subjects: u32,
+        /// All parameters.
+        params: SynthParams,
+    },
+    /// `careful import` of the published dataset.
+    Import {
+        /// The MoCap CSV folder it was read from.
+        mocap: String,
+        /// The cameras' folder, if any.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        cameras: Option<String>,
+        /// The trial table file.
+        trials: String,
+    },
+    /// `careful record` from live ports.
+    Record {
+        /// Session clock time when recording began.
+        started: f64,
+    },
+}
+
+/// The contents of `session.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionFile {
+    /// Layout version ([`FORMAT_VERSION`]).
+    pub format: u32,
+    /// Subject number (1-based), when the session is one subject's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub subject: Option<u32>,
+    /// Whether the trial table's weight and carefulness are the true labels.
+    pub labels_known: bool,
+    /// Where it came from.
+    pub source: Source,
+    /// The recorded ports.
+    #[serde(default)]
+    pub streams: Vec<StreamEntry>,
+    /// The trial table, in execution order.
+    #[serde(default)]
+    pub trials: Vec<TrialEntry>,
+}
+
+/// Why `session.toml` could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// Not valid TOML for this layout (the message names line and column).
+    #[error("{}: {detail}", path.display())]
+    Syntax {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        detail: String,
+    },
+    /// Valid TOML describing an impossible session.
+    #[error("{}: {detail}", path.display())]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, naming the entry.
+        detail: String,
+    },
+}
+
+impl SessionFile {
+    /// The stream of a kind (the first one, when there are several).
+    pub fn stream(&self, kind: StreamKind) -> Option<&StreamEntry> {
+        self.streams.iter().find(|s| s.kind == kind)
+    }
+
+    /// Parses the text of a `session.toml`; `path` only names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<SessionFile, SessionError> {
+        let file: SessionFile = toml::from_str(text).map_err(|e| SessionError::Syntax {
+            path: path.to_path_buf(),
+            detail: e.to_string().trim_end().to_string(),
+        })?;
+        file.validate().map_err(|detail| SessionError::Invalid {
+            path: path.to_path_buf(),
+            detail,
+        })?;
+        Ok(file)
+    }
+
+    /// Reads `<dir>/session.toml`.
+    pub fn read(dir: &Path) -> Result<SessionFile, SessionError> {
+        let path = dir.join(FILE_NAME);
+        let text = std::fs::read_to_string(&path).map_err(|source| SessionError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        SessionFile::parse(&text, &path)
+    }
+
+    /// The TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a SessionFile always serialises")
+    }
+
+    /// Writes `<dir>/session.toml`.
+    pub fn write(&self, dir: &Path) -> Result<PathBuf, SessionError> {
+        let path = dir.join(FILE_NAME);
+        std::fs::write(&path, self.to_toml()).map_err(|source| SessionError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        Ok(path)
+    }
+
+    /// Checks the things TOML cannot: version, unique names, ordered trials, sane truth.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.format != FORMAT_VERSION {
+            return Err(format!(
+                "format {} is not supported (this build reads {FORMAT_VERSION})",
+                self.format
+            ));
+        }
+        for (i, s) in self.streams.iter().enumerate() {
+            if s.folder.is_empty() || s.folder.contains("..") || s.folder.starts_with('/') {
+                return Err(format!(
+                    "streams[{i}].folder {:?} must be a relative sub-folder",
+                    s.folder
+                ));
+            }
+            if !s.port.starts_with('/') {
+                return Err(format!(
+                    "streams[{i}].port {:?} must start with '/'",
+                    s.port
+                ));
+            }
+            if self.streams[..i].iter().any(|o| o.folder == s.folder) {
+                return Err(format!("streams[{i}].folder {:?} is used twice", s.folder));
+            }
+        }
+        for (i, t) in self.trials.iter().enumerate() {
+            if i > 0 && t.trial <= self.trials[i - 1].trial {
+                return Err(format!(
+                    "trials[{i}].trial {} does not follow {}",
+                    t.trial,
+                    self.trials[i - 1].trial
+                ));
+            }
+            if let Some(g) = &t.truth {
+                let seq = [
+                    ("key_press", g.key_press),
+                    ("reach_start", g.reach_start),
+                    ("reach_end", g.reach_end),
+                    ("transport_start", g.transport_start),
+                    ("transport_start_5pc", g.transport_start_5pc),
+                    ("transport_end_5pc", g.transport_end_5pc),
+                    ("transport_end", g.transport_end),
+                    ("return_start", g.return_start),
+                    ("return_end", g.return_end),
+                    ("next_key_press", g.next_key_press),
+                ];
+                for w in seq.windows(2) {
+                    if !(w[0].1.is_finite() && w[1].1.is_finite() && w[0].1 <= w[1].1) {
+                        return Err(format!(
+                            "trials[{i}] (trial {}) truth.{} = {} comes after {} = {}",
+                            t.trial, w[0].0, w[0].1, w[1].0, w[1].1
+                        ));
+                    }
+                }
+            }
+        }
+        if let Source::Synth { params, .. } = &self.source {
+            params
+                .validate()
+                .map_err(|e| format!("source.params: {e}"))?;
+        }
+        Ok(())
+    }
+
+    /// Checks that every stream's folder exists under `dir` with both dumper logs.
+    pub fn check_folders(&self, dir: &Path) -> Result<(), SessionError> {
+        for s in &self.streams {
+            for f in ["info.log", "data.log"] {
+                let p = dir.join(&s.folder).join(f);
+                if !p.is_file() {
+                    return Err(SessionError::Invalid {
+                        path: dir.join(FILE_NAME),
+                        detail: format!("stream {} (folder {:?}) has no {f}", s.port, s.folder),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}

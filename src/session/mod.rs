@@ -5,6 +5,7 @@
 //! turns the published dataset into sessions; `synth` (a sibling module) makes synthetic ones.
 
 pub mod dumper;
+pub mod floattext;
 pub mod format;
 pub mod import;
 pub mod pnm;

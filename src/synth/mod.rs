@@ -1,1 +1,424 @@
-//! Synthetic experiments.
+//! Synthetic experiments that follow the real protocol: N subjects × the 80-trial table, each
+//! trial a key press, reach, grasp, transport between the scale and a shelf slot, release and
+//! return, recorded as the real set-up would record it.
+//!
+//! Output: **one session folder per subject** (`<out>/subject_01`, …), because the method is
+//! evaluated leave-one-subject-out and the published dataset is organised per subject. Each
+//! holds the dumper folders `mocap/` (Bottles of 60 or 45 values at 100 Hz), `keys/` (one
+//! Bottle `key <n>` per press), optionally `camera/` (320×240 frames at 22 Hz), and
+//! `session.toml` with the trial table, the ground truth of every trial's phases and every
+//! parameter ([`params::SynthParams`]) and the seed, so the session can be made again exactly.
+
+pub mod camera;
+pub mod motion;
+pub mod params;
+pub mod protocol;
+pub mod timing;
+
+use crate::session::dumper::{DumpError, DumpOptions, DumpType, DumpWriter};
+use crate::session::format::{
+    SessionError, SessionFile, Source, StreamEntry, StreamKind, TrialEntry, FORMAT_VERSION,
+};
+use crate::yarp::bottle::{Bottle, Value};
+use crate::yarp::stamp::Stamp;
+use motion::{MarkerSampler, SubjectTraits, Timeline};
+use params::{MarkerLayout, SynthParams, OPTOTRAK_MISSING};
+use protocol::Protocol;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+
+/// Port names the synthetic senders use.
+pub const MOCAP_PORT: &str = "/optotrak/markers:o";
+/// The iCub camera's port.
+pub const CAMERA_PORT: &str = "/icub/cam/left";
+/// The key-press sender's port.
+pub const KEYS_PORT: &str = "/keyboard/keys:o";
+
+/// What to synthesise.
+#[derive(Clone, Debug)]
+pub struct SynthConfig {
+    /// Number of subjects (1-based numbering).
+    pub subjects: u32,
+    /// Seed of the whole experiment.
+    pub seed: u64,
+    /// Camera frames: `None` for no camera, else the dumper type (PPM, PNG or JPEG files).
+    pub camera: Option<DumpType>,
+    /// The trial table (possibly a selection of the standard one).
+    pub protocol: Protocol,
+    /// Effect sizes and constants.
+    pub params: SynthParams,
+}
+
+impl SynthConfig {
+    /// The standard experiment: 15 subjects, all 80 trials, default parameters, no camera.
+    pub fn standard(seed: u64) -> SynthConfig {
+        SynthConfig {
+            subjects: 15,
+            seed,
+            camera: None,
+            protocol: Protocol::standard(),
+            params: SynthParams::default(),
+        }
+    }
+}
+
+/// What was written for one subject.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SubjectReport {
+    /// Subject number.
+    pub subject: u32,
+    /// The session folder.
+    pub dir: PathBuf,
+    /// Marker frames stored.
+    pub mocap_frames: u64,
+    /// Camera frames stored.
+    pub camera_frames: u64,
+    /// Key presses stored.
+    pub key_presses: u64,
+    /// Length of the recording in seconds.
+    pub duration_s: f64,
+    /// Median not-careful transport duration (ground truth, 5 % bounds), seconds.
+    pub not_careful_median_s: f64,
+    /// Median careful transport duration, seconds.
+    pub careful_median_s: f64,
+}
+
+/// Why synthesis failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// Bad parameters.
+    #[error("synthetic parameters: {0}")]
+    Params(String),
+    /// Writing a dumper folder failed.
+    #[error(transparent)]
+    Dump(#[from] DumpError),
+    /// Writing `session.toml` failed.
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    /// The output folder is not usable.
+    #[error("{}: {detail}", path.display())]
+    Output {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// A seed for one purpose of one subject, derived from the experiment seed.
+fn sub_seed(seed: u64, subject: u32, purpose: u64) -> u64 {
+    let mut h = seed
+        ^ (subject as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ purpose.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
+    h ^ (h >> 33)
+}
+
+/// The traits of every subject of an experiment.
+pub fn subject_traits(cfg: &SynthConfig) -> Vec<SubjectTraits> {
+    let mut rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, 0, 0));
+    motion::draw_subjects(&cfg.params, cfg.subjects, &mut rng)
+}
+
+/// The folder of a subject's session under `out`.
+pub fn subject_dir(out: &Path, subject: u32) -> PathBuf {
+    out.join(format!("subject_{subject:02}"))
+}
+
+/// Synthesises every subject into `out` (one session folder each).
+pub fn synthesize(cfg: &SynthConfig, out: &Path) -> Result<Vec<SubjectReport>, SynthError> {
+    cfg.params.validate().map_err(SynthError::Params)?;
+    if cfg.subjects == 0 || cfg.subjects > 999 {
+        return Err(SynthError::Params(format!(
+            "{} subjects: expected 1..=999",
+            cfg.subjects
+        )));
+    }
+    if cfg.protocol.trials.is_empty() {
+        return Err(SynthError::Params("no trials selected".into()));
+    }
+    let traits = subject_traits(cfg);
+    // Subjects are independent (each has its own seeds), so they run on all cores; the result
+    // does not depend on the number of threads.
+    let workers = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(cfg.subjects as usize);
+    let next = std::sync::atomic::AtomicU32::new(1);
+    let mut results: Vec<(u32, Result<SubjectReport, SynthError>)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let s = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if s > cfg.subjects {
+                            break done;
+                        }
+                        done.push((s, synthesize_subject(cfg, s, &traits[s as usize - 1], out)));
+                    }
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("a synthesis worker panicked"))
+            .collect()
+    });
+    results.sort_by_key(|r| r.0);
+    results.into_iter().map(|r| r.1).collect()
+}
+
+/// Synthesises one subject's session into `subject_dir(out, subject)`.
+pub fn synthesize_subject(
+    cfg: &SynthConfig,
+    subject: u32,
+    traits: &SubjectTraits,
+    out: &Path,
+) -> Result<SubjectReport, SynthError> {
+    let p = &cfg.params;
+    let dir = subject_dir(out, subject);
+    if dir.exists()
+        && std::fs::read_dir(&dir)
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(true)
+    {
+        return Err(SynthError::Output {
+            path: dir,
+            detail: "already exists and is not empty; choose another --out".into(),
+        });
+    }
+    std::fs::create_dir_all(&dir).map_err(|e| SynthError::Output {
+        path: dir.clone(),
+        detail: e.to_string(),
+    })?;
+
+    let start = p.start_time + (subject as f64 - 1.0) * 3600.0;
+    let mut plan_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 1));
+    let timeline = Timeline::plan(p, traits, &cfg.protocol.trials, start + 1.0, &mut plan_rng);
+    let end = timeline.end + 1.0;
+
+    let mocap_frames = write_mocap(cfg, subject, &timeline, start, end, &dir)?;
+    let key_presses = write_keys(cfg, subject, &timeline, start, end, &dir)?;
+    let camera_frames = match cfg.camera {
+        Some(kind) => write_camera(cfg, subject, kind, &timeline, start, end, &dir)?,
+        None => 0,
+    };
+
+    let mut streams = vec![
+        StreamEntry {
+            port: MOCAP_PORT.into(),
+            folder: "mocap".into(),
+            kind: StreamKind::Mocap,
+            layout: Some(p.layout),
+            rate_hz: Some(p.mocap.rate_hz),
+        },
+        StreamEntry {
+            port: KEYS_PORT.into(),
+            folder: "keys".into(),
+            kind: StreamKind::Keys,
+            layout: None,
+            rate_hz: None,
+        },
+    ];
+    if cfg.camera.is_some() {
+        streams.push(StreamEntry {
+            port: CAMERA_PORT.into(),
+            folder: "camera".into(),
+            kind: StreamKind::Camera,
+            layout: None,
+            rate_hz: Some(p.camera.rate_hz),
+        });
+    }
+    let trials = cfg
+        .protocol
+        .trials
+        .iter()
+        .zip(&timeline.truth)
+        .map(|(t, g)| TrialEntry::from_trial(t, Some(*g)))
+        .collect::<Vec<_>>();
+    let file = SessionFile {
+        format: FORMAT_VERSION,
+        subject: Some(subject),
+        labels_known: true,
+        source: Source::Synth {
+            seed: cfg.seed,
+            subjects: cfg.subjects,
+            params: p.clone(),
+        },
+        streams,
+        trials,
+    };
+    file.write(&dir)?;
+
+    let median_of = |careful: bool| {
+        let mut d: Vec<f64> = file
+            .trials
+            .iter()
+            .filter(|t| (t.carefulness == protocol::Carefulness::C) == careful)
+            .filter_map(|t| t.truth.map(|g| g.transport_duration()))
+            .collect();
+        d.sort_by(f64::total_cmp);
+        if d.is_empty() {
+            f64::NAN
+        } else if d.len() % 2 == 1 {
+            d[d.len() / 2]
+        } else {
+            0.5 * (d[d.len() / 2 - 1] + d[d.len() / 2])
+        }
+    };
+    Ok(SubjectReport {
+        subject,
+        dir,
+        mocap_frames,
+        camera_frames,
+        key_presses,
+        duration_s: end - start,
+        not_careful_median_s: median_of(false),
+        careful_median_s: median_of(true),
+    })
+}
+
+fn write_mocap(
+    cfg: &SynthConfig,
+    subject: u32,
+    tl: &Timeline,
+    start: f64,
+    end: f64,
+    dir: &Path,
+) -> Result<u64, SynthError> {
+    let p = &cfg.params;
+    let mut w = DumpWriter::create_at(&dir.join("mocap"), DumpOptions::bottles())?;
+    w.connection(start - 0.5, MOCAP_PORT, true)?;
+    let mut tick_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 2));
+    let mut marker_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 3));
+    let mut sampler = MarkerSampler::new(p);
+    let dt = 1.0 / p.mocap.rate_hz;
+    let mut hint = 0usize;
+    let mut stored = 0u64;
+    let mut values = Vec::with_capacity(60);
+    for tick in timing::TickSource::new(p.mocap, start, end, &mut tick_rng) {
+        let (pos, att) = tl.hand(tick.acquired, &mut hint);
+        let rows = sampler.sample(p, pos, &att, dt, &mut marker_rng);
+        if tick.dropped {
+            continue;
+        }
+        values.clear();
+        for m in &rows {
+            let hidden = m[3] != 0.0;
+            match p.layout {
+                MarkerLayout::XyzVisible => {
+                    if hidden {
+                        values.extend_from_slice(&[
+                            OPTOTRAK_MISSING,
+                            OPTOTRAK_MISSING,
+                            OPTOTRAK_MISSING,
+                            1.0,
+                        ]);
+                    } else {
+                        values.extend_from_slice(m);
+                    }
+                }
+                MarkerLayout::XyzNan => {
+                    if hidden {
+                        values.extend_from_slice(&[f64::NAN; 3]);
+                    } else {
+                        values.extend_from_slice(&m[..3]);
+                    }
+                }
+            }
+        }
+        w.write_values(
+            Some(Stamp::new(tick.count, tick.stamp)),
+            tick.received,
+            &values,
+        )?;
+        stored += 1;
+    }
+    w.connection(end + 0.5, MOCAP_PORT, false)?;
+    w.finish()?;
+    Ok(stored)
+}
+
+fn write_keys(
+    cfg: &SynthConfig,
+    subject: u32,
+    tl: &Timeline,
+    start: f64,
+    end: f64,
+    dir: &Path,
+) -> Result<u64, SynthError> {
+    let p = &cfg.params;
+    let mut w = DumpWriter::create_at(&dir.join("keys"), DumpOptions::bottles())?;
+    w.connection(start - 0.5, KEYS_PORT, true)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 4));
+    let mut presses: Vec<f64> = tl.truth.iter().map(|g| g.key_press).collect();
+    if let Some(last) = tl.truth.last() {
+        presses.push(last.next_key_press);
+    }
+    let jitter = rand_distr::Normal::new(0.0, p.keys.jitter_s.max(0.0))
+        .map_err(|e| SynthError::Params(e.to_string()))?;
+    for (n, t) in presses.iter().enumerate() {
+        use rand::Rng;
+        use rand_distr::Distribution;
+        let stamp = t + p.keys.clock_offset_s + jitter.sample(&mut rng);
+        let received = t + 2e-4 + p.keys.latency_s * rng.gen_range(0.5..1.5);
+        let b = Bottle(vec![
+            Value::String("key".into()),
+            Value::Int32(n as i32 + 1),
+        ]);
+        w.write_bottle(Some(Stamp::new(n as i32, stamp)), received, &b)?;
+    }
+    w.connection(end + 0.5, KEYS_PORT, false)?;
+    w.finish()?;
+    Ok(presses.len() as u64)
+}
+
+fn write_camera(
+    cfg: &SynthConfig,
+    subject: u32,
+    kind: DumpType,
+    tl: &Timeline,
+    start: f64,
+    end: f64,
+    dir: &Path,
+) -> Result<u64, SynthError> {
+    let p = &cfg.params;
+    let opts = DumpOptions {
+        kind,
+        ..DumpOptions::images()
+    };
+    let mut w = DumpWriter::create_at(&dir.join("camera"), opts)?;
+    w.connection(start - 0.5, CAMERA_PORT, true)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 5));
+    let renderer = camera::CameraRenderer::new(sub_seed(cfg.seed, subject, 6));
+    let mut frame = camera::CameraRenderer::new_frame();
+    let (mut hint, mut glass_hint, mut trial_hint) = (0usize, 0usize, 0usize);
+    let mut stored = 0u64;
+    for tick in timing::TickSource::new(p.camera, start, end, &mut rng) {
+        if tick.dropped {
+            continue;
+        }
+        let (grasp, attitude) = tl.hand(tick.acquired, &mut hint);
+        let glass = tl.glass(tick.acquired, &mut glass_hint, &mut trial_hint);
+        renderer.render(
+            &camera::View {
+                grasp,
+                attitude,
+                glass,
+            },
+            &mut frame,
+        );
+        w.write_image(
+            Some(Stamp::new(tick.count, tick.stamp)),
+            tick.received,
+            &frame,
+        )?;
+        stored += 1;
+    }
+    w.connection(end + 0.5, CAMERA_PORT, false)?;
+    w.finish()?;
+    Ok(stored)
+}

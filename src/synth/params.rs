@@ -1,0 +1,252 @@
+//! Every effect size and constant of the synthetic experiment, in one serialisable struct that is
+//! written into each synthetic `session.toml`, so a session says exactly how it was made.
+//!
+//! Defaults follow the paper (Lastrico et al. 2020) where it gives numbers: not-careful transports
+//! last 1.47 s (median over subjects), careful ones clearly longer, subject 8 moves carefully even
+//! with empty glasses (2.04 s), weight changes the movement only slightly.
+
+use super::timing::StreamTiming;
+use serde::{Deserialize, Serialize};
+
+/// How marker frames are laid out in the mocap Bottles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarkerLayout {
+    /// 60 values: 15 × (x y z visible), visible 0 = seen, 1 = occluded (the dataset's layout);
+    /// occluded coordinates carry Optotrak's missing value.
+    XyzVisible,
+    /// 45 values: 15 × (x y z), occluded coordinates NaN.
+    XyzNan,
+}
+
+impl MarkerLayout {
+    /// Values per frame.
+    pub fn values(self) -> usize {
+        match self {
+            MarkerLayout::XyzVisible => 60,
+            MarkerLayout::XyzNan => 45,
+        }
+    }
+}
+
+/// Optotrak's value for a coordinate it could not measure.
+pub const OPTOTRAK_MISSING: f64 = -3.697314e28;
+
+/// The parameters of a synthetic experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SynthParams {
+    /// Median over subjects of each subject's median not-careful transport duration, in
+    /// seconds, measured between the points where hand speed crosses 5 % of its peak.
+    pub not_careful_median_s: f64,
+    /// Spread (standard deviation) of the subjects' median not-careful durations, seconds.
+    pub subject_spread_s: f64,
+    /// Mean ratio of a subject's careful to not-careful median duration.
+    pub careful_ratio: f64,
+    /// Standard deviation of that ratio across subjects.
+    pub careful_ratio_spread: f64,
+    /// Log-normal spread of single transports around the subject's median.
+    pub trial_spread: f64,
+    /// How transport duration grows with distance: duration ∝ (distance / median distance)^this.
+    pub distance_exponent: f64,
+    /// The subject (1-based) who moves carefully even with empty glasses, if any.
+    pub always_careful_subject: Option<u32>,
+    /// That subject's median not-careful transport duration, seconds.
+    pub always_careful_median_s: f64,
+    /// Where in the movement (fraction 0..1) hand speed peaks when not careful.
+    pub not_careful_peak_at: f64,
+    /// Where hand speed peaks when careful (earlier: a longer, gentler deceleration).
+    pub careful_peak_at: f64,
+    /// Sharpness of the bell-shaped speed profile (2 = minimum jerk); careful adds to it.
+    pub profile_order: f64,
+    /// Extra profile order for careful transports (smoother starts and stops).
+    pub careful_extra_order: f64,
+    /// Lift height above the start surface before moving away, mm (not careful).
+    pub lift_mm: f64,
+    /// Lift height when careful, mm.
+    pub careful_lift_mm: f64,
+    /// Ratio of heavy to light transport duration (weight's small effect on timing).
+    pub heavy_duration_ratio: f64,
+    /// Extra onset order for heavy glasses: slower acceleration at lift-off, which mostly lowers
+    /// the vertical speed while the glass leaves the surface.
+    pub heavy_onset_order: f64,
+    /// Lift height change for heavy glasses, mm (negative: lifted less).
+    pub heavy_lift_mm: f64,
+    /// Median reach duration (rest → glass), seconds.
+    pub reach_s: f64,
+    /// Median return duration (glass → rest), seconds.
+    pub return_s: f64,
+    /// Reaction time from the key press to the start of the reach, seconds.
+    pub reaction_s: f64,
+    /// Time the hand stays on the glass before lifting it, seconds.
+    pub grasp_s: f64,
+    /// Time the hand stays on the glass after setting it down, seconds.
+    pub release_s: f64,
+    /// Time at rest before the next key press, seconds.
+    pub rest_s: f64,
+    /// Log-normal spread of the non-transport phase durations.
+    pub phase_spread: f64,
+    /// Mean amplitude of physiological tremor (per axis), mm.
+    pub tremor_mm: f64,
+    /// Lowest tremor frequency, Hz.
+    pub tremor_min_hz: f64,
+    /// Highest tremor frequency, Hz.
+    pub tremor_max_hz: f64,
+    /// White measurement noise of each marker coordinate, mm.
+    pub marker_noise_mm: f64,
+    /// Amplitude of the slow hand-orientation wobble, radians.
+    pub orientation_wobble_rad: f64,
+    /// Probability that a marker is hidden while deep in a lower right shelf slot.
+    pub shelf_occlusion: f64,
+    /// The same for the upper right slots (partly hidden by the shelf's side wall).
+    pub upper_shelf_occlusion: f64,
+    /// Rate of brief random dropouts per marker, per second.
+    pub dropout_rate_hz: f64,
+    /// Mean duration of a brief dropout, seconds.
+    pub dropout_s: f64,
+    /// Marker layout of the mocap Bottles.
+    pub layout: MarkerLayout,
+    /// Session clock time of the first subject's first sample (Unix seconds).
+    pub start_time: f64,
+    /// Optotrak stream timing.
+    pub mocap: StreamTiming,
+    /// Camera stream timing.
+    pub camera: StreamTiming,
+    /// Key-press stream timing (rate unused: one message per press).
+    pub keys: StreamTiming,
+}
+
+impl Default for SynthParams {
+    fn default() -> Self {
+        SynthParams {
+            not_careful_median_s: 1.47,
+            subject_spread_s: 0.15,
+            careful_ratio: 1.40,
+            careful_ratio_spread: 0.06,
+            trial_spread: 0.08,
+            distance_exponent: 0.3,
+            always_careful_subject: Some(8),
+            always_careful_median_s: 2.04,
+            not_careful_peak_at: 0.47,
+            careful_peak_at: 0.40,
+            profile_order: 2.0,
+            careful_extra_order: 0.6,
+            lift_mm: 60.0,
+            careful_lift_mm: 40.0,
+            heavy_duration_ratio: 1.03,
+            heavy_onset_order: 0.5,
+            heavy_lift_mm: -5.0,
+            reach_s: 0.95,
+            return_s: 1.0,
+            reaction_s: 0.45,
+            grasp_s: 0.4,
+            release_s: 0.35,
+            rest_s: 0.8,
+            phase_spread: 0.12,
+            tremor_mm: 0.25,
+            tremor_min_hz: 8.0,
+            tremor_max_hz: 12.0,
+            marker_noise_mm: 0.05,
+            orientation_wobble_rad: 0.05,
+            shelf_occlusion: 0.85,
+            upper_shelf_occlusion: 0.25,
+            dropout_rate_hz: 0.3,
+            dropout_s: 0.06,
+            layout: MarkerLayout::XyzVisible,
+            start_time: 1_600_000_000.0,
+            mocap: StreamTiming {
+                rate_hz: 100.0,
+                jitter_s: 0.0002,
+                clock_offset_s: 0.0,
+                latency_s: 0.002,
+                drop_probability: 0.0,
+            },
+            camera: StreamTiming {
+                rate_hz: 22.0,
+                jitter_s: 0.002,
+                clock_offset_s: 0.0,
+                latency_s: 0.008,
+                drop_probability: 0.0,
+            },
+            keys: StreamTiming {
+                rate_hz: 0.0,
+                jitter_s: 0.001,
+                clock_offset_s: 0.0,
+                latency_s: 0.001,
+                drop_probability: 0.0,
+            },
+        }
+    }
+}
+
+impl SynthParams {
+    /// Checks that the parameters describe a possible experiment.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("not_careful_median_s", self.not_careful_median_s),
+            ("careful_ratio", self.careful_ratio),
+            ("always_careful_median_s", self.always_careful_median_s),
+            ("profile_order", self.profile_order),
+            ("heavy_duration_ratio", self.heavy_duration_ratio),
+            ("reach_s", self.reach_s),
+            ("return_s", self.return_s),
+            ("dropout_s", self.dropout_s),
+            ("mocap.rate_hz", self.mocap.rate_hz),
+            ("camera.rate_hz", self.camera.rate_hz),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} = {v} must be a positive number"));
+            }
+        }
+        let non_negative = [
+            ("subject_spread_s", self.subject_spread_s),
+            ("careful_ratio_spread", self.careful_ratio_spread),
+            ("trial_spread", self.trial_spread),
+            ("careful_extra_order", self.careful_extra_order),
+            ("heavy_onset_order", self.heavy_onset_order),
+            ("reaction_s", self.reaction_s),
+            ("grasp_s", self.grasp_s),
+            ("release_s", self.release_s),
+            ("rest_s", self.rest_s),
+            ("phase_spread", self.phase_spread),
+            ("tremor_mm", self.tremor_mm),
+            ("marker_noise_mm", self.marker_noise_mm),
+            ("dropout_rate_hz", self.dropout_rate_hz),
+            ("lift_mm", self.lift_mm),
+            ("careful_lift_mm", self.careful_lift_mm),
+        ];
+        for (name, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} = {v} must be ≥ 0"));
+            }
+        }
+        for (name, v) in [
+            ("not_careful_peak_at", self.not_careful_peak_at),
+            ("careful_peak_at", self.careful_peak_at),
+        ] {
+            if !(0.2..=0.8).contains(&v) {
+                return Err(format!("{name} = {v} must be within 0.2..=0.8"));
+            }
+        }
+        for (name, v) in [
+            ("shelf_occlusion", self.shelf_occlusion),
+            ("upper_shelf_occlusion", self.upper_shelf_occlusion),
+            ("mocap.drop_probability", self.mocap.drop_probability),
+            ("camera.drop_probability", self.camera.drop_probability),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} = {v} must be a probability"));
+            }
+        }
+        if !(self.tremor_min_hz > 0.0 && self.tremor_max_hz >= self.tremor_min_hz) {
+            return Err("tremor band must satisfy 0 < tremor_min_hz ≤ tremor_max_hz".into());
+        }
+        if self.lift_mm + self.heavy_lift_mm < 0.0
+            || self.careful_lift_mm + self.heavy_lift_mm < 0.0
+        {
+            return Err("heavy_lift_mm makes a lift height negative".into());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,356 @@
+//! The experiment's trial table (`trial-sequence.csv`): for each of the 80 trials, the block,
+//! the glass's weight and carefulness, where it starts (scale or shelf) and the shelf slot
+//! (level, position, letter and number) it goes to or comes from.
+//!
+//! The table of the real protocol is embedded ([`Protocol::standard`]); [`Protocol::parse_csv`]
+//! reads any table with the same columns, in any order.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// The glass's weight class.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Weight {
+    /// The light glass.
+    W1,
+    /// The heavy glass.
+    W2,
+}
+
+/// Whether the glass needs care (full to the brim) or not (empty).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Carefulness {
+    /// Not careful: the glass is empty.
+    NC,
+    /// Careful: the glass is full of water.
+    C,
+}
+
+/// Where the glass is at the start of a trial.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Start {
+    /// On a shelf slot: the transport goes shelf → scale.
+    Shelf,
+    /// On the scale: the transport goes scale → shelf.
+    Scale,
+}
+
+/// Shelf level.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShelfLevel {
+    /// The lower level.
+    Low,
+    /// The upper level.
+    High,
+}
+
+/// Position along the shelves, seen by the person: the left shelf holds `far_left` and `left`,
+/// the right shelf `right` and `far_right`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShelfPosition {
+    /// Outer slot of the left shelf.
+    FarLeft,
+    /// Inner slot of the left shelf.
+    Left,
+    /// Inner slot of the right shelf.
+    Right,
+    /// Outer slot of the right shelf.
+    FarRight,
+}
+
+impl ShelfPosition {
+    /// Lateral index from the person's left, 0..=3.
+    pub fn index(self) -> usize {
+        match self {
+            ShelfPosition::FarLeft => 0,
+            ShelfPosition::Left => 1,
+            ShelfPosition::Right => 2,
+            ShelfPosition::FarRight => 3,
+        }
+    }
+
+    /// Whether the slot is on the right shelf.
+    pub fn is_right(self) -> bool {
+        matches!(self, ShelfPosition::Right | ShelfPosition::FarRight)
+    }
+}
+
+/// One row of the trial table.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Trial {
+    /// Trial number, 1-based, in execution order.
+    pub trial: u32,
+    /// Block name (`Familiarization`, `Block 1 - repetition 1`, …).
+    pub block: String,
+    /// Weight class of the glass.
+    pub weight: Weight,
+    /// Whether the glass needs care.
+    pub carefulness: Carefulness,
+    /// Where the glass starts.
+    pub start: Start,
+    /// Level of the shelf slot.
+    pub shelf_level: ShelfLevel,
+    /// Position of the shelf slot.
+    pub shelf_position: ShelfPosition,
+    /// The letter on the slot.
+    pub position_label: String,
+    /// The slot's number (1..=8).
+    pub position_number: u32,
+}
+
+impl Trial {
+    /// Whether this trial belongs to the familiarisation block (excluded from training).
+    pub fn is_familiarization(&self) -> bool {
+        self.block.eq_ignore_ascii_case("familiarization")
+            || self.block.eq_ignore_ascii_case("familiarisation")
+    }
+
+    /// The carefulness label as a boolean.
+    pub fn careful(&self) -> bool {
+        self.carefulness == Carefulness::C
+    }
+
+    /// The weight label as a boolean.
+    pub fn heavy(&self) -> bool {
+        self.weight == Weight::W2
+    }
+}
+
+/// Why a trial table could not be read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProtocolError {
+    /// The file (or `<embedded>`).
+    pub file: String,
+    /// 1-based line.
+    pub line: usize,
+    /// What is wrong, naming the column.
+    pub detail: String,
+}
+
+impl fmt::Display for ProtocolError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} line {}: {}", self.file, self.line, self.detail)
+    }
+}
+
+impl std::error::Error for ProtocolError {}
+
+/// The trial table.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Protocol {
+    /// Trials in execution order.
+    pub trials: Vec<Trial>,
+}
+
+/// The columns of `trial-sequence.csv`.
+pub const COLUMNS: [&str; 9] = [
+    "trial",
+    "block",
+    "weight",
+    "carefulness",
+    "start",
+    "shelf_level",
+    "shelf_position",
+    "position_label",
+    "position_number",
+];
+
+const STANDARD_CSV: &str = include_str!("trial-sequence.csv");
+
+impl Protocol {
+    /// The 80-trial protocol of the experiment.
+    pub fn standard() -> Protocol {
+        Protocol::parse_csv(STANDARD_CSV, "<embedded trial-sequence.csv>")
+            .expect("the embedded trial table is valid")
+    }
+
+    /// Reads a trial table file.
+    pub fn read(path: &std::path::Path) -> Result<Protocol, ProtocolError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ProtocolError {
+            file: path.display().to_string(),
+            line: 0,
+            detail: e.to_string(),
+        })?;
+        Protocol::parse_csv(&text, &path.display().to_string())
+    }
+
+    /// Parses a trial table; `file` only names it in errors.
+    pub fn parse_csv(text: &str, file: &str) -> Result<Protocol, ProtocolError> {
+        let err = |line: usize, detail: String| ProtocolError {
+            file: file.to_string(),
+            line,
+            detail,
+        };
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
+        let (_, header) = lines.next().ok_or_else(|| err(1, "empty file".into()))?;
+        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let mut at = [0usize; 9];
+        for (k, col) in COLUMNS.iter().enumerate() {
+            at[k] = names
+                .iter()
+                .position(|n| n == col)
+                .ok_or_else(|| err(1, format!("header has no column {col:?}")))?;
+        }
+        let mut trials: Vec<Trial> = Vec::new();
+        for (n, line) in lines {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+            if cells.len() != names.len() {
+                return Err(err(
+                    n,
+                    format!("{} columns, the header has {}", cells.len(), names.len()),
+                ));
+            }
+            let cell = |k: usize| cells[at[k]];
+            let bad = |k: usize, want: &str| {
+                err(
+                    n,
+                    format!("column {} {:?} is not {want}", COLUMNS[k], cell(k)),
+                )
+            };
+            let trial: u32 = cell(0).parse().map_err(|_| bad(0, "a trial number"))?;
+            let weight = match cell(2) {
+                "W1" => Weight::W1,
+                "W2" => Weight::W2,
+                _ => return Err(bad(2, "W1 or W2")),
+            };
+            let carefulness = match cell(3) {
+                "NC" => Carefulness::NC,
+                "C" => Carefulness::C,
+                _ => return Err(bad(3, "NC or C")),
+            };
+            let start = match cell(4) {
+                "shelf" => Start::Shelf,
+                "scale" => Start::Scale,
+                _ => return Err(bad(4, "shelf or scale")),
+            };
+            let shelf_level = match cell(5) {
+                "low" => ShelfLevel::Low,
+                "high" => ShelfLevel::High,
+                _ => return Err(bad(5, "low or high")),
+            };
+            let shelf_position = match cell(6) {
+                "far_left" => ShelfPosition::FarLeft,
+                "left" => ShelfPosition::Left,
+                "right" => ShelfPosition::Right,
+                "far_right" => ShelfPosition::FarRight,
+                _ => return Err(bad(6, "far_left, left, right or far_right")),
+            };
+            let position_number: u32 = cell(8)
+                .parse()
+                .ok()
+                .filter(|p| (1..=8).contains(p))
+                .ok_or_else(|| bad(8, "a slot number 1..=8"))?;
+            if let Some(prev) = trials.last() {
+                if trial <= prev.trial {
+                    return Err(bad(0, "greater than the previous trial number"));
+                }
+            }
+            trials.push(Trial {
+                trial,
+                block: cell(1).to_string(),
+                weight,
+                carefulness,
+                start,
+                shelf_level,
+                shelf_position,
+                position_label: cell(7).to_string(),
+                position_number,
+            });
+        }
+        if trials.is_empty() {
+            return Err(err(2, "no trials".into()));
+        }
+        Ok(Protocol { trials })
+    }
+
+    /// Keeps only the trials whose numbers are in `numbers` (in table order).
+    pub fn select(&self, numbers: &[u32]) -> Protocol {
+        Protocol {
+            trials: self
+                .trials
+                .iter()
+                .filter(|t| numbers.contains(&t.trial))
+                .cloned()
+                .collect(),
+        }
+    }
+}
+
+/// Parses a trial selection such as `17-24,40,77-80`.
+pub fn parse_selection(text: &str) -> Result<Vec<u32>, String> {
+    let mut out = Vec::new();
+    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let (a, b) = part.split_once('-').unwrap_or((part, part));
+        let a: u32 = a
+            .trim()
+            .parse()
+            .map_err(|_| format!("{part:?} is not a trial number or range"))?;
+        let b: u32 = b
+            .trim()
+            .parse()
+            .map_err(|_| format!("{part:?} is not a trial number or range"))?;
+        if a > b || b - a > 10_000 {
+            return Err(format!("{part:?} is not an ascending range"));
+        }
+        out.extend(a..=b);
+    }
+    if out.is_empty() {
+        return Err("empty trial selection".into());
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_standard_protocol_is_balanced() {
+        let p = Protocol::standard();
+        assert_eq!(p.trials.len(), 80);
+        let main: Vec<_> = p
+            .trials
+            .iter()
+            .filter(|t| !t.is_familiarization())
+            .collect();
+        assert_eq!(main.len(), 64);
+        for w in [Weight::W1, Weight::W2] {
+            for c in [Carefulness::NC, Carefulness::C] {
+                let n = main
+                    .iter()
+                    .filter(|t| t.weight == w && t.carefulness == c)
+                    .count();
+                assert_eq!(n, 16, "{w:?} {c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn errors_name_line_and_column() {
+        let bad = "trial,block,weight,carefulness,start,shelf_level,shelf_position,position_label,position_number\n1,F,W1,NC,shelf,low,far_right,Z,8\n2,F,W3,NC,shelf,low,far_right,Z,8\n";
+        let e = Protocol::parse_csv(bad, "t.csv").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "t.csv line 3: column weight \"W3\" is not W1 or W2"
+        );
+        let e = Protocol::parse_csv("trial,block\n", "t.csv").unwrap_err();
+        assert!(e.to_string().contains("no column \"weight\""));
+    }
+
+    #[test]
+    fn selections() {
+        assert_eq!(parse_selection("1-3,7").unwrap(), vec![1, 2, 3, 7]);
+        assert!(parse_selection("3-1").is_err());
+        assert!(parse_selection("x").is_err());
+        assert_eq!(Protocol::standard().select(&[17, 18]).trials.len(), 2);
+    }
+}

@@ -1,0 +1,432 @@
+//! Synthetic experiments: the effect sizes the parameters promise, the movement a motion-capture
+//! person would accept (bell-shaped speed, tremor band, rigid markers, occlusion where the
+//! shelves hide the hand), the session folders, the camera and the timing options.
+
+use careful::session::dumper::{DumpFolder, DumpType, Payload};
+use careful::session::format::{SessionFile, StreamKind, TrialTruth};
+use careful::synth::motion::{self, Timeline};
+use careful::synth::params::{MarkerLayout, SynthParams, OPTOTRAK_MISSING};
+use careful::synth::protocol::{Protocol, Weight};
+use careful::synth::{subject_dir, subject_traits, synthesize, SynthConfig};
+use rand::SeedableRng;
+use std::path::Path;
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Plans (without writing) every subject of an experiment: per subject, (trial, truth) pairs.
+fn plan_all(cfg: &SynthConfig) -> Vec<Vec<(careful::synth::protocol::Trial, TrialTruth)>> {
+    subject_traits(cfg)
+        .iter()
+        .enumerate()
+        .map(|(i, tr)| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed * 1000 + i as u64);
+            let tl = Timeline::plan(&cfg.params, tr, &cfg.protocol.trials, 0.0, &mut rng);
+            cfg.protocol.trials.iter().cloned().zip(tl.truth).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn effect_sizes_follow_the_parameters() {
+    let cfg = SynthConfig::standard(11);
+    let subjects = plan_all(&cfg);
+    let med = |s: &[(careful::synth::protocol::Trial, TrialTruth)], careful: bool| {
+        let mut d: Vec<f64> = s
+            .iter()
+            .filter(|(t, _)| t.careful() == careful)
+            .map(|(_, g)| g.transport_duration())
+            .collect();
+        median(&mut d)
+    };
+    let mut nc: Vec<f64> = subjects.iter().map(|s| med(s, false)).collect();
+    let c: Vec<f64> = subjects.iter().map(|s| med(s, true)).collect();
+    // Subject 8 moves carefully even with empty glasses.
+    assert!((nc[7] - 2.04).abs() < 0.1, "subject 8 NC median {}", nc[7]);
+    assert!(
+        c[7] / nc[7] < 1.15,
+        "subject 8 barely changes: {} vs {}",
+        c[7],
+        nc[7]
+    );
+    for (i, (a, b)) in nc.iter().zip(&c).enumerate() {
+        if i != 7 {
+            assert!(
+                b / a > 1.2,
+                "subject {}: careful {b} not clearly longer than {a}",
+                i + 1
+            );
+        }
+    }
+    let others: Vec<f64> = nc
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != 7)
+        .map(|(_, v)| *v)
+        .collect();
+    let mean = others.iter().sum::<f64>() / others.len() as f64;
+    let sd =
+        (others.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (others.len() - 1) as f64).sqrt();
+    assert!((0.08..0.25).contains(&sd), "subject spread {sd}");
+    let m = median(&mut nc);
+    assert!((m - 1.47).abs() < 0.05, "median over subjects {m}");
+    // Weight changes the duration only slightly.
+    let mut w1 = Vec::new();
+    let mut w2 = Vec::new();
+    for s in &subjects {
+        for (t, g) in s {
+            if t.weight == Weight::W1 {
+                w1.push(g.transport_duration())
+            } else {
+                w2.push(g.transport_duration())
+            }
+        }
+    }
+    let ratio = median(&mut w2) / median(&mut w1);
+    assert!((0.98..1.08).contains(&ratio), "weight ratio {ratio}");
+}
+
+#[test]
+fn the_same_seed_makes_the_same_experiment() {
+    let a = plan_all(&SynthConfig::standard(5));
+    let b = plan_all(&SynthConfig::standard(5));
+    let c = plan_all(&SynthConfig::standard(6));
+    assert_eq!(a[3], b[3]);
+    assert_ne!(a[3], c[3]);
+}
+
+fn small(seed: u64, trials: &[u32]) -> SynthConfig {
+    let mut cfg = SynthConfig::standard(seed);
+    cfg.subjects = 1;
+    cfg.protocol = Protocol::standard().select(trials);
+    cfg
+}
+
+fn read_markers(dir: &Path) -> (DumpFolder, Vec<Vec<f64>>) {
+    let f = DumpFolder::read(&dir.join("mocap")).unwrap();
+    let rows = f
+        .entries
+        .iter()
+        .map(|e| match &e.payload {
+            Payload::Bottle(b) => b.iter().map(|v| v.as_f64().unwrap()).collect(),
+            _ => panic!("mocap holds Bottles"),
+        })
+        .collect();
+    (f, rows)
+}
+
+#[test]
+fn markers_move_like_a_hand() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small(21, &[17, 18, 20, 22]);
+    synthesize(&cfg, tmp.path()).unwrap();
+    let dir = subject_dir(tmp.path(), 1);
+    let session = SessionFile::read(&dir).unwrap();
+    session.check_folders(&dir).unwrap();
+    let (folder, rows) = read_markers(&dir);
+    assert!(rows.iter().all(|r| r.len() == 60));
+    let times: Vec<f64> = folder.entries.iter().map(|e| e.time).collect();
+    // 100 Hz, stamps from one clock with sub-millisecond jitter.
+    for w in times.windows(2) {
+        assert!((w[1] - w[0] - 0.01).abs() < 0.003, "{}", w[1] - w[0]);
+    }
+    // Rigid markers: the distance between the knuckle markers 1 and 2 stays put.
+    let d12: Vec<f64> = rows
+        .iter()
+        .filter(|r| r[3] == 0.0 && r[7] == 0.0)
+        .map(|r| ((r[0] - r[4]).powi(2) + (r[1] - r[5]).powi(2) + (r[2] - r[6]).powi(2)).sqrt())
+        .collect();
+    let mean = d12.iter().sum::<f64>() / d12.len() as f64;
+    let sd = (d12.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / d12.len() as f64).sqrt();
+    assert!(sd < 0.2, "rigid within noise: sd {sd} mm");
+    // Hand position: mean of the visible markers, rigidly offset from the grasp point, so its
+    // velocity is the hand's. Use the watch marker 4 where visible, else skip.
+    for entry in &session.trials {
+        let g = entry.truth.unwrap();
+        let speed = |t0: f64, t1: f64| -> Vec<(f64, f64)> {
+            let idx: Vec<usize> = (0..times.len())
+                .filter(|&i| times[i] >= t0 && times[i] <= t1)
+                .collect();
+            let mut out = Vec::new();
+            for w in idx.windows(5) {
+                let (a, b) = (w[0], w[4]);
+                let m = (0..15).find(|&m| rows[a][m * 4 + 3] == 0.0 && rows[b][m * 4 + 3] == 0.0);
+                if let Some(m) = m {
+                    let d: f64 = (0..3)
+                        .map(|c| (rows[b][m * 4 + c] - rows[a][m * 4 + c]).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    out.push((times[w[2]], d / (times[b] - times[a])));
+                }
+            }
+            out
+        };
+        let transport = speed(g.transport_start, g.transport_end);
+        let (t_peak, v_peak) =
+            transport
+                .iter()
+                .cloned()
+                .fold((0.0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+        assert!(
+            (300.0..1600.0).contains(&v_peak),
+            "trial {}: peak {v_peak} mm/s",
+            entry.trial
+        );
+        let rel = (t_peak - g.transport_start) / (g.transport_end - g.transport_start);
+        assert!((0.25..0.7).contains(&rel), "bell-shaped: peak at {rel}");
+        let rest = speed(g.key_press, g.reach_start);
+        let v_rest = rest.iter().map(|s| s.1).fold(0.0, f64::max);
+        assert!(v_rest < 0.1 * v_peak, "still at rest: {v_rest} mm/s");
+        // The transport is the middle one of three speed peaks in the trial.
+        let reach = speed(g.reach_start, g.reach_end)
+            .iter()
+            .map(|s| s.1)
+            .fold(0.0, f64::max);
+        let back = speed(g.return_start, g.return_end)
+            .iter()
+            .map(|s| s.1)
+            .fold(0.0, f64::max);
+        let dwell = speed(g.reach_end + 0.05, g.transport_start - 0.05)
+            .iter()
+            .map(|s| s.1)
+            .fold(0.0, f64::max);
+        assert!(
+            reach > 5.0 * dwell && back > 5.0 * dwell && v_peak > 5.0 * dwell,
+            "three peaks"
+        );
+    }
+}
+
+#[test]
+fn tremor_sits_in_the_physiological_band() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = small(4, &[17, 18, 19]);
+    cfg.params.marker_noise_mm = 0.02;
+    cfg.params.dropout_rate_hz = 0.0;
+    synthesize(&cfg, tmp.path()).unwrap();
+    let dir = subject_dir(tmp.path(), 1);
+    let session = SessionFile::read(&dir).unwrap();
+    let (folder, rows) = read_markers(&dir);
+    // The longest rest: from the end of trial 1's return to the start of trial 2's reach.
+    let (a, b) = (
+        session.trials[0].truth.unwrap(),
+        session.trials[1].truth.unwrap(),
+    );
+    let idx: Vec<usize> = (0..rows.len())
+        .filter(|&i| {
+            folder.entries[i].time > a.return_end + 0.05
+                && folder.entries[i].time < b.reach_start - 0.05
+        })
+        .collect();
+    assert!(idx.len() > 60, "{} rest samples", idx.len());
+    let mut best = (0.0, 0.0);
+    let mut powers = Vec::new();
+    let mut amplitude: f64 = 0.0;
+    for axis in 0..3 {
+        // Remove the linear trend (the hand settling), then look above voluntary movement.
+        let raw: Vec<f64> = idx.iter().map(|&i| rows[i][axis]).collect();
+        let n = raw.len() as f64;
+        let kx = (n - 1.0) / 2.0;
+        let my = raw.iter().sum::<f64>() / n;
+        let slope = raw
+            .iter()
+            .enumerate()
+            .map(|(k, v)| (k as f64 - kx) * (v - my))
+            .sum::<f64>()
+            / raw
+                .iter()
+                .enumerate()
+                .map(|(k, _)| (k as f64 - kx).powi(2))
+                .sum::<f64>();
+        let x: Vec<f64> = raw
+            .iter()
+            .enumerate()
+            .map(|(k, v)| v - slope * (k as f64 - kx))
+            .collect();
+        let mean = my;
+        amplitude = amplitude.max(x.iter().map(|v| (v - mean).abs()).fold(0.0, f64::max));
+        for fi in 30..=200 {
+            let f = fi as f64 / 10.0;
+            let (mut re, mut im) = (0.0, 0.0);
+            for (k, v) in x.iter().enumerate() {
+                let ph = 2.0 * std::f64::consts::PI * f * k as f64 / 100.0;
+                re += (v - mean) * ph.cos();
+                im += (v - mean) * ph.sin();
+            }
+            let p = re * re + im * im;
+            powers.push(p);
+            if p > best.1 {
+                best = (f, p);
+            }
+        }
+    }
+    assert!(
+        (7.5..=12.5).contains(&best.0),
+        "tremor peak at {} Hz",
+        best.0
+    );
+    assert!(amplitude < 1.0, "sub-millimetre: {amplitude} mm");
+}
+
+#[test]
+fn occlusion_clusters_at_the_lower_right_slots() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 18: low right (U), 19: low far right (Z), 17: high far left (H), 21: low far left (M).
+    let cfg = small(8, &[17, 18, 19, 21]);
+    synthesize(&cfg, tmp.path()).unwrap();
+    let dir = subject_dir(tmp.path(), 1);
+    let session = SessionFile::read(&dir).unwrap();
+    let (folder, rows) = read_markers(&dir);
+    let hidden_fraction = |g: &TrialTruth| {
+        let idx: Vec<usize> = (0..rows.len())
+            .filter(|&i| {
+                folder.entries[i].time >= g.key_press && folder.entries[i].time < g.next_key_press
+            })
+            .collect();
+        let hidden: usize = idx
+            .iter()
+            .map(|&i| (0..4).filter(|m| rows[i][m * 4 + 3] == 1.0).count())
+            .sum();
+        hidden as f64 / (4 * idx.len()) as f64
+    };
+    let f: Vec<f64> = session
+        .trials
+        .iter()
+        .map(|t| hidden_fraction(&t.truth.unwrap()))
+        .collect();
+    assert!(f[1] > 2.0 * f[0] && f[1] > 2.0 * f[3], "{f:?}");
+    assert!(f[2] > 2.0 * f[0] && f[2] > 2.0 * f[3], "{f:?}");
+    // Occluded markers carry Optotrak's missing value.
+    for r in &rows {
+        for m in 0..15 {
+            if r[m * 4 + 3] == 1.0 {
+                assert_eq!(r[m * 4], OPTOTRAK_MISSING);
+            } else {
+                assert!(r[m * 4].abs() < 3000.0);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_45_value_layout_uses_nan() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = small(9, &[18]);
+    cfg.params.layout = MarkerLayout::XyzNan;
+    synthesize(&cfg, tmp.path()).unwrap();
+    let dir = subject_dir(tmp.path(), 1);
+    let (_, rows) = read_markers(&dir);
+    assert!(rows.iter().all(|r| r.len() == 45));
+    let nan = rows
+        .iter()
+        .flat_map(|r| r.iter())
+        .filter(|v| v.is_nan())
+        .count();
+    assert!(nan > 0 && nan % 3 == 0);
+    let session = SessionFile::read(&dir).unwrap();
+    assert_eq!(
+        session.stream(StreamKind::Mocap).unwrap().layout,
+        Some(MarkerLayout::XyzNan)
+    );
+}
+
+#[test]
+fn keys_and_session_file_match_the_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small(2, &[17, 30, 63]);
+    let reports = synthesize(&cfg, tmp.path()).unwrap();
+    let dir = subject_dir(tmp.path(), 1);
+    assert_eq!(reports[0].dir, dir);
+    let session = SessionFile::read(&dir).unwrap();
+    assert_eq!(session.subject, Some(1));
+    assert_eq!(
+        session.trials.iter().map(|t| t.trial).collect::<Vec<_>>(),
+        vec![17, 30, 63]
+    );
+    let keys = DumpFolder::read(&dir.join("keys")).unwrap();
+    assert_eq!(keys.entries.len(), 4);
+    for (e, t) in keys.entries.iter().zip(&session.trials) {
+        assert!((e.time - t.truth.unwrap().key_press).abs() < 0.005);
+    }
+    assert_eq!(keys.info.source_port(), Some(careful::synth::KEYS_PORT));
+    match &session.source {
+        careful::session::format::Source::Synth { seed, params, .. } => {
+            assert_eq!(*seed, 2);
+            assert_eq!(params, &SynthParams::default());
+        }
+        other => panic!("{other:?}"),
+    }
+    // The output folder is not overwritten.
+    let err = synthesize(&cfg, tmp.path()).unwrap_err().to_string();
+    assert!(err.contains("already exists"), "{err}");
+}
+
+#[test]
+fn camera_frames_show_the_movement() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = small(3, &[20]);
+    cfg.camera = Some(DumpType::Image);
+    cfg.params.camera.drop_probability = 0.1;
+    cfg.params.camera.clock_offset_s = 0.25;
+    synthesize(&cfg, tmp.path()).unwrap();
+    let dir = subject_dir(tmp.path(), 1);
+    let session = SessionFile::read(&dir).unwrap();
+    let g = session.trials[0].truth.unwrap();
+    let cam = DumpFolder::read(&dir.join("camera")).unwrap();
+    let duration = g.next_key_press - g.key_press + 2.0;
+    let n = cam.entries.len() as f64;
+    assert!(
+        n > 0.8 * duration * 22.0 && n < 0.97 * duration * 22.0,
+        "{n} frames with 10 % dropped"
+    );
+    let gaps = cam
+        .entries
+        .windows(2)
+        .filter(|w| w[1].seq > w[0].seq + 1)
+        .count();
+    assert!(gaps > 0, "dropped frames leave gaps in the envelope count");
+    // The clock offset shows in the envelope, not in the arrival time.
+    let first = &cam.entries[0];
+    assert!(first.time - first.extra_time.unwrap() > 0.2);
+    let frames: Vec<(f64, Vec<u8>)> = cam
+        .entries
+        .iter()
+        .map(|e| {
+            let img = cam.load_image(e).unwrap();
+            assert_eq!((img.width, img.height), (320, 240));
+            (e.time - 0.25, img.to_rgb8().unwrap())
+        })
+        .collect();
+    let changed = |a: &[u8], b: &[u8]| a.iter().zip(b).filter(|(x, y)| x != y).count();
+    let moving: usize = frames
+        .windows(2)
+        .filter(|w| w[0].0 > g.transport_start_5pc && w[1].0 < g.transport_end_5pc)
+        .map(|w| changed(&w[0].1, &w[1].1))
+        .sum();
+    let still: usize = frames
+        .windows(2)
+        .filter(|w| w[0].0 > g.key_press + 0.05 && w[1].0 < g.reach_start)
+        .map(|w| changed(&w[0].1, &w[1].1))
+        .sum();
+    assert!(
+        moving > 20 * still.max(1),
+        "moving {moving} vs still {still}"
+    );
+}
+
+#[test]
+fn bad_parameters_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = small(1, &[17]);
+    cfg.params.careful_peak_at = 0.95;
+    let err = synthesize(&cfg, tmp.path()).unwrap_err().to_string();
+    assert!(err.contains("careful_peak_at"), "{err}");
+    let _ = motion::MARKERS;
+}

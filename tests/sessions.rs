@@ -191,3 +191,294 @@ fn value_rows_are_written_as_their_bottle_text() {
     let b: Bottle = values.iter().map(|&v| Value::Float64(v)).collect();
     assert_eq!(text, format!("3 2.000000 2.500000 {}\n", b.to_text()));
 }
+
+mod session_toml {
+    use careful::session::format::{
+        SessionFile, Source, StreamEntry, StreamKind, TrialEntry, FORMAT_VERSION,
+    };
+    use careful::synth::params::{MarkerLayout, SynthParams};
+    use careful::synth::protocol::Protocol;
+    use std::path::Path;
+
+    fn sample() -> SessionFile {
+        let table = Protocol::read(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/trial-sequence.csv"),
+        )
+        .unwrap();
+        SessionFile {
+            format: FORMAT_VERSION,
+            subject: Some(4),
+            labels_known: true,
+            source: Source::Synth {
+                seed: 9,
+                subjects: 15,
+                params: Box::new(SynthParams::default()),
+            },
+            streams: vec![StreamEntry {
+                port: "/optotrak/markers:o".into(),
+                folder: "mocap".into(),
+                kind: StreamKind::Mocap,
+                layout: Some(MarkerLayout::XyzVisible),
+                rate_hz: Some(100.0),
+            }],
+            trials: table
+                .trials
+                .iter()
+                .map(|t| TrialEntry::from_trial(t, None))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_trial_table_copy_is_the_embedded_protocol() {
+        let table = Protocol::read(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/trial-sequence.csv"),
+        )
+        .unwrap();
+        assert_eq!(table, Protocol::standard());
+        // Row 15 of the real table: high, right, but slot T (6).
+        let t15 = &table.trials[14];
+        assert_eq!((t15.position_label.as_str(), t15.position_number), ("T", 6));
+    }
+
+    #[test]
+    fn round_trip() {
+        let s = sample();
+        let text = s.to_toml();
+        let back = SessionFile::parse(&text, Path::new("session.toml")).unwrap();
+        assert_eq!(back, s);
+        assert!(text.contains("kind = \"synth\""));
+        assert!(text.contains("not_careful_median_s = 1.47"));
+        assert_eq!(back.trials.len(), 80);
+        assert_eq!(back.trials[79].to_trial(), Protocol::standard().trials[79]);
+    }
+
+    #[test]
+    fn errors_name_the_place() {
+        let s = sample().to_toml();
+        let bad = s.replacen("weight = \"W1\"", "weight = \"W9\"", 1);
+        let e = SessionFile::parse(&bad, Path::new("x/session.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("x/session.toml: "), "{e}");
+        assert!(e.contains("line") && e.contains("W9"), "{e}");
+        let bad = s.replacen("format = 1", "format = 7", 1);
+        let e = SessionFile::parse(&bad, Path::new("session.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("format 7"), "{e}");
+        let bad = s.replacen("folder = \"mocap\"", "folder = \"../etc\"", 1);
+        let e = SessionFile::parse(&bad, Path::new("session.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("streams[0].folder"), "{e}");
+        let bad = s.replacen("trial = 2\n", "trial = 1\n", 1);
+        let e = SessionFile::parse(&bad, Path::new("session.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("trials[1].trial 1 does not follow 1"), "{e}");
+        let bad = s.replacen("\ncareful_peak_at = 0.4\n", "\ncareful_peak_at = 0.99\n", 1);
+        let e = SessionFile::parse(&bad, Path::new("session.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("source.params: careful_peak_at"), "{e}");
+        let bad = format!("{s}\nsurprise = 1\n");
+        let e = SessionFile::parse(&bad, Path::new("session.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("surprise"), "{e}");
+    }
+
+    #[test]
+    fn missing_stream_folders_are_reported() {
+        let tmp = tempfile::tempdir().unwrap();
+        let s = sample();
+        s.write(tmp.path()).unwrap();
+        let back = SessionFile::read(tmp.path()).unwrap();
+        let e = back.check_folders(tmp.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("/optotrak/markers:o") && e.contains("info.log"),
+            "{e}"
+        );
+    }
+}
+
+mod import {
+    use careful::session::dumper::{DumpFolder, Payload, StampMode};
+    use careful::session::format::{SessionFile, Source, StreamKind};
+    use careful::session::import::{expected_header, import, ImportPlan};
+    use std::fs;
+    use std::path::{Path, PathBuf};
+
+    fn header() -> String {
+        expected_header().join(", ")
+    }
+
+    /// A dataset row: marker k at (100k + i, 200 + i/2, 300.25), marker 4 occluded on odd rows.
+    fn row(id: i64, t: f64, i: usize) -> String {
+        let mut cells = vec![id.to_string(), format!("{t:.6}")];
+        for k in 1..=15 {
+            let occluded = k == 4 && i % 2 == 1;
+            cells.push(format!("{}", 100.0 * k as f64 + i as f64));
+            cells.push(format!("{}", 200.0 + i as f64 / 2.0));
+            cells.push("300.25".into());
+            cells.push(if occluded { "1" } else { "0" }.into());
+        }
+        cells.join(", ")
+    }
+
+    fn write_trial(dir: &Path, name: &str, first_id: i64, t0: f64, n: usize) {
+        let mut text = header() + "\n";
+        for i in 0..n {
+            text += &row(first_id + i as i64, t0 + 0.01 * i as f64, i);
+            text += "\n";
+        }
+        fs::write(dir.join(name), text).unwrap();
+    }
+
+    fn dataset(root: &Path) -> ImportPlan {
+        let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+        let mocap = root.join("mocap");
+        for (s, t0) in [(1, 1600000100.0), (2, 1600003600.0)] {
+            let d = mocap.join(format!("P{s}"));
+            fs::create_dir_all(&d).unwrap();
+            write_trial(&d, "trial_17.csv", 0, t0, 5);
+            write_trial(&d, "trial_18.csv", 5, t0 + 7.0, 4);
+        }
+        // Subject 1's iCub camera: the real dumper capture.
+        let cam = root.join("cameras/P1/cam_0");
+        fs::create_dir_all(&cam).unwrap();
+        for f in fs::read_dir(data.join("datadumper/images")).unwrap() {
+            let f = f.unwrap().path();
+            fs::copy(&f, cam.join(f.file_name().unwrap())).unwrap();
+        }
+        ImportPlan {
+            mocap,
+            cameras: Some(root.join("cameras")),
+            trials: data.join("trial-sequence.csv"),
+            out: root.join("out"),
+        }
+    }
+
+    #[test]
+    fn the_dataset_layout_becomes_sessions() {
+        let tmp = tempfile::tempdir().unwrap();
+        let plan = dataset(tmp.path());
+        let reports = import(&plan).unwrap();
+        assert_eq!(reports.len(), 2);
+        assert_eq!(reports[0].mocap_frames, 9);
+        assert_eq!(reports[0].camera_frames.get(&0), Some(&3));
+        let dir = plan.out.join("subject_01");
+        let s = SessionFile::read(&dir).unwrap();
+        s.check_folders(&dir).unwrap();
+        assert!(matches!(s.source, Source::Import { .. }));
+        assert_eq!(
+            s.trials.iter().map(|t| t.trial).collect::<Vec<_>>(),
+            vec![17, 18]
+        );
+        assert_eq!(s.stream(StreamKind::Camera).unwrap().port, "/src/i");
+        let mocap = DumpFolder::read(&dir.join("mocap")).unwrap();
+        assert_eq!(mocap.info.stamp_mode, StampMode::Tx);
+        assert_eq!(mocap.entries.len(), 9);
+        let e = &mocap.entries[6]; // trial 18, row 1
+        assert_eq!(e.seq, 6);
+        assert!((e.time - (1600000107.01)).abs() < 1e-6);
+        let Payload::Bottle(b) = &e.payload else {
+            panic!()
+        };
+        let v: Vec<f64> = b.iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(v.len(), 60);
+        assert_eq!(&v[0..4], &[101.0, 200.5, 300.25, 0.0]);
+        assert_eq!(v[15], 1.0, "marker 4 occluded on odd rows");
+        // Key presses at the start of each trial file and after the last sample.
+        let keys = DumpFolder::read(&dir.join("keys")).unwrap();
+        let times: Vec<f64> = keys.entries.iter().map(|e| e.time).collect();
+        assert_eq!(times.len(), 3);
+        assert!((times[1] - 1600000107.0).abs() < 1e-6);
+        // Camera frames are copied unchanged, tags and stamps kept.
+        let cam = DumpFolder::read(&dir.join("camera")).unwrap();
+        let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/datadumper/images");
+        for f in [
+            "00000000.ppm",
+            "00000001.ppm",
+            "00000002.ppm",
+            "data.log",
+            "info.log",
+        ] {
+            assert_eq!(
+                fs::read(dir.join("camera").join(f)).unwrap(),
+                fs::read(real.join(f)).unwrap(),
+                "{f}"
+            );
+        }
+        assert_eq!(cam.entries.len(), 3);
+        // Subject 2 has no camera folder.
+        let s2 = SessionFile::read(&plan.out.join("subject_02")).unwrap();
+        assert!(s2.stream(StreamKind::Camera).is_none());
+        // Importing again into the same place is refused.
+        let e = import(&plan).unwrap_err().to_string();
+        assert!(e.contains("already holds a session"), "{e}");
+    }
+
+    fn broken(edit: impl Fn(&Path)) -> String {
+        let tmp = tempfile::tempdir().unwrap();
+        let plan = dataset(tmp.path());
+        edit(&plan.mocap);
+        import(&plan).unwrap_err().to_string()
+    }
+
+    fn p1(m: &Path, f: &str) -> PathBuf {
+        m.join("P1").join(f)
+    }
+
+    #[test]
+    fn csv_errors_name_file_line_and_column() {
+        let e = broken(|m| {
+            let f = p1(m, "trial_17.csv");
+            let t = fs::read_to_string(&f).unwrap();
+            let mut lines: Vec<String> = t.lines().map(String::from).collect();
+            let mut cells: Vec<String> = lines[2].split(", ").map(String::from).collect();
+            cells[2 + 4 + 1] = "abc".into(); // mkr2_y
+            lines[2] = cells.join(", ");
+            fs::write(&f, lines.join("\n")).unwrap();
+        });
+        assert!(
+            e.contains("trial_17.csv line 3: column mkr2_y \"abc\" is not a number"),
+            "{e}"
+        );
+        let e = broken(|m| {
+            let f = p1(m, "trial_18.csv");
+            let t = fs::read_to_string(&f)
+                .unwrap()
+                .replacen("mkr3_z", "mkr3_w", 1);
+            fs::write(&f, t).unwrap();
+        });
+        assert!(
+            e.contains("trial_18.csv line 1: column 13 is \"mkr3_w\", expected \"mkr3_z\""),
+            "{e}"
+        );
+        let e = broken(|m| {
+            let f = p1(m, "trial_18.csv");
+            let t = fs::read_to_string(&f).unwrap() + "12, 1.0\n";
+            fs::write(&f, t).unwrap();
+        });
+        assert!(
+            e.contains("trial_18.csv line 6: 2 columns, expected 62"),
+            "{e}"
+        );
+        let e = broken(|m| {
+            let f = p1(m, "trial_17.csv");
+            let t = fs::read_to_string(&f).unwrap();
+            let t = t.replacen(", 0, ", ", 2, ", 1);
+            fs::write(&f, t).unwrap();
+        });
+        assert!(
+            e.contains("line 2: column mkr1_visibility \"2\" is not 0 or 1"),
+            "{e}"
+        );
+        let e = broken(|m| {
+            fs::rename(p1(m, "trial_18.csv"), p1(m, "trial_99.csv")).unwrap();
+        });
+        assert!(e.contains("trial 99 is not in the trial table"), "{e}");
+    }
+}

@@ -229,7 +229,7 @@ fn tremor_sits_in_the_physiological_band() {
     let mut best = (0.0, 0.0);
     let mut powers = Vec::new();
     let mut amplitude: f64 = 0.0;
-    for axis in 0..3 {
+    for axis in [0usize, 1, 2] {
         // Remove the linear trend (the hand settling), then look above voluntary movement.
         let raw: Vec<f64> = idx.iter().map(|&i| rows[i][axis]).collect();
         let n = raw.len() as f64;
@@ -359,7 +359,7 @@ fn keys_and_session_file_match_the_truth() {
     match &session.source {
         careful::session::format::Source::Synth { seed, params, .. } => {
             assert_eq!(*seed, 2);
-            assert_eq!(params, &SynthParams::default());
+            assert_eq!(**params, SynthParams::default());
         }
         other => panic!("{other:?}"),
     }

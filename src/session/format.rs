@@ -182,7 +182,7 @@ pub enum Source {
         /// Subjects in the experiment.
         subjects: u32,
         /// All parameters.
-        params: SynthParams,
+        params: Box<SynthParams>,
     },
     /// `careful import` of the published dataset.
     Import {

@@ -201,8 +201,8 @@ impl CameraRenderer {
                     [120.0 + 90.0 * n, 125.0 + 85.0 * n, 115.0 + 80.0 * n]
                 };
                 let i = (y * w + x) * 3;
-                for c in 0..3 {
-                    self.background[i + c] = px[c].clamp(0.0, 255.0) as u8;
+                for (dst, v) in self.background[i..i + 3].iter_mut().zip(px) {
+                    *dst = v.clamp(0.0, 255.0) as u8;
                 }
             }
         }
@@ -255,8 +255,8 @@ impl CameraRenderer {
             for x in x0..=x1 {
                 let n = 0.7 + 0.6 * fractal(x as f64 * 2.0, y as f64 * 2.0, seed);
                 let i = (y * WIDTH as usize + x) * 3;
-                for c in 0..3 {
-                    self.background[i + c] = (base[c] * n).clamp(0.0, 255.0) as u8;
+                for (dst, b) in self.background[i..i + 3].iter_mut().zip(base) {
+                    *dst = (b * n).clamp(0.0, 255.0) as u8;
                 }
             }
         }

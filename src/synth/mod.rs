@@ -246,7 +246,7 @@ pub fn synthesize_subject(
         source: Source::Synth {
             seed: cfg.seed,
             subjects: cfg.subjects,
-            params: p.clone(),
+            params: Box::new(p.clone()),
         },
         streams,
         trials,

@@ -360,6 +360,7 @@ pub struct SubjectTraits {
 }
 
 /// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9 after a step).
+#[allow(clippy::excessive_precision)] // the published coefficients, as printed
 fn normal_quantile(p: f64) -> f64 {
     let a = [
         -3.969683028665376e+01,

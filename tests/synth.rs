@@ -133,6 +133,13 @@ fn markers_move_like_a_hand() {
     let (folder, rows) = read_markers(&dir);
     assert!(rows.iter().all(|r| r.len() == 60));
     let times: Vec<f64> = folder.entries.iter().map(|e| e.time).collect();
+    assert!(
+        folder
+            .entries
+            .iter()
+            .all(|e| e.extra_time.unwrap() > e.time),
+        "received after stamped"
+    );
     // 100 Hz, stamps from one clock with sub-millisecond jitter.
     for w in times.windows(2) {
         assert!((w[1] - w[0] - 0.01).abs() < 0.003, "{}", w[1] - w[0]);
@@ -429,4 +436,81 @@ fn bad_parameters_are_refused() {
     let err = synthesize(&cfg, tmp.path()).unwrap_err().to_string();
     assert!(err.contains("careful_peak_at"), "{err}");
     let _ = motion::MARKERS;
+}
+
+/// Per transport: (careful, heavy, lift-off vertical speed mm/s, mean |jerk| mm/s³), from the
+/// planned hand path without tremor, sampled at 1 kHz.
+fn transport_kinematics(cfg: &SynthConfig) -> Vec<(bool, bool, f64, f64)> {
+    let mut out = Vec::new();
+    for (i, tr) in subject_traits(cfg).iter().enumerate().take(6) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
+        let tl = Timeline::plan(&cfg.params, tr, &cfg.protocol.trials, 0.0, &mut rng);
+        for (t, g) in cfg.protocol.trials.iter().zip(&tl.truth) {
+            let dt = 0.001;
+            let mut hint = 0;
+            let n = ((g.transport_end - g.transport_start) / dt) as usize;
+            let pos: Vec<[f64; 3]> = (0..=n)
+                .map(|k| tl.hand(g.transport_start + k as f64 * dt, &mut hint).0)
+                .collect();
+            let d = |v: &[[f64; 3]]| -> Vec<[f64; 3]> {
+                v.windows(2)
+                    .map(|w| {
+                        [
+                            (w[1][0] - w[0][0]) / dt,
+                            (w[1][1] - w[0][1]) / dt,
+                            (w[1][2] - w[0][2]) / dt,
+                        ]
+                    })
+                    .collect()
+            };
+            let vel = d(&pos);
+            let jerk = d(&d(&vel));
+            // Lift-off: the first quarter of the movement, where the glass leaves the surface.
+            let lift = vel[..vel.len() / 4]
+                .iter()
+                .map(|v| v[2].abs())
+                .fold(0.0, f64::max);
+            let mean_jerk = jerk
+                .iter()
+                .map(|j| (j[0] * j[0] + j[1] * j[1] + j[2] * j[2]).sqrt())
+                .sum::<f64>()
+                / jerk.len() as f64;
+            out.push((t.careful(), t.heavy(), lift, mean_jerk));
+        }
+    }
+    out
+}
+
+#[test]
+fn careful_is_smoother_and_weight_shows_at_lift_off() {
+    let mut cfg = SynthConfig::standard(12);
+    cfg.params.tremor_mm = 0.0;
+    let k = transport_kinematics(&cfg);
+    let pick = |careful: bool, heavy: Option<bool>, f: fn(&(bool, bool, f64, f64)) -> f64| {
+        let mut v: Vec<f64> = k
+            .iter()
+            .filter(|x| x.0 == careful && heavy.is_none_or(|h| x.1 == h))
+            .map(f)
+            .collect();
+        median(&mut v)
+    };
+    let jerk_c = pick(true, None, |x| x.3);
+    let jerk_nc = pick(false, None, |x| x.3);
+    assert!(jerk_c < 0.6 * jerk_nc, "careful jerk {jerk_c} vs {jerk_nc}");
+    for careful in [false, true] {
+        let light = pick(careful, Some(false), |x| x.2);
+        let heavy = pick(careful, Some(true), |x| x.2);
+        println!(
+            "careful {careful}: lift-off vertical speed heavy/light = {:.3}",
+            heavy / light
+        );
+        assert!(
+            heavy < 0.95 * light,
+            "lift-off vertical speed heavy {heavy} vs light {light}"
+        );
+        assert!(
+            heavy > 0.6 * light,
+            "but only slightly slower: {heavy} vs {light}"
+        );
+    }
 }

@@ -26,8 +26,8 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 15)]
     pub subjects: u32,
     /// Output folder; one session folder per subject is made inside (`subject_01`, …).
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "print_params")]
+    pub out: Option<PathBuf>,
     /// Seed of the whole experiment.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -46,9 +46,12 @@ pub struct SynthArgs {
     /// Write 15 × (x y z) with NaN for occluded markers instead of 15 × (x y z visible).
     #[arg(long)]
     pub nan_layout: bool,
-    /// A TOML file of `SynthParams` fields overriding the defaults.
+    /// A TOML file of `SynthParams` fields overriding the defaults (see `--print-params`).
     #[arg(long)]
     pub params: Option<PathBuf>,
+    /// Print the parameters (defaults, or as overridden) as TOML and exit.
+    #[arg(long)]
+    pub print_params: bool,
 }
 
 /// Runs `careful synth`.
@@ -65,6 +68,14 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
     if args.nan_layout {
         params.layout = MarkerLayout::XyzNan;
     }
+    if args.print_params {
+        print!("{}", toml::to_string(&params)?);
+        return Ok(());
+    }
+    let out = args
+        .out
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("--out is required"))?;
     let mut protocol = match &args.trial_table {
         Some(path) => Protocol::read(path)?,
         None => Protocol::standard(),
@@ -85,7 +96,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         params,
     };
     let began = Instant::now();
-    let reports = synthesize(&cfg, &args.out)?;
+    let reports = synthesize(&cfg, out)?;
     let wall = began.elapsed().as_secs_f64();
     let recorded: f64 = reports.iter().map(|r| r.duration_s).sum();
     for r in &reports {

@@ -363,8 +363,9 @@ fn write_keys(
     for (n, t) in presses.iter().enumerate() {
         use rand::Rng;
         use rand_distr::Distribution;
-        let stamp = t + p.keys.clock_offset_s + jitter.sample(&mut rng);
-        let received = t + 2e-4 + p.keys.latency_s * rng.gen_range(0.5..1.5);
+        let sent = t + f64::abs(jitter.sample(&mut rng));
+        let stamp = sent + p.keys.clock_offset_s;
+        let received = sent + 2e-4 + p.keys.latency_s * rng.gen_range(0.5..1.5);
         let b = Bottle(vec![
             Value::String("key".into()),
             Value::Int32(n as i32 + 1),

@@ -357,6 +357,8 @@ pub struct SubjectTraits {
     pub tremor_mm: f64,
     /// Tremor frequency, Hz.
     pub tremor_hz: f64,
+    /// How strongly weight shows in this subject's movements (1 = the parameters' size).
+    pub weight_sensitivity: f64,
 }
 
 /// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9 after a step).
@@ -417,12 +419,10 @@ pub fn draw_subjects<R: Rng>(p: &SynthParams, n: u32, rng: &mut R) -> Vec<Subjec
         let j = rng.gen_range(0..=i);
         ranks.swap(i, j);
     }
-    if let Some(s) = p.always_careful_subject {
-        let s = s as usize;
-        if (1..=n).contains(&s) {
-            let top = ranks.iter().position(|&r| r == n - 1).unwrap_or(0);
-            ranks.swap(top, s - 1);
-        }
+    let special = p.always_careful_subject as usize;
+    if (1..=n).contains(&special) {
+        let top = ranks.iter().position(|&r| r == n - 1).unwrap_or(0);
+        ranks.swap(top, special - 1);
     }
     (0..n)
         .map(|i| {
@@ -430,7 +430,7 @@ pub fn draw_subjects<R: Rng>(p: &SynthParams, n: u32, rng: &mut R) -> Vec<Subjec
             let nc = (p.not_careful_median_s + p.subject_spread_s * z).max(0.5);
             let ratio: f64 =
                 p.careful_ratio + p.careful_ratio_spread * rng.sample::<f64, _>(StandardNormal);
-            let always = p.always_careful_subject == Some(i as u32 + 1);
+            let always = p.always_careful_subject == i as u32 + 1;
             let (nc, c) = if always {
                 (p.always_careful_median_s, p.always_careful_median_s * 1.05)
             } else {
@@ -441,6 +441,7 @@ pub fn draw_subjects<R: Rng>(p: &SynthParams, n: u32, rng: &mut R) -> Vec<Subjec
                 careful_median_s: c,
                 tremor_mm: p.tremor_mm * rng.gen_range(0.7..1.3),
                 tremor_hz: rng.gen_range(p.tremor_min_hz..=p.tremor_max_hz),
+                weight_sensitivity: 1.0 + p.weight_sensitivity_spread * rng.gen_range(-1.0..=1.0),
             }
         })
         .collect()
@@ -560,10 +561,13 @@ impl Timeline {
             };
             let order = p.profile_order + if careful { p.careful_extra_order } else { 0.0 };
             let total = 2.0 * order;
+            let ws = traits.weight_sensitivity;
             let mut a = total * peak;
             let b = total - a;
+            // Natural variation of the onset, then the weight's (subject-scaled) slower lift-off.
+            a = (a + p.onset_order_spread * rng.sample::<f64, _>(StandardNormal)).max(1.5);
             if heavy {
-                a += p.heavy_onset_order;
+                a += p.heavy_onset_order * ws;
             }
             let profile = Profile::new(a, b);
             let (lo, hi) = profile.threshold_bounds(0.05);
@@ -577,18 +581,15 @@ impl Timeline {
                 * lognormal(rng, p.trial_spread)
                 * (distance / ref_distance).powf(p.distance_exponent);
             // Split the weight effect evenly so the median over both weights stays put.
-            measured *= if heavy {
-                p.heavy_duration_ratio.sqrt()
-            } else {
-                1.0 / p.heavy_duration_ratio.sqrt()
-            };
+            let half_ratio = p.heavy_duration_ratio.powf(0.5 * ws);
+            measured *= if heavy { half_ratio } else { 1.0 / half_ratio };
             let full = measured / (hi - lo);
             let transport_end = transport_start + full;
             let lift = (if careful {
                 p.careful_lift_mm
             } else {
                 p.lift_mm
-            }) + if heavy { p.heavy_lift_mm } else { 0.0 };
+            }) + if heavy { p.heavy_lift_mm * ws } else { 0.0 };
             let mut way = vec![from, add(from, [0.0, 0.0, lift])];
             if from[1] > SHELF_FRONT_Y {
                 way.push(approach(from, lift));

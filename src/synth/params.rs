@@ -49,8 +49,8 @@ pub struct SynthParams {
     pub trial_spread: f64,
     /// How transport duration grows with distance: duration ∝ (distance / median distance)^this.
     pub distance_exponent: f64,
-    /// The subject (1-based) who moves carefully even with empty glasses, if any.
-    pub always_careful_subject: Option<u32>,
+    /// The subject (1-based) who moves carefully even with empty glasses; 0 for nobody.
+    pub always_careful_subject: u32,
     /// That subject's median not-careful transport duration, seconds.
     pub always_careful_median_s: f64,
     /// Where in the movement (fraction 0..1) hand speed peaks when not careful.
@@ -72,6 +72,12 @@ pub struct SynthParams {
     pub heavy_onset_order: f64,
     /// Lift height change for heavy glasses, mm (negative: lifted less).
     pub heavy_lift_mm: f64,
+    /// Subjects differ in how much weight shows: each scales the weight effects by a factor
+    /// drawn uniformly from `1 ± this` (some barely react to weight at all).
+    pub weight_sensitivity_spread: f64,
+    /// Trial-to-trial spread (standard deviation) of the speed profile's onset order, which
+    /// masks the weight's effect on lift-off in single trials.
+    pub onset_order_spread: f64,
     /// Median reach duration (rest → glass), seconds.
     pub reach_s: f64,
     /// Median return duration (glass → rest), seconds.
@@ -125,7 +131,7 @@ impl Default for SynthParams {
             careful_ratio_spread: 0.06,
             trial_spread: 0.08,
             distance_exponent: 0.3,
-            always_careful_subject: Some(8),
+            always_careful_subject: 8,
             always_careful_median_s: 2.04,
             not_careful_peak_at: 0.47,
             careful_peak_at: 0.40,
@@ -134,8 +140,10 @@ impl Default for SynthParams {
             lift_mm: 60.0,
             careful_lift_mm: 40.0,
             heavy_duration_ratio: 1.03,
-            heavy_onset_order: 0.5,
+            heavy_onset_order: 0.4,
             heavy_lift_mm: -5.0,
+            weight_sensitivity_spread: 0.8,
+            onset_order_spread: 0.15,
             reach_s: 0.95,
             return_s: 1.0,
             reaction_s: 0.45,
@@ -205,6 +213,7 @@ impl SynthParams {
             ("trial_spread", self.trial_spread),
             ("careful_extra_order", self.careful_extra_order),
             ("heavy_onset_order", self.heavy_onset_order),
+            ("onset_order_spread", self.onset_order_spread),
             ("reaction_s", self.reaction_s),
             ("grasp_s", self.grasp_s),
             ("release_s", self.release_s),
@@ -242,8 +251,14 @@ impl SynthParams {
         if !(self.tremor_min_hz > 0.0 && self.tremor_max_hz >= self.tremor_min_hz) {
             return Err("tremor band must satisfy 0 < tremor_min_hz ≤ tremor_max_hz".into());
         }
-        if self.lift_mm + self.heavy_lift_mm < 0.0
-            || self.careful_lift_mm + self.heavy_lift_mm < 0.0
+        if !(0.0..=1.0).contains(&self.weight_sensitivity_spread) {
+            return Err(format!(
+                "weight_sensitivity_spread = {} must be within 0..=1",
+                self.weight_sensitivity_spread
+            ));
+        }
+        if self.lift_mm + 2.0 * self.heavy_lift_mm < 0.0
+            || self.careful_lift_mm + 2.0 * self.heavy_lift_mm < 0.0
         {
             return Err("heavy_lift_mm makes a lift height negative".into());
         }

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 pub struct StreamTiming {
     /// Nominal sample rate in Hz.
     pub rate_hz: f64,
-    /// Standard deviation of the envelope time around the nominal sample time, in seconds.
+    /// Scale of the delay from acquisition to the envelope stamp (half-normal), in seconds.
     pub jitter_s: f64,
     /// Constant offset of this stream's clock from the session clock, in seconds.
     pub clock_offset_s: f64,
@@ -76,11 +76,12 @@ impl<R: Rng> Iterator for TickSource<'_, R> {
         }
         let count = (self.next_index % (i32::MAX as u64 + 1)) as i32;
         self.next_index += 1;
-        let jitter = self.jitter.sample(self.rng);
-        let stamp = acquired + self.timing.clock_offset_s + jitter;
-        // Latency is positive and skewed: exponential around the mean, at least 0.2 ms.
+        // The sender stamps a little after acquisition (never before), on its own clock; the
+        // dumper receives after a positive, skewed latency (exponential, at least 0.2 ms).
+        let sent = acquired + self.jitter.sample(self.rng).abs();
+        let stamp = sent + self.timing.clock_offset_s;
         let u: f64 = self.rng.gen_range(1e-9..1.0);
-        let received = acquired + 2e-4 + (-u.ln()) * (self.timing.latency_s - 2e-4).max(0.0);
+        let received = sent + 2e-4 + (-u.ln()) * (self.timing.latency_s - 2e-4).max(0.0);
         let dropped = self.timing.drop_probability > 0.0
             && self.rng.gen_bool(self.timing.drop_probability.min(1.0));
         Some(Tick {

@@ -15,10 +15,16 @@ fn capture(name: &str) -> PathBuf {
 
 /// Re-writes a real folder from its decoded content and returns the new folder.
 fn rewrite(folder: &DumpFolder, out: &Path) -> PathBuf {
+    let (tx_time, rx_time) = match folder.info.stamp_mode {
+        StampMode::TxRx => (true, true),
+        StampMode::Tx => (true, false),
+        // `rx;` is also what `--rxTime` alone writes; these captures are the default mode.
+        StampMode::Rx => (false, false),
+    };
     let opts = DumpOptions {
         kind: folder.info.kind,
-        tx_time: true,
-        rx_time: true,
+        tx_time,
+        rx_time,
         overwrite: false,
     };
     let mut w = DumpWriter::create(out, "dump", opts).unwrap();
@@ -27,11 +33,11 @@ fn rewrite(folder: &DumpFolder, out: &Path) -> PathBuf {
     }
     for entry in &folder.entries {
         let env = entry.envelope(folder.info.stamp_mode);
-        let rx = entry.rx_time(folder.info.stamp_mode).unwrap();
+        let rx = entry.rx_time(folder.info.stamp_mode).unwrap_or(entry.time);
         match &entry.payload {
             Payload::Bottle(b) => w.write_bottle(env, rx, b).unwrap(),
             Payload::Image { code, .. } => {
-                let img = folder.load_image(entry).unwrap();
+                let img = folder.load_image_as_received(entry).unwrap();
                 // The tag keeps the code the frame arrived with.
                 assert_eq!(img.code, *code);
                 w.write_image(env, rx, &img).unwrap()
@@ -106,7 +112,7 @@ fn real_image_dump_is_decoded() {
 #[test]
 fn rewriting_real_dumps_reproduces_them_byte_for_byte() {
     let tmp = tempfile::tempdir().unwrap();
-    for name in ["bottles", "images"] {
+    for name in ["bottles", "images", "mono", "bgr", "noenv", "noenv_tx"] {
         let real = capture(name);
         let folder = DumpFolder::read(&real).unwrap();
         let out = tmp.path().join(name);
@@ -481,4 +487,41 @@ mod import {
         });
         assert!(e.contains("trial 99 is not in the trial table"), "{e}");
     }
+}
+
+#[test]
+fn real_dumps_in_other_modes_are_decoded() {
+    let mono = DumpFolder::read(&capture("mono")).unwrap();
+    assert_eq!(mono.info.stamp_mode, StampMode::Rx);
+    let img = mono.load_image(&mono.entries[1]).unwrap();
+    assert_eq!(
+        (img.code, img.width, img.height),
+        (careful::yarp::image::PixelCode::MONO, 8, 2)
+    );
+    assert_eq!(
+        mono.entries[1].envelope(StampMode::Rx),
+        Some(Stamp::new(301, 1600000000.5))
+    );
+    let bgr = DumpFolder::read(&capture("bgr")).unwrap();
+    let Payload::Image { code, .. } = &bgr.entries[0].payload else {
+        panic!()
+    };
+    assert_eq!(*code, careful::yarp::image::PixelCode::BGR);
+    // Stored as RGB: the first pixel's bytes in memory (frame 0) were b=0 g=7 r=200.
+    let rgb = bgr.load_image(&bgr.entries[0]).unwrap().to_rgb8().unwrap();
+    assert_eq!(&rgb[..3], &[200, 7, 0]);
+    let tx = DumpFolder::read(&capture("noenv_tx")).unwrap();
+    assert_eq!(tx.entries[0].seq, -1);
+    assert_eq!(tx.entries[0].time, 0.0);
+    assert!(tx.entries[0].rx_time(StampMode::Tx).unwrap() > 1.7e9);
+    assert_eq!(tx.entries[0].envelope(StampMode::Tx), None);
+    let rx = DumpFolder::read(&capture("noenv")).unwrap();
+    assert_eq!(rx.entries[2].extra_time, None);
+    let Payload::Bottle(b) = &rx.entries[2].payload else {
+        panic!()
+    };
+    assert_eq!(
+        b.to_text(),
+        "2 0.200000000000000011102 \"no envelope\" [ok]"
+    );
 }

@@ -472,6 +472,35 @@ impl DumpFolder {
     }
 }
 
+impl DumpFolder {
+    /// Loads an entry's image in the pixel code it was received with: `bgr` frames (stored as
+    /// RGB files) come back as `bgr`, so writing them again reproduces the folder.
+    pub fn load_image_as_received(&self, entry: &Entry) -> Result<Image, DumpError> {
+        let img = self.load_image(entry)?;
+        match &entry.payload {
+            Payload::Image { code, .. }
+                if *code == PixelCode::BGR && img.code == PixelCode::RGB =>
+            {
+                let rgb = img.to_rgb8().map_err(|e| DumpError::Image {
+                    path: self.dir.clone(),
+                    detail: e.to_string(),
+                })?;
+                let bgr: Vec<u8> = rgb
+                    .chunks_exact(3)
+                    .flat_map(|p| [p[2], p[1], p[0]])
+                    .collect();
+                Image::from_packed(PixelCode::BGR, img.width, img.height, &bgr).map_err(|e| {
+                    DumpError::Image {
+                        path: self.dir.clone(),
+                        detail: e.to_string(),
+                    }
+                })
+            }
+            _ => Ok(img),
+        }
+    }
+}
+
 /// Loads one frame file, choosing the codec by extension.
 pub fn load_image_file(path: &Path) -> Result<Image, DumpError> {
     let ext = path

@@ -12,6 +12,7 @@ messages, stops everything it started and leaves the dumper folders in OUT_DIR:
 """
 import os
 import random
+import signal
 import subprocess
 import sys
 import tempfile
@@ -30,7 +31,11 @@ procs = []
 
 
 def start(args, cwd=None):
-    p = subprocess.Popen(args, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # Own process group: the venv's launchers are python wrappers that spawn the real binary,
+    # so stopping the group stops both.
+    p = subprocess.Popen(
+        args, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     procs.append(p)
     return p
 
@@ -107,9 +112,11 @@ try:
         p.close()
 finally:
     for p in procs:
-        if p.poll() is None:
-            p.terminate()
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        try:
+            os.killpg(p.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)

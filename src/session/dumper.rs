@@ -170,24 +170,17 @@ pub struct Entry {
 }
 
 impl Entry {
-    /// The envelope the message was sent with, if it had a valid one and the log recorded it.
-    pub fn envelope(&self, mode: StampMode) -> Option<Stamp> {
-        if self.seq < 0 {
-            return None;
-        }
-        match mode {
-            StampMode::Tx | StampMode::TxRx => Some(Stamp::new(self.seq, self.time)),
-            // Default mode writes the envelope time; `--rxTime` alone writes the arrival time
-            // under the same header, so the time is only the best guess here.
-            StampMode::Rx => Some(Stamp::new(self.seq, self.time)),
-        }
+    /// The envelope the message was sent with, if it had a valid one. In `rx` mode the time is
+    /// the envelope time for the default flags but the arrival time under `--rxTime` alone
+    /// (both write `Stamp: rx;`), so there it is the best available guess.
+    pub fn envelope(&self, _mode: StampMode) -> Option<Stamp> {
+        (self.seq >= 0).then(|| Stamp::new(self.seq, self.time))
     }
 
     /// The reception time when the log recorded it separately.
     pub fn rx_time(&self, mode: StampMode) -> Option<f64> {
         match mode {
-            StampMode::TxRx => self.extra_time,
-            StampMode::Tx => self.extra_time,
+            StampMode::TxRx | StampMode::Tx => self.extra_time,
             StampMode::Rx => (self.seq < 0).then_some(self.time),
         }
     }

@@ -1,8 +1,18 @@
-//! Recordings: a session is a folder in `yarpdatadumper`'s layout (one sub-folder per port) plus
-//! `session.toml` with the subject, the trial table, the labels where known and the streams.
+//! Recordings: a session is a folder in `yarpdatadumper`'s layout, one sub-folder per port, plus
+//! `session.toml` with the subject, the trial table, the labels where known and the streams:
 //!
-//! [`dumper`] reads and writes the per-port folders, [`format`] the `session.toml`, [`import`]
-//! turns the published dataset into sessions; `synth` (a sibling module) makes synthetic ones.
+//! ```text
+//! subject_03/
+//!   session.toml        subject, source (synth/import/record), streams, trials (+ ground truth)
+//!   mocap/              info.log, data.log: one Bottle of 60 (or 45) values per Optotrak frame
+//!   camera/             info.log, data.log, 00000000.ppm …: the iCub camera
+//!   keys/               info.log, data.log: one Bottle per key press
+//! ```
+//!
+//! [`dumper`] reads and writes the per-port folders byte-compatibly with `yarpdatadumper`
+//! ([`pnm`] is its frame codec, [`floattext`] its fast float printing), [`format`] the
+//! `session.toml`, [`import`] turns the published dataset into sessions; `crate::synth` makes
+//! synthetic ones.
 
 pub mod dumper;
 pub mod floattext;

@@ -8,6 +8,14 @@
 //! Bottle `key <n>` per press), optionally `camera/` (320×240 frames at 22 Hz), and
 //! `session.toml` with the trial table, the ground truth of every trial's phases and every
 //! parameter ([`params::SynthParams`]) and the seed, so the session can be made again exactly.
+//!
+//! Subjects run in parallel (one thread per core); the output does not depend on the thread
+//! count. Cost measured in release on the shared 2-core machine (`cargo bench --bench synth`):
+//! the full 15 subjects × 80 trials without camera (≈ 7 400 s of recording, 820 MB of text)
+//! take about 11 s. The camera costs about 0.1 ms per frame to render and 1.2 ms per frame all
+//! in with PPM files (1.9 ms JPEG, 8 ms PNG); a full 15-subject camera session is about 165 000
+//! frames: roughly 2 minutes of CPU and 37 GB as PPM (4 GB as JPEG), so use `--trials` or a few
+//! `--subjects` for camera work.
 
 pub mod camera;
 pub mod motion;

@@ -514,3 +514,62 @@ fn careful_is_smoother_and_weight_shows_at_lift_off() {
         );
     }
 }
+
+#[test]
+fn the_command_line_runs_a_selection() {
+    use careful::cli::{Cli, Command};
+    use clap::Parser;
+    let tmp = tempfile::tempdir().unwrap();
+    let params = tmp.path().join("params.toml");
+    std::fs::write(&params, "always_careful_subject = 0\nlift_mm = 70.0\n").unwrap();
+    let out = tmp.path().join("out");
+    let cli = Cli::try_parse_from([
+        "careful",
+        "synth",
+        "--subjects",
+        "2",
+        "--seed",
+        "4",
+        "--trials",
+        "17-18,40",
+        "--nan-layout",
+        "--params",
+        params.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap();
+    let Command::Synth(args) = cli.command else {
+        panic!("parsed as synth")
+    };
+    careful::cli::synth::run(&args).unwrap();
+    for s in [1, 2] {
+        let session = SessionFile::read(&subject_dir(&out, s)).unwrap();
+        assert_eq!(
+            session.trials.iter().map(|t| t.trial).collect::<Vec<_>>(),
+            vec![17, 18, 40]
+        );
+        let careful::session::format::Source::Synth { params, .. } = &session.source else {
+            panic!()
+        };
+        assert_eq!(params.lift_mm, 70.0);
+        assert_eq!(params.always_careful_subject, 0);
+        assert_eq!(params.layout, MarkerLayout::XyzNan);
+    }
+    let bad = Cli::try_parse_from([
+        "careful",
+        "synth",
+        "--subjects",
+        "1",
+        "--trials",
+        "9-3",
+        "--out",
+        "x",
+    ])
+    .unwrap();
+    let Command::Synth(args) = bad.command else {
+        panic!()
+    };
+    let e = careful::cli::synth::run(&args).unwrap_err().to_string();
+    assert!(e.contains("--trials"), "{e}");
+}

@@ -957,6 +957,8 @@ mod tests {
 
     #[test]
     fn directory_names_follow_the_dumper() {
+        // Real yarpdatadumper 3.5 run twice with --name /careful/mo:i makes careful/mo_i and
+        // careful/mo_i_00001 (checked by hand on loopback).
         let tmp = tempfile::tempdir().unwrap();
         let d = dump_dir(tmp.path(), "/careful/mocap:i", false);
         assert_eq!(d, tmp.path().join("careful/mocap_i"));

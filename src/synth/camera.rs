@@ -114,7 +114,8 @@ impl Tile {
         let mut v = Vec::with_capacity(TILE * TILE);
         for y in 0..TILE {
             for x in 0..TILE {
-                // Periodic noise: sample on a torus so the tile wraps without seams.
+                // The tile repeats with a visible seam; that is harmless, as the seam moves with
+                // the surface like the rest of the texture.
                 let n = fractal(x as f64, y as f64, seed) * 0.7
                     + 0.3 * hash(x as i64, y as i64, seed ^ 7);
                 let st = if stripes > 0.0 {

@@ -361,7 +361,7 @@ pub struct SubjectTraits {
     pub weight_sensitivity: f64,
 }
 
-/// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9 after a step).
+/// Standard normal quantile (Acklam's rational approximation, relative error below 1.2e-9).
 #[allow(clippy::excessive_precision)] // the published coefficients, as printed
 fn normal_quantile(p: f64) -> f64 {
     let a = [

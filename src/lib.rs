@@ -14,4 +14,6 @@ pub mod mocap;
 pub mod plot;
 pub mod resample;
 pub mod segment;
+pub mod session;
+pub mod synth;
 pub mod yarp;

@@ -1,6 +1,8 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod import;
 pub mod plot;
+pub mod synth;
 pub mod yarp_name;
 
 use clap::{Parser, Subcommand};
@@ -29,15 +31,22 @@ pub enum Command {
     Yarp(yarp_name::YarpCommand),
     /// Draws a trial (speed profiles, phases, transport bounds) to SVG or PNG.
     Plot(plot::PlotArgs),
+    /// Writes synthetic sessions that follow the real protocol.
+    Synth(synth::SynthArgs),
+    /// Turns the published dataset (MoCap CSV, camera dumps, trial table) into sessions.
+    Import(import::ImportArgs),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let (what, result) = match cli.command {
         Command::Demo => ("demo", Ok(ExitCode::SUCCESS)),
         Command::Yarp(cmd) => ("yarp", yarp_name::run(cmd)),
-        Command::Plot(args) => ("plot", plot::run(&args).map(|()| ExitCode::SUCCESS)),
+        Command::Plot(args) => ("plot", done(plot::run(&args))),
+        Command::Synth(args) => ("synth", done(synth::run(&args))),
+        Command::Import(args) => ("import", done(import::run(&args))),
     };
     result.unwrap_or_else(|e| {
         eprintln!("careful {what}: {e:#}");

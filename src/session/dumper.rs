@@ -781,7 +781,7 @@ impl DumpWriter {
             if i > 0 {
                 line.push(' ');
             }
-            super::floattext::push_float(&mut line, v);
+            crate::yarp::floattext::push_float(&mut line, v);
         }
         line.push('\n');
         self.counter += 1;

@@ -10,12 +10,11 @@
 //! ```
 //!
 //! [`dumper`] reads and writes the per-port folders byte-compatibly with `yarpdatadumper`
-//! ([`pnm`] is its frame codec, [`floattext`] its fast float printing), [`format`] the
+//! ([`pnm`] is its frame codec), [`format`] the
 //! `session.toml`, [`import`] turns the published dataset into sessions; `crate::synth` makes
 //! synthetic ones.
 
 pub mod dumper;
-pub mod floattext;
 pub mod format;
 pub mod import;
 pub mod pnm;

@@ -6,6 +6,7 @@
 
 pub mod bottle;
 pub mod conf;
+pub mod floattext;
 pub mod image;
 pub mod names;
 pub mod net;

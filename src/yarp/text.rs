@@ -361,6 +361,14 @@ fn parse_hex_float(s: &str) -> Option<f64> {
 /// Formats a float as YARP does: C `%.21g`, then `.0` appended when the result would otherwise
 /// read back as an integer.
 pub fn format_float(x: f64) -> String {
+    let mut s = String::with_capacity(24);
+    super::floattext::push_float(&mut s, x);
+    s
+}
+
+/// [`format_float`] by way of Rust's exact decimal conversion: the reference the fast path in
+/// `floattext` is checked against, and its fallback outside the range it handles.
+pub fn format_float_exact(x: f64) -> String {
     let mut s = format_g(x, 21);
     if !s.contains('.') && !s.contains('e') && s != "inf" && s != "-inf" && s != "nan" {
         // Faithful to YARP: glibc prints "-nan" for a negative NaN, which then gets ".0".

@@ -1,14 +1,14 @@
 //! A fast path for YARP's float text (`%.21g`, plus `.0` for integral values), which dominates
 //! the cost of writing marker streams: exact digits by integer arithmetic for the common range,
-//! falling back to [`format_float`] everywhere else. Output is identical to `format_float`
-//! (checked by a property test over random doubles).
+//! falling back to the exact formatter everywhere else. [`crate::yarp::text::format_float`] uses it;
+//! the property tests check it against the exact formatter over random doubles.
 
-use crate::yarp::text::format_float;
+use crate::yarp::text::format_float_exact as format_float;
 
 /// Significant digits YARP prints.
 const PRECISION: usize = 21;
 
-/// Appends `format_float(x)` to `out`.
+/// Appends YARP's text for the float `x` to `out`.
 pub fn push_float(out: &mut String, x: f64) {
     if !fast(out, x) {
         out.push_str(&format_float(x));

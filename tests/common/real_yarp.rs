@@ -95,6 +95,12 @@ impl YarpWorld {
             .expect("spawn yarpserver");
         self.children.push(child);
         wait_for_port(self.port, Duration::from_secs(20));
+        // yarpserver listens before it has registered itself: wait until it answers for /root.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !query_answers(self.port, "/root") {
+            assert!(Instant::now() < deadline, "yarpserver on {} never registered /root", self.port);
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     /// A command for one of the YARP binaries with this world's environment.
@@ -188,6 +194,26 @@ pub fn kill_group(child: &mut Child) {
     }
     let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
     let _ = child.wait();
+}
+
+/// Whether the name server on `port` has a registration for `name` (raw `NAME_SERVER query`).
+pub fn query_answers(port: u16, name: &str) -> bool {
+    let Ok(mut s) = TcpStream::connect(("127.0.0.1", port)) else {
+        return false;
+    };
+    let _ = s.set_read_timeout(Some(Duration::from_secs(2)));
+    if s.write_all(format!("NAME_SERVER query {name}\n").as_bytes()).is_err() {
+        return false;
+    }
+    let mut found = false;
+    for line in BufReader::new(s).lines() {
+        let Ok(line) = line else { break };
+        found |= line.starts_with("registration name");
+        if line.starts_with('*') || line.starts_with('[') {
+            break;
+        }
+    }
+    found
 }
 
 /// Waits until something accepts TCP connections on `127.0.0.1:port`.

@@ -5,6 +5,8 @@
 //! and owns connections.
 
 pub mod bottle;
+pub mod carrier;
+pub mod command;
 pub mod image;
 pub mod stamp;
 pub mod text;

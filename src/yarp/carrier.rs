@@ -354,6 +354,65 @@ pub fn decode_header_reply(carrier: Carrier, buf: &[u8]) -> Result<Progress<()>,
     }
 }
 
+/// Everything an initiator sends before the first message: the magic and the sender name
+/// (binary block for tcp-family carriers, a CR LF line for text carriers).
+///
+/// `None` for carriers without a magic we can send (http, shmem).
+pub fn encode_connection_header(carrier: Carrier, sender: &str) -> Option<Vec<u8>> {
+    let mut v = carrier.magic()?.to_vec();
+    if carrier.is_text() {
+        v.extend_from_slice(&encode_text_sender(sender));
+    } else if carrier != Carrier::NameSer {
+        v.extend_from_slice(&encode_sender_name(sender));
+    }
+    Some(v)
+}
+
+/// What an acceptor learns from a connection header.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ConnectionHeader {
+    /// A carrier and the sender name that followed its magic.
+    Known {
+        /// The carrier asked for.
+        carrier: Carrier,
+        /// The sender name (qualifiers included; see [`sender_port_name`]).
+        sender: String,
+    },
+    /// 8 bytes that no carrier claims.
+    Unknown([u8; 8]),
+}
+
+/// Decodes a connection header on the acceptor side: the magic, then for the carriers we speak
+/// the sender name. Other recognised carriers (name_ser, http, udp, …) are returned with an
+/// empty sender after the magic, so the caller can refuse them.
+pub fn decode_connection_header(buf: &[u8]) -> Result<Progress<ConnectionHeader>, FrameError> {
+    let magic = match first8(buf) {
+        Ok(m) => m,
+        Err(need) => return Ok(Progress::Need(need)),
+    };
+    let Some(carrier) = Carrier::identify(&magic) else {
+        return Ok(Progress::Done(ConnectionHeader::Unknown(magic), 8));
+    };
+    let rest = &buf[8..];
+    let (sender, used) = if carrier.is_text() {
+        match decode_line(rest, MAX_SENDER_NAME)? {
+            Progress::Done(s, n) => (s, n),
+            Progress::Need(n) => return Ok(Progress::Need(n)),
+        }
+    } else if matches!(carrier, Carrier::Tcp | Carrier::FastTcp) {
+        match decode_sender_name(rest) {
+            Progress::Done(s, n) => (s, n),
+            Progress::Need(n) => return Ok(Progress::Need(n)),
+        }
+    } else {
+        (String::new(), 0)
+    };
+    Ok(Progress::Done(
+        ConnectionHeader::Known { carrier, sender },
+        8 + used,
+    ))
+}
+
 // ---------------------------------------------------------------------------------------------
 // The tcp index
 

@@ -8,5 +8,6 @@ pub mod bottle;
 pub mod carrier;
 pub mod command;
 pub mod image;
+pub mod net;
 pub mod stamp;
 pub mod text;

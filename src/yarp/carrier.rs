@@ -6,6 +6,7 @@
 //! least, or a [`FrameError`] when the bytes can never become valid. Length fields are checked
 //! against a [`Limits::max_message`] before anything is allocated from them.
 
+use super::bottle::DecodeError;
 use super::command::{CommandError, PortCommand};
 use std::fmt;
 
@@ -117,6 +118,9 @@ pub enum FrameError {
     /// A text_ack peer answered something else than `<ACK>`.
     #[error("expected <ACK>, got {0:?}")]
     BadAck(String),
+    /// A reply or body that is not a Bottle.
+    #[error("bad Bottle: {0}")]
+    Bottle(#[from] DecodeError),
     /// The port command at the start of a message is malformed.
     #[error("bad port command: {0}")]
     Command(#[from] CommandError),

@@ -2,3 +2,4 @@
 //! admin dialogue every port answers.
 
 pub mod admin;
+pub mod connection;

@@ -1,0 +1,396 @@
+//! One YARP connection over TCP (tcp, fast_tcp, text, text_ack), either side: the acceptor reads
+//! the header and messages and writes replies and acks; the initiator writes the header and
+//! messages and reads replies and acks. Framing is the sans-IO [`crate::yarp::carrier`] code;
+//! this file only moves bytes, buffered, with `TCP_NODELAY` on as YARP does.
+
+use crate::yarp::bottle::{Bottle, DecodeError};
+use crate::yarp::carrier::{
+    self, decode_connection_header, decode_header_reply, decode_message, decode_tcp_ack,
+    decode_text_ack, decode_text_bottle, decode_text_message, encode_connection_header,
+    encode_header_reply, encode_index, sender_port_name, Carrier, ConnectionHeader, FrameError,
+    Limits, Progress, PROTOCOL_NOT_FOUND, TCP_ACK, TEXT_ACK,
+};
+use crate::yarp::command::{CommandError, PortCommand};
+use bytes::{Buf, Bytes, BytesMut};
+use std::net::SocketAddr;
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+
+/// Largest read buffer growth per read call; buffers grow with data that actually arrives.
+const READ_CHUNK: usize = 64 * 1024;
+
+/// Why a connection failed or was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConnectionError {
+    /// The socket failed.
+    #[error("i/o: {0}")]
+    Io(#[from] std::io::Error),
+    /// The peer closed the connection cleanly between messages (or before any byte).
+    #[error("peer closed the connection")]
+    Closed,
+    /// The peer closed the connection in the middle of a frame.
+    #[error("peer vanished mid-{0}")]
+    Truncated(&'static str),
+    /// The bytes broke the framing rules.
+    #[error("bad framing: {0}")]
+    Frame(#[from] FrameError),
+    /// A port command that cannot be parsed.
+    #[error("bad port command: {0}")]
+    Command(#[from] CommandError),
+    /// A body or reply that is not a Bottle.
+    #[error("bad Bottle: {0}")]
+    Bottle(#[from] DecodeError),
+    /// The first 8 bytes name no carrier (the error text has been sent).
+    #[error("unknown carrier magic {0:02x?}")]
+    UnknownCarrier([u8; 8]),
+    /// A carrier YARP knows but this crate does not speak.
+    #[error("carrier {0} is not supported")]
+    Unsupported(Carrier),
+    /// The peer took too long.
+    #[error("timed out during {0}")]
+    Timeout(&'static str),
+}
+
+impl ConnectionError {
+    /// Whether this is an orderly end (clean close) rather than a fault worth logging loudly.
+    pub fn is_clean_close(&self) -> bool {
+        matches!(self, ConnectionError::Closed)
+    }
+}
+
+type Result<T> = std::result::Result<T, ConnectionError>;
+
+/// One message as the acceptor reads it: the command and the body in binary form.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Incoming {
+    /// The port command.
+    pub command: PortCommand,
+    /// The body: binary bytes (text-carrier Bottles are parsed and re-encoded as binary).
+    pub body: Bytes,
+}
+
+/// A framed YARP connection on one TCP socket.
+#[derive(Debug)]
+pub struct Connection {
+    stream: TcpStream,
+    buf: BytesMut,
+    carrier: Carrier,
+    peer: String,
+    limits: Limits,
+    peer_addr: Option<SocketAddr>,
+}
+
+impl Connection {
+    /// Accepts a connection as a listening port at `listen_port`: reads the carrier magic and
+    /// the sender name within `timeout`, answers with the header reply. Unknown magic gets
+    /// YARP's "Protocol not found" text; known but unsupported carriers are refused.
+    pub async fn accept(
+        stream: TcpStream,
+        listen_port: u16,
+        limits: Limits,
+        timeout: Duration,
+    ) -> Result<Connection> {
+        stream.set_nodelay(true)?;
+        let peer_addr = stream.peer_addr().ok();
+        let mut c = Connection {
+            stream,
+            buf: BytesMut::with_capacity(4096),
+            carrier: Carrier::Tcp,
+            peer: String::new(),
+            limits,
+            peer_addr,
+        };
+        let header =
+            tokio::time::timeout(timeout, c.read_frame("header", decode_connection_header))
+                .await
+                .map_err(|_| ConnectionError::Timeout("header"))??;
+        match header {
+            ConnectionHeader::Unknown(magic) => {
+                let _ = c.stream.write_all(PROTOCOL_NOT_FOUND.as_bytes()).await;
+                let _ = c.stream.shutdown().await;
+                Err(ConnectionError::UnknownCarrier(magic))
+            }
+            ConnectionHeader::Known { carrier, .. } if !carrier.is_supported() => {
+                Err(ConnectionError::Unsupported(carrier))
+            }
+            ConnectionHeader::Known { carrier, sender } => {
+                c.carrier = carrier;
+                let reply = encode_header_reply(carrier, listen_port, &sender);
+                c.peer = sender;
+                c.stream.write_all(&reply).await?;
+                Ok(c)
+            }
+        }
+    }
+
+    /// Opens a connection to the port at `addr` with `carrier`, announcing ourselves as
+    /// `sender`, and reads the header reply (none for text) within `timeout`.
+    pub async fn connect(
+        addr: SocketAddr,
+        carrier: Carrier,
+        sender: &str,
+        limits: Limits,
+        timeout: Duration,
+    ) -> Result<Connection> {
+        if !carrier.is_supported() {
+            return Err(ConnectionError::Unsupported(carrier));
+        }
+        let stream = tokio::time::timeout(timeout, TcpStream::connect(addr))
+            .await
+            .map_err(|_| ConnectionError::Timeout("connect"))??;
+        stream.set_nodelay(true)?;
+        let mut c = Connection {
+            stream,
+            buf: BytesMut::with_capacity(4096),
+            carrier,
+            peer: String::new(),
+            limits,
+            peer_addr: Some(addr),
+        };
+        let header = encode_connection_header(carrier, sender).expect("supported carrier");
+        c.stream.write_all(&header).await?;
+        tokio::time::timeout(
+            timeout,
+            c.read_frame("header reply", |b| decode_header_reply(carrier, b)),
+        )
+        .await
+        .map_err(|_| ConnectionError::Timeout("header reply"))??;
+        Ok(c)
+    }
+
+    /// The carrier of this connection.
+    pub fn carrier(&self) -> Carrier {
+        self.carrier
+    }
+
+    /// The sender name the initiator announced (acceptor side), qualifiers included.
+    pub fn sender(&self) -> &str {
+        &self.peer
+    }
+
+    /// The sender's port name: the first word of the sender name.
+    pub fn sender_port(&self) -> &str {
+        sender_port_name(&self.peer)
+    }
+
+    /// The peer's socket address.
+    pub fn peer_addr(&self) -> Option<SocketAddr> {
+        self.peer_addr
+    }
+
+    /// Reads bytes until `decode` completes a frame, leaving the frame in the buffer; returns
+    /// the value and the frame length. EOF mid-frame is [`ConnectionError::Truncated`].
+    async fn fill<T>(
+        &mut self,
+        what: &'static str,
+        decode: impl Fn(&[u8]) -> std::result::Result<Progress<T>, FrameError>,
+    ) -> Result<(T, usize)> {
+        loop {
+            match decode(&self.buf)? {
+                Progress::Done(v, used) => return Ok((v, used)),
+                Progress::Need(n) => {
+                    // Grow by what is missing, at most one chunk at a time: memory follows
+                    // the bytes that really arrive, never a length field.
+                    self.buf.reserve(n.clamp(1, READ_CHUNK));
+                    let got = self.stream.read_buf(&mut self.buf).await?;
+                    if got == 0 {
+                        return Err(if self.buf.is_empty() {
+                            ConnectionError::Closed
+                        } else {
+                            ConnectionError::Truncated(what)
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// As [`Self::fill`], then drops the frame from the buffer.
+    async fn read_frame<T>(
+        &mut self,
+        what: &'static str,
+        decode: impl Fn(&[u8]) -> std::result::Result<Progress<T>, FrameError>,
+    ) -> Result<T> {
+        let (v, used) = self.fill(what, decode).await?;
+        self.buf.advance(used);
+        Ok(v)
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Acceptor side
+
+    /// Reads the next message. [`ConnectionError::Closed`] when the peer closed between
+    /// messages.
+    pub async fn read_message(&mut self) -> Result<Incoming> {
+        let limits = self.limits;
+        if self.carrier.is_text() {
+            let m = self
+                .read_frame("text message", |b| decode_text_message(b, limits))
+                .await?;
+            let body = m
+                .body
+                .map(|t| Bytes::from(Bottle::parse_text(&t).to_bytes()))
+                .unwrap_or_default();
+            return Ok(Incoming {
+                command: m.command,
+                body,
+            });
+        }
+        let (range, used) = self.fill("message", |b| decode_message(b, limits)).await?;
+        let mut frame = self.buf.split_to(used).freeze();
+        let payload = frame.split_off(range.start);
+        let (command, n) = PortCommand::decode_binary(&payload)?;
+        Ok(Incoming {
+            command,
+            body: payload.slice(n..),
+        })
+    }
+
+    /// Sends a reply to a `d` (or admin) message: raw binary Bottle bytes on tcp/fast_tcp (no
+    /// index, no command), one text line on text_ack; nothing on carriers without replies.
+    pub async fn write_reply(&mut self, reply: &Bottle) -> Result<()> {
+        if !self.carrier.supports_reply() {
+            return Ok(());
+        }
+        if self.carrier.is_text() {
+            let line = format!("{}\r\n", reply.to_text());
+            self.stream.write_all(line.as_bytes()).await?;
+        } else {
+            self.stream.write_all(&reply.to_bytes()).await?;
+        }
+        Ok(())
+    }
+
+    /// Writes raw text lines (the human answers to `*`, `/NAME`, … on text carriers).
+    pub async fn write_text(&mut self, text: &str) -> Result<()> {
+        self.stream.write_all(text.as_bytes()).await?;
+        Ok(())
+    }
+
+    /// Acks a fully processed message, on the carriers that ack (tcp, text_ack).
+    pub async fn write_ack(&mut self) -> Result<()> {
+        match self.carrier {
+            Carrier::Tcp => self.stream.write_all(&TCP_ACK).await?,
+            Carrier::TextAck => self.stream.write_all(TEXT_ACK).await?,
+            _ => {}
+        }
+        Ok(())
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Initiator side
+
+    /// Writes one message: the command, then the body blocks (binary). On text carriers the
+    /// body is decoded as a Bottle and sent as its text (YARP does the same for images).
+    pub async fn write_message(&mut self, command: &PortCommand, body: &[&[u8]]) -> Result<()> {
+        if self.carrier.is_text() {
+            let mut out = command.to_text_line();
+            if command.has_body() {
+                let joined: Vec<u8> = body.concat();
+                let b = Bottle::decode(&joined)?;
+                out.push_str(&b.to_text());
+                out.push_str("\r\n");
+            }
+            self.stream.write_all(out.as_bytes()).await?;
+            return Ok(());
+        }
+        let cmd = command.to_binary();
+        let mut lens = Vec::with_capacity(body.len() + 1);
+        lens.push(cmd.len());
+        lens.extend(body.iter().filter(|b| !b.is_empty()).map(|b| b.len()));
+        let mut head = Vec::with_capacity(24 + 4 * lens.len() + cmd.len());
+        encode_index(&lens, &mut head);
+        head.extend_from_slice(&cmd);
+        // Small bodies go out in one write (one segment); large ones avoid a copy.
+        let total: usize = body.iter().map(|b| b.len()).sum();
+        if total <= 16 * 1024 {
+            for b in body {
+                head.extend_from_slice(b);
+            }
+            self.stream.write_all(&head).await?;
+        } else {
+            self.stream.write_all(&head).await?;
+            for b in body.iter().filter(|b| !b.is_empty()) {
+                self.stream.write_all(b).await?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads the reply to a `d` or admin message: a self-delimiting binary Bottle (tcp,
+    /// fast_tcp) or one text Bottle (text_ack).
+    pub async fn read_reply(&mut self) -> Result<Bottle> {
+        let limits = self.limits;
+        if self.carrier.is_text() {
+            let t = self
+                .read_frame("reply", |b| decode_text_bottle(b, limits))
+                .await?;
+            return Ok(Bottle::parse_text(&t));
+        }
+        // A binary Bottle says its own length as it goes; read until it is no longer truncated.
+        let (b, used) = self
+            .fill("reply", |buf| match Bottle::decode_prefix(buf) {
+                Ok((b, used)) => Ok(Progress::Done(b, used)),
+                Err(e) if e.is_truncated() && buf.len() < limits.max_message => {
+                    Ok(Progress::Need(1))
+                }
+                Err(e) if e.is_truncated() => Err(FrameError::TooLarge {
+                    what: "reply",
+                    len: buf.len() as u64,
+                    max: limits.max_message,
+                }),
+                Err(e) => Err(FrameError::Bottle(e)),
+            })
+            .await?;
+        self.buf.advance(used);
+        Ok(b)
+    }
+
+    /// Waits for the ack of the last message, on carriers that ack.
+    pub async fn read_ack(&mut self) -> Result<()> {
+        let limits = self.limits;
+        match self.carrier {
+            Carrier::Tcp => self.read_frame("ack", |b| decode_tcp_ack(b, limits)).await,
+            Carrier::TextAck => self.read_frame("ack", decode_text_ack).await,
+            _ => Ok(()),
+        }
+    }
+
+    /// Sends `q` (close), waits for its ack where the carrier acks, and shuts the socket.
+    pub async fn close(mut self) -> Result<()> {
+        self.write_message(&PortCommand::Quit, &[]).await?;
+        let r = self.read_ack().await;
+        let _ = self.stream.shutdown().await;
+        match r {
+            Err(ConnectionError::Closed) => Ok(()),
+            r => r,
+        }
+    }
+
+    /// Shuts the socket without a `q`.
+    pub async fn shutdown(mut self) {
+        let _ = self.stream.shutdown().await;
+    }
+
+    /// Waits until the peer closes or sends something (used by output units to notice a reader
+    /// that went away while idle). Bytes received are kept for the next read.
+    pub async fn readable(&mut self) -> Result<()> {
+        self.buf.reserve(64);
+        let n = self.stream.read_buf(&mut self.buf).await?;
+        if n == 0 {
+            return Err(ConnectionError::Closed);
+        }
+        Ok(())
+    }
+}
+
+/// The carrier an address or admin destination asks for, defaulting to tcp.
+pub fn carrier_or_tcp(name: Option<&str>) -> std::result::Result<Carrier, String> {
+    match name {
+        None | Some("") => Ok(Carrier::Tcp),
+        Some(n) => carrier::Carrier::from_name(n)
+            .filter(Carrier::is_supported)
+            .ok_or_else(|| format!("carrier {n} is not supported")),
+    }
+}

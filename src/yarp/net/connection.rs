@@ -373,13 +373,25 @@ impl Connection {
         let _ = self.stream.shutdown().await;
     }
 
-    /// Waits until the peer closes or sends something (used by output units to notice a reader
-    /// that went away while idle). Bytes received are kept for the next read.
+    /// Waits until the peer closes or sends something (output units use it to notice a reader
+    /// that went away while idle). On carriers without acks nothing is expected, so whatever
+    /// arrives (a text receiver's `Welcome` line) is discarded; on tcp unexpected bytes are
+    /// kept for the next read, up to a small bound.
     pub async fn readable(&mut self) -> Result<()> {
-        self.buf.reserve(64);
+        self.buf.reserve(256);
         let n = self.stream.read_buf(&mut self.buf).await?;
         if n == 0 {
             return Err(ConnectionError::Closed);
+        }
+        if !self.carrier.requires_ack() {
+            self.buf.clear();
+        } else if self.buf.len() > 4096 {
+            return Err(FrameError::TooLarge {
+                what: "unrequested data from a reader",
+                len: self.buf.len() as u64,
+                max: 4096,
+            }
+            .into());
         }
         Ok(())
     }

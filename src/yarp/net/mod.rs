@@ -1,5 +1,15 @@
 //! The tokio layer of the YARP protocol: connections, ports, RPC, and (in `admin`) the pure
 //! admin dialogue every port answers.
+//!
+//! Typical use: `OutputPort::open("/me/out:o", &names, PortOptions::default())`, then
+//! `port.write(&bottle, Some(stamp))`; `InputPort::open(…)` and `port.read().await`;
+//! `RpcServer::open(name, &names, opts, |req| reply)`; `RpcClient::connect(…).call(&req)`.
 
 pub mod admin;
 pub mod connection;
+pub mod names_shim;
+pub mod port;
+pub mod rpc;
+
+pub use port::{Delivery, InputPolicy, InputPort, OutputPort, Payload, PortError, PortOptions};
+pub use rpc::{RpcClient, RpcServer};

@@ -1,0 +1,241 @@
+//! Request/reply over YARP: [`RpcServer`] (a port whose handler turns each request Bottle into
+//! a reply), [`RpcClient`] (`call` with a timeout, what `yarp rpc /target` does), and the one-shot
+//! admin dialogue YARP tools use ([`admin_call`], [`connect`], [`disconnect`]).
+
+use super::admin::{self, AdminRequest, Direction};
+use super::connection::Connection;
+use super::port::{
+    registration_addr, validate_name, NameClient, PortError, PortHandle, PortOptions, Role,
+    RpcHandler,
+};
+use crate::yarp::bottle::Bottle;
+use crate::yarp::carrier::{Carrier, Limits};
+use crate::yarp::command::PortCommand;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Looks up a port's address at the name server.
+pub async fn lookup(names: &NameClient, port: &str) -> Result<SocketAddr, PortError> {
+    match names.query(port).await? {
+        Some(r) => Ok(registration_addr(&r)),
+        None => Err(PortError::Unknown(port.to_string())),
+    }
+}
+
+/// Sends one admin Bottle to `port` as YARP tools do (`CONNACK admin`, `a`, the Bottle; read the
+/// reply and `<ACK>`; close without `q`), within `timeout`.
+pub async fn admin_call(
+    names: &NameClient,
+    port: &str,
+    request: &Bottle,
+    timeout: Duration,
+) -> Result<Bottle, PortError> {
+    let addr = lookup(names, port).await?;
+    admin_call_at(addr, request, timeout).await
+}
+
+/// [`admin_call`] to a known address.
+pub async fn admin_call_at(
+    addr: SocketAddr,
+    request: &Bottle,
+    timeout: Duration,
+) -> Result<Bottle, PortError> {
+    let fut = async {
+        let mut c =
+            Connection::connect(addr, Carrier::TextAck, "admin", Limits::default(), timeout)
+                .await?;
+        c.write_message(&PortCommand::Admin, &[&request.to_bytes()])
+            .await?;
+        let reply = c.read_reply().await?;
+        c.read_ack().await?;
+        c.shutdown().await;
+        Ok::<_, PortError>(reply)
+    };
+    tokio::time::timeout(timeout, fut)
+        .await
+        .map_err(|_| PortError::Timeout(format!("admin request to {addr}")))?
+}
+
+/// Connects `src` to `dst` as `yarp connect SRC DST [CARRIER]` does: asks `src` (over admin)
+/// for its route to `dst`, then to `[add]` it. The carrier defaults to tcp.
+pub async fn connect(
+    names: &NameClient,
+    src: &str,
+    dst: &str,
+    carrier: Option<Carrier>,
+) -> Result<(), PortError> {
+    validate_name(src)?;
+    validate_name(dst)?;
+    let t = Duration::from_secs(10);
+    // Both must exist, as yarp connect checks.
+    lookup(names, dst).await?;
+    let list = AdminRequest::List {
+        direction: Direction::Out,
+        target: Some(dst.to_string()),
+    };
+    admin_call(names, src, &list.to_bottle(), t).await?;
+    let carrier = carrier.unwrap_or(Carrier::Tcp);
+    let add = AdminRequest::Add {
+        dest: format!("{}:/{dst}", carrier.name()),
+        carrier: None,
+    };
+    let reply = admin_call(names, src, &add.to_bottle(), t).await?;
+    if admin::reply_is_ok(&reply) {
+        Ok(())
+    } else {
+        Err(PortError::Refused(reply_text(&reply)))
+    }
+}
+
+/// Disconnects `src` from `dst` as `yarp disconnect SRC DST` does (`[del] DST` to `src`).
+pub async fn disconnect(names: &NameClient, src: &str, dst: &str) -> Result<(), PortError> {
+    validate_name(src)?;
+    validate_name(dst)?;
+    let del = AdminRequest::Del(dst.to_string());
+    let reply = admin_call(names, src, &del.to_bottle(), Duration::from_secs(10)).await?;
+    if admin::reply_is_ok(&reply) {
+        Ok(())
+    } else {
+        Err(PortError::Refused(reply_text(&reply)))
+    }
+}
+
+fn reply_text(reply: &Bottle) -> String {
+    reply
+        .iter()
+        .find_map(|v| v.as_str())
+        .map(|s| s.trim_end().to_string())
+        .unwrap_or_else(|| reply.to_text())
+}
+
+/// A port that answers requests: each `d` message's Bottle goes to the handler, whose result is
+/// the reply (on every reply-capable carrier). Refuses `[add]`.
+pub struct RpcServer {
+    handle: PortHandle,
+}
+
+impl RpcServer {
+    /// Opens (registers, listens, announces) an RPC server called `name`; `handler` runs on a
+    /// blocking thread for each request.
+    pub async fn open(
+        name: &str,
+        names: &NameClient,
+        opts: PortOptions,
+        handler: impl Fn(Bottle) -> Bottle + Send + Sync + 'static,
+    ) -> Result<RpcServer, PortError> {
+        let handler: RpcHandler = Arc::new(handler);
+        Ok(RpcServer {
+            handle: PortHandle::open(name, names, opts, Role::Rpc(handler)).await?,
+        })
+    }
+
+    /// The port's name.
+    pub fn name(&self) -> &str {
+        &self.handle.core.name
+    }
+
+    /// The address the port listens on.
+    pub fn addr(&self) -> SocketAddr {
+        self.handle.core.addr
+    }
+
+    /// Closes the port and unregisters it.
+    pub async fn close(self) -> Result<(), PortError> {
+        self.handle.close().await
+    }
+}
+
+/// A client connection to one RPC port (like `yarp rpc /target`, an unregistered helper).
+pub struct RpcClient {
+    conn: Option<Connection>,
+    timeout: Duration,
+    target: String,
+}
+
+impl RpcClient {
+    /// Connects to `target` over tcp announcing `sender` as our name; each call waits at most
+    /// `timeout`.
+    pub async fn connect(
+        names: &NameClient,
+        target: &str,
+        sender: &str,
+        timeout: Duration,
+    ) -> Result<RpcClient, PortError> {
+        let addr = lookup(names, target).await?;
+        RpcClient::connect_at(addr, target, sender, Carrier::Tcp, timeout).await
+    }
+
+    /// Connects to a known address with a given carrier (tcp, fast_tcp or text_ack).
+    pub async fn connect_at(
+        addr: SocketAddr,
+        target: &str,
+        sender: &str,
+        carrier: Carrier,
+        timeout: Duration,
+    ) -> Result<RpcClient, PortError> {
+        if !carrier.supports_reply() {
+            return Err(PortError::Refused(format!(
+                "carrier {carrier} cannot carry replies"
+            )));
+        }
+        let conn = Connection::connect(addr, carrier, sender, Limits::default(), timeout).await?;
+        Ok(RpcClient {
+            conn: Some(conn),
+            timeout,
+            target: target.to_string(),
+        })
+    }
+
+    async fn exchange(
+        &mut self,
+        command: PortCommand,
+        request: &Bottle,
+    ) -> Result<Bottle, PortError> {
+        let Some(conn) = self.conn.as_mut() else {
+            return Err(PortError::Refused(format!(
+                "connection to {} was lost",
+                self.target
+            )));
+        };
+        let fut = async {
+            conn.write_message(&command, &[&request.to_bytes()]).await?;
+            let reply = conn.read_reply().await?;
+            conn.read_ack().await?;
+            Ok::<_, PortError>(reply)
+        };
+        match tokio::time::timeout(self.timeout, fut).await {
+            Ok(Ok(r)) => Ok(r),
+            Ok(Err(e)) => {
+                self.conn = None;
+                Err(e)
+            }
+            Err(_) => {
+                // A late reply would be read as the next one's: this connection is spent.
+                self.conn = None;
+                Err(PortError::Timeout(format!("reply from {}", self.target)))
+            }
+        }
+    }
+
+    /// Sends `request` with a reply wanted (`d`) and returns the reply.
+    pub async fn call(&mut self, request: &Bottle) -> Result<Bottle, PortError> {
+        self.exchange(PortCommand::data_with(true, None), request)
+            .await
+    }
+
+    /// Sends an admin Bottle (`a`, as `yarp rpc /target admin`) and returns the reply.
+    pub async fn admin(&mut self, request: &Bottle) -> Result<Bottle, PortError> {
+        self.exchange(PortCommand::Admin, request).await
+    }
+
+    /// Sends `q` and closes.
+    pub async fn close(mut self) -> Result<(), PortError> {
+        if let Some(c) = self.conn.take() {
+            tokio::time::timeout(self.timeout, c.close())
+                .await
+                .map_err(|_| PortError::Timeout("close".into()))??;
+        }
+        Ok(())
+    }
+}

@@ -115,10 +115,9 @@ impl PortCommand {
     /// The command as a string (the string form, and the text-carrier line without CR LF).
     pub fn as_string(&self) -> String {
         match self {
-            PortCommand::Data { envelope, .. } => match envelope {
-                Some(e) => format!("{} {}", self.key(), e),
-                None => self.key().to_string(),
-            },
+            PortCommand::Data {
+                envelope: Some(e), ..
+            } => format!("{} {}", self.key(), e),
             PortCommand::AddOutput(n) => n.clone(),
             PortCommand::RemoveOutput(n) => format!("!{n}"),
             PortCommand::RemoveInput(n) => format!("~{n}"),

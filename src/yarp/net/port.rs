@@ -462,7 +462,14 @@ impl PortHandle {
             .parse::<IpAddr>()
             .unwrap_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED));
         let listener = match TcpListener::bind(SocketAddr::new(ip, reg.port)).await {
-            Ok(l) => l,
+            Ok(l) if reg.port != 0 => l,
+            Ok(_) => {
+                let l = TcpListener::bind(SocketAddr::new(ip, 0)).await?;
+                names
+                    .register_at(name, &reg.host, l.local_addr()?.port())
+                    .await?;
+                l
+            }
             Err(e) => {
                 // The number the server gave is taken (another program): take any free port
                 // and tell the server the real one.

@@ -5,6 +5,9 @@
 //! and owns connections.
 
 pub mod bottle;
+pub mod conf;
 pub mod image;
+pub mod names;
+pub mod net;
 pub mod stamp;
 pub mod text;

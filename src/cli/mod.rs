@@ -1,5 +1,7 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod yarp_name;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -21,6 +23,9 @@ pub struct Cli {
 pub enum Command {
     /// Runs the end-to-end demo on embedded defaults (no robot, no outside name server).
     Demo,
+    /// YARP tools: a name server and name-server queries (`careful yarp server`, `careful yarp name …`).
+    #[command(subcommand)]
+    Yarp(yarp_name::YarpCommand),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
@@ -28,5 +33,12 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Demo => ExitCode::SUCCESS,
+        Command::Yarp(cmd) => match yarp_name::run(cmd) {
+            Ok(code) => code,
+            Err(e) => {
+                eprintln!("careful yarp: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
     }
 }

@@ -1,1 +1,408 @@
+//! Where the YARP name server is: `yarp.conf` discovery as YARP 3.5 does it (protocol notes §1.1).
+//!
+//! The namespace comes from `YARP_NAMESPACE` (first element), else from `yarp_namespace.conf` in
+//! the config dir, else `/root`. The config dir is `$YARP_CONFIG_HOME`, else
+//! `${XDG_CONFIG_HOME:-$HOME/.config}/yarp`. The file is `yarp.conf` for `/root` and otherwise the
+//! namespace with every non-alphanumeric character turned into `_`, plus `.conf`. The file holds
+//! `HOST PORT [MODE]` (what servers write) or an ini `[name]` group with `host`, `port`, `mode`.
+//!
+//! The environment is passed in as a [`ConfEnv`] value so that callers (and tests) decide
+//! where it comes from; nothing here reads or changes the process environment except
+//! [`ConfEnv::from_process`].
 
+use super::bottle::Bottle;
+use super::names::DEFAULT_NAMESPACE;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// The file (in the config dir) that may name the namespace.
+pub const NAMESPACE_FILE: &str = "yarp_namespace.conf";
+/// The conf file of the default namespace.
+pub const DEFAULT_CONF_FILE: &str = "yarp.conf";
+
+/// The few environment values conf discovery depends on (empty values count as unset).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ConfEnv {
+    /// `YARP_NAMESPACE`.
+    pub yarp_namespace: Option<String>,
+    /// `YARP_CONFIG_HOME`.
+    pub yarp_config_home: Option<String>,
+    /// `XDG_CONFIG_HOME`.
+    pub xdg_config_home: Option<String>,
+    /// `HOME`.
+    pub home: Option<String>,
+}
+
+fn non_empty(v: &Option<String>) -> Option<&str> {
+    v.as_deref().filter(|s| !s.is_empty())
+}
+
+impl ConfEnv {
+    /// Reads the values from the process environment.
+    pub fn from_process() -> ConfEnv {
+        let get = |k: &str| std::env::var(k).ok();
+        ConfEnv {
+            yarp_namespace: get("YARP_NAMESPACE"),
+            yarp_config_home: get("YARP_CONFIG_HOME"),
+            xdg_config_home: get("XDG_CONFIG_HOME"),
+            home: get("HOME"),
+        }
+    }
+
+    /// An environment where only `YARP_CONFIG_HOME` is set (handy for isolated set-ups).
+    pub fn with_config_home(dir: impl AsRef<Path>) -> ConfEnv {
+        ConfEnv {
+            yarp_config_home: Some(dir.as_ref().display().to_string()),
+            ..ConfEnv::default()
+        }
+    }
+
+    /// YARP's config dir, or `None` if neither `YARP_CONFIG_HOME`, `XDG_CONFIG_HOME` nor `HOME`
+    /// is set (YARP then uses bare file names relative to the working directory).
+    pub fn config_dir(&self) -> Option<PathBuf> {
+        if let Some(d) = non_empty(&self.yarp_config_home) {
+            return Some(PathBuf::from(d));
+        }
+        if let Some(x) = non_empty(&self.xdg_config_home) {
+            return Some(Path::new(x).join("yarp"));
+        }
+        non_empty(&self.home).map(|h| Path::new(h).join(".config").join("yarp"))
+    }
+
+    /// A file in the config dir (or the bare name if there is none).
+    pub fn config_file(&self, name: &str) -> PathBuf {
+        match self.config_dir() {
+            Some(d) => d.join(name),
+            None => PathBuf::from(name),
+        }
+    }
+
+    /// The active namespace: first element of `YARP_NAMESPACE`, else of `yarp_namespace.conf`,
+    /// else `/root`. An unreadable namespace file counts as absent, as in YARP.
+    pub fn namespace(&self) -> String {
+        let text = match non_empty(&self.yarp_namespace) {
+            Some(s) => s.to_string(),
+            None => std::fs::read_to_string(self.config_file(NAMESPACE_FILE)).unwrap_or_default(),
+        };
+        match Bottle::parse_text(&text).get(0).and_then(|v| v.as_str()) {
+            Some(s) if !s.is_empty() => s.to_string(),
+            _ => DEFAULT_NAMESPACE.to_string(),
+        }
+    }
+
+    /// Path of the conf file for `namespace`.
+    pub fn conf_path(&self, namespace: &str) -> PathBuf {
+        self.config_file(&conf_file_name(namespace))
+    }
+}
+
+/// The conf file name for a namespace: `yarp.conf` for `/root`, else the namespace with every
+/// non-alphanumeric character replaced by `_`, plus `.conf` (`/my/root` → `_my_root.conf`).
+pub fn conf_file_name(namespace: &str) -> String {
+    if namespace == DEFAULT_NAMESPACE {
+        return DEFAULT_CONF_FILE.to_string();
+    }
+    let safe: String = namespace
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    format!("{safe}.conf")
+}
+
+/// What a conf file says: where the name server is.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServerAddress {
+    /// Host name or IP.
+    pub host: String,
+    /// TCP port.
+    pub port: u16,
+    /// `yarp` (a YARP name server) or `ros` (a ROS master, not supported by `careful`).
+    pub mode: String,
+}
+
+impl fmt::Display for ServerAddress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}", self.host, self.port)
+    }
+}
+
+/// Why a conf file could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file could not be written.
+    #[error("cannot write {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The contents are not a server address.
+    #[error("{path}: {reason}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn parse_port(tok: &str, path: &Path, what: &str) -> Result<u16, ConfError> {
+    match tok.parse::<u16>() {
+        Ok(p) if p != 0 => Ok(p),
+        _ => Err(ConfError::Parse {
+            path: path.to_path_buf(),
+            reason: format!("{what} {tok:?} is not a TCP port number"),
+        }),
+    }
+}
+
+/// Parses conf-file text (`path` is only used in error messages).
+pub fn parse_conf(text: &str, path: &Path) -> Result<ServerAddress, ConfError> {
+    let toks: Vec<&str> = text
+        .split([' ', '\t', '\n', '\r', '"'])
+        .filter(|t| !t.is_empty())
+        .collect();
+    let Some(first) = toks.first() else {
+        return Err(ConfError::Parse {
+            path: path.to_path_buf(),
+            reason: "file is empty".into(),
+        });
+    };
+    if first.starts_with('[') {
+        return parse_ini(text, path);
+    }
+    if toks.len() < 2 {
+        return Err(ConfError::Parse {
+            path: path.to_path_buf(),
+            reason: format!("expected `HOST PORT [MODE]`, found only {first:?}"),
+        });
+    }
+    Ok(ServerAddress {
+        host: toks[0].to_string(),
+        port: parse_port(toks[1], path, "port (2nd word)")?,
+        mode: toks.get(2).unwrap_or(&"yarp").to_string(),
+    })
+}
+
+/// The ini form: a `[name]` group with `host`, `port` and optional `mode` lines.
+fn parse_ini(text: &str, path: &Path) -> Result<ServerAddress, ConfError> {
+    let (mut in_group, mut seen_group) = (false, false);
+    let (mut host, mut port, mut mode) = (None, None, None);
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if line.is_empty() || line.starts_with('#') || line.starts_with("//") {
+            continue;
+        }
+        if let Some(group) = line.strip_prefix('[') {
+            in_group = group.trim_end_matches(']').trim() == "name";
+            seen_group |= in_group;
+            continue;
+        }
+        if !in_group {
+            continue;
+        }
+        let mut words = line.split_whitespace();
+        let key = words.next().unwrap_or("");
+        let mut value = words.next().unwrap_or("");
+        if value == "=" {
+            value = words.next().unwrap_or("");
+        }
+        let value = value.trim_matches('"');
+        match key {
+            "host" => host = Some(value.to_string()),
+            "port" => port = Some(parse_port(value, path, &format!("line {}: port", i + 1))?),
+            "mode" => mode = Some(value.to_string()),
+            _ => {}
+        }
+    }
+    let missing = |what: &str| ConfError::Parse {
+        path: path.to_path_buf(),
+        reason: format!("no `{what}` in group [name]"),
+    };
+    if !seen_group {
+        return Err(ConfError::Parse {
+            path: path.to_path_buf(),
+            reason: "ini-style file without a [name] group".into(),
+        });
+    }
+    Ok(ServerAddress {
+        host: host
+            .filter(|h| !h.is_empty())
+            .ok_or_else(|| missing("host"))?,
+        port: port.ok_or_else(|| missing("port"))?,
+        mode: mode.unwrap_or_else(|| "yarp".into()),
+    })
+}
+
+/// The plain form a server writes: `HOST PORT MODE` and LF.
+pub fn format_conf(addr: &ServerAddress) -> String {
+    let mode = if addr.mode.is_empty() {
+        "yarp"
+    } else {
+        &addr.mode
+    };
+    format!("{} {} {}\n", addr.host, addr.port, mode)
+}
+
+/// A conf file found and read.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LocatedServer {
+    /// The namespace (the server's port name).
+    pub namespace: String,
+    /// The conf file it came from.
+    pub path: PathBuf,
+    /// What the file says.
+    pub address: ServerAddress,
+}
+
+/// Finds and reads the conf file of the active namespace.
+pub fn locate(env: &ConfEnv) -> Result<LocatedServer, ConfError> {
+    let namespace = env.namespace();
+    let path = env.conf_path(&namespace);
+    let text = std::fs::read_to_string(&path).map_err(|source| ConfError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    let address = parse_conf(&text, &path)?;
+    Ok(LocatedServer {
+        namespace,
+        path,
+        address,
+    })
+}
+
+/// Writes the plain form to `path`, creating its directory.
+pub fn write_conf(path: &Path, addr: &ServerAddress) -> Result<(), ConfError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| ConfError::Write {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    }
+    std::fs::write(path, format_conf(addr)).map_err(|source| ConfError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env(ns: Option<&str>, ych: Option<&str>, xdg: Option<&str>, home: Option<&str>) -> ConfEnv {
+        let s = |x: Option<&str>| x.map(String::from);
+        ConfEnv {
+            yarp_namespace: s(ns),
+            yarp_config_home: s(ych),
+            xdg_config_home: s(xdg),
+            home: s(home),
+        }
+    }
+
+    #[test]
+    fn config_dir_precedence() {
+        assert_eq!(
+            env(None, Some("/c"), Some("/x"), Some("/h")).config_dir(),
+            Some(PathBuf::from("/c"))
+        );
+        assert_eq!(
+            env(None, None, Some("/x"), Some("/h")).config_dir(),
+            Some(PathBuf::from("/x/yarp"))
+        );
+        assert_eq!(
+            env(None, Some(""), Some(""), Some("/h")).config_dir(),
+            Some(PathBuf::from("/h/.config/yarp"))
+        );
+        assert_eq!(env(None, None, None, None).config_dir(), None);
+        assert_eq!(
+            env(None, None, None, None).conf_path("/root"),
+            PathBuf::from("yarp.conf")
+        );
+    }
+
+    #[test]
+    fn file_names() {
+        assert_eq!(conf_file_name("/root"), "yarp.conf");
+        assert_eq!(conf_file_name("/my/root"), "_my_root.conf");
+        assert_eq!(conf_file_name("/a-b.c"), "_a_b_c.conf");
+    }
+
+    #[test]
+    fn namespace_sources() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().to_str().unwrap();
+        assert_eq!(env(None, Some(d), None, None).namespace(), "/root");
+        std::fs::write(dir.path().join(NAMESPACE_FILE), "/from/file\n").unwrap();
+        assert_eq!(env(None, Some(d), None, None).namespace(), "/from/file");
+        assert_eq!(
+            env(Some("/env/ns /extra"), Some(d), None, None).namespace(),
+            "/env/ns"
+        );
+        assert_eq!(env(Some(""), Some(d), None, None).namespace(), "/from/file");
+        assert_eq!(
+            env(None, Some(d), None, None).conf_path("/from/file"),
+            dir.path().join("_from_file.conf")
+        );
+    }
+
+    #[test]
+    fn plain_and_ini_forms() {
+        let p = Path::new("t.conf");
+        let a = parse_conf("127.0.0.1 10000 yarp\n", p).unwrap();
+        assert_eq!(
+            a,
+            ServerAddress {
+                host: "127.0.0.1".into(),
+                port: 10000,
+                mode: "yarp".into()
+            }
+        );
+        assert_eq!(parse_conf("\"10.0.0.2\"\t10010", p).unwrap().mode, "yarp");
+        assert_eq!(parse_conf("h 11311 ros", p).unwrap().mode, "ros");
+        let ini = "[name]\nhost 192.168.1.4\nport = 10005\n";
+        let a = parse_conf(ini, p).unwrap();
+        assert_eq!((a.host.as_str(), a.port), ("192.168.1.4", 10005));
+        for bad in [
+            "",
+            "hostonly",
+            "h 0",
+            "h 99999",
+            "h port",
+            "[other]\nhost x\n",
+            "[name]\nport 1\n",
+        ] {
+            let e = parse_conf(bad, p).unwrap_err().to_string();
+            assert!(e.starts_with("t.conf: "), "{bad:?} → {e}");
+        }
+    }
+
+    #[test]
+    fn write_then_locate() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = ConfEnv::with_config_home(dir.path().join("sub"));
+        let addr = ServerAddress {
+            host: "127.0.0.1".into(),
+            port: 10123,
+            mode: "yarp".into(),
+        };
+        write_conf(&e.conf_path("/root"), &addr).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("sub/yarp.conf")).unwrap(),
+            "127.0.0.1 10123 yarp\n"
+        );
+        let found = locate(&e).unwrap();
+        assert_eq!(found.address, addr);
+        assert_eq!(found.namespace, "/root");
+        let missing = locate(&ConfEnv::with_config_home(dir.path().join("none"))).unwrap_err();
+        assert!(matches!(missing, ConfError::Read { .. }));
+    }
+}

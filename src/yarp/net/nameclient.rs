@@ -1,1 +1,533 @@
+//! A YARP name-server client on tokio: register, query, list, set, get, announce, unregister.
+//!
+//! It locates the server from the YARP conf file (or takes an explicit address), opens one TCP
+//! connection per request as YARP does, and by default speaks transport (A) of the protocol
+//! notes (§1.3): a raw `NAME_SERVER …` line, reply lines up to `*** end of message` or `[ok]`.
+//! Transports (B) (`NAME_SER` carrier) and (C) (`CONNACK` text, or `tcp` binary with a `d`
+//! message) can be chosen with [`NameClient::with_transport`]; the reply is read in full on all.
 
+use crate::yarp::bottle::Bottle;
+use crate::yarp::conf::{self, ConfEnv, ConfError};
+use crate::yarp::names::{
+    is_final_reply_line, Command, Registration, RegistrationError, Request, END_OF_MESSAGE,
+    NAME_SER_MAGIC,
+};
+use std::io;
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+
+/// How long to wait for the TCP connection (YARP's name client uses 10 s).
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+/// Largest reply accepted.
+pub const MAX_REPLY: usize = 16 * 1024 * 1024;
+
+/// Which of the three equivalent name-server transports a client uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Transport {
+    /// (A) raw `NAME_SERVER words…\n` (what `yarp name …`, `query`, `unregister` use).
+    #[default]
+    Raw,
+    /// (B) the `NAME_SER` carrier: `NAME_SER`, `VER words…\r\n` (what a port's `register` uses).
+    NameSer,
+    /// (C) the `CONNACK` text carrier with a `d` message, reply then `<ACK>`.
+    TextAck,
+    /// (C) the `tcp` carrier: index-framed `d` message with a binary Bottle, reply then ack.
+    Tcp,
+}
+
+/// Why a name-server request failed.
+#[derive(Debug, thiserror::Error)]
+pub enum NameClientError {
+    /// Nothing answers at the server address.
+    #[error("no YARP name server at {addr} ({origin}): {source}; start one with `careful yarp server` or `yarpserver`")]
+    NoServer {
+        /// `HOST:PORT`.
+        addr: String,
+        /// Where the address came from (`from FILE` or `given`).
+        origin: String,
+        /// The connect error.
+        source: io::Error,
+    },
+    /// The conf file could not be used.
+    #[error(
+        "{0}; start a name server with `careful yarp server` (it writes the file) or `yarpserver`"
+    )]
+    Conf(#[from] ConfError),
+    /// The conversation failed after connecting.
+    #[error("name server at {addr}: {source}")]
+    Io {
+        /// `HOST:PORT`.
+        addr: String,
+        /// The error.
+        source: io::Error,
+    },
+    /// The server did not answer in time.
+    #[error("name server at {addr} did not answer within {after:?}")]
+    Timeout {
+        /// `HOST:PORT`.
+        addr: String,
+        /// The time waited.
+        after: Duration,
+    },
+    /// The reply is not what the protocol says.
+    #[error("name server at {addr}: unexpected reply: {reason}")]
+    Protocol {
+        /// `HOST:PORT`.
+        addr: String,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A registration line could not be read.
+    #[error("name server at {addr}: {source}")]
+    Registration {
+        /// `HOST:PORT`.
+        addr: String,
+        /// The parse error.
+        source: RegistrationError,
+    },
+}
+
+type Result<T> = std::result::Result<T, NameClientError>;
+
+/// A handle on one name server (cheap to clone; connects per request).
+#[derive(Clone, Debug)]
+pub struct NameClient {
+    host: String,
+    port: u16,
+    origin: String,
+    namespace: String,
+    transport: Transport,
+    connect_timeout: Duration,
+    reply_timeout: Duration,
+}
+
+impl NameClient {
+    /// A client for the server at `host:port` (namespace `/root`).
+    pub fn new(host: impl Into<String>, port: u16) -> NameClient {
+        NameClient {
+            host: host.into(),
+            port,
+            origin: "given".into(),
+            namespace: crate::yarp::names::DEFAULT_NAMESPACE.into(),
+            transport: Transport::Raw,
+            connect_timeout: CONNECT_TIMEOUT,
+            reply_timeout: CONNECT_TIMEOUT,
+        }
+    }
+
+    /// A client for the server named by the conf file that `env` leads to.
+    pub fn from_conf(env: &ConfEnv) -> Result<NameClient> {
+        let found = conf::locate(env)?;
+        let mut c = NameClient::new(found.address.host, found.address.port);
+        c.origin = format!("from {}", found.path.display());
+        c.namespace = found.namespace;
+        Ok(c)
+    }
+
+    /// A client for the server named by the process environment's conf file.
+    pub fn locate() -> Result<NameClient> {
+        NameClient::from_conf(&ConfEnv::from_process())
+    }
+
+    /// Uses another transport.
+    pub fn with_transport(mut self, t: Transport) -> NameClient {
+        self.transport = t;
+        self
+    }
+
+    /// Changes the connect timeout and the time allowed for the reply.
+    pub fn with_timeouts(mut self, connect: Duration, reply: Duration) -> NameClient {
+        self.connect_timeout = connect;
+        self.reply_timeout = reply;
+        self
+    }
+
+    /// The server address, `HOST:PORT`.
+    pub fn addr(&self) -> String {
+        format!("{}:{}", self.host, self.port)
+    }
+
+    /// The namespace (the server's port name).
+    pub fn namespace(&self) -> &str {
+        &self.namespace
+    }
+
+    /// Where the address came from (`from FILE` or `given`).
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// Sends one request and returns the reply lines (without `*** end of message`).
+    pub async fn request(&self, cmd: &Command) -> Result<Vec<String>> {
+        let addr = self.addr();
+        let mut stream = match tokio::time::timeout(
+            self.connect_timeout,
+            TcpStream::connect((self.host.as_str(), self.port)),
+        )
+        .await
+        {
+            Ok(Ok(s)) => s,
+            Ok(Err(source)) => {
+                return Err(NameClientError::NoServer {
+                    addr,
+                    origin: self.origin.clone(),
+                    source,
+                })
+            }
+            Err(_) => {
+                let source = io::Error::new(
+                    io::ErrorKind::TimedOut,
+                    format!("connect timed out after {:?}", self.connect_timeout),
+                );
+                return Err(NameClientError::NoServer {
+                    addr,
+                    origin: self.origin.clone(),
+                    source,
+                });
+            }
+        };
+        let _ = stream.set_nodelay(true);
+        let conversation = self.converse(&mut stream, cmd);
+        match tokio::time::timeout(self.reply_timeout, conversation).await {
+            Ok(r) => r,
+            Err(_) => Err(NameClientError::Timeout {
+                addr,
+                after: self.reply_timeout,
+            }),
+        }
+    }
+
+    async fn converse(&self, stream: &mut TcpStream, cmd: &Command) -> Result<Vec<String>> {
+        let addr = self.addr();
+        let io_err = |source| NameClientError::Io {
+            addr: addr.clone(),
+            source,
+        };
+        let words = cmd.to_words().join(" ");
+        let mut reader = ReplyReader::default();
+        match self.transport {
+            Transport::Raw => {
+                stream
+                    .write_all(cmd.to_raw_line().as_bytes())
+                    .await
+                    .map_err(io_err)?;
+                reader.classic_lines(stream).await.map_err(io_err)
+            }
+            Transport::NameSer => {
+                let mut out = NAME_SER_MAGIC.to_vec();
+                out.extend(b"VER ");
+                // The name_ser carrier strips double quotes before sending.
+                out.extend(words.replace('"', "").as_bytes());
+                out.extend(b"\r\n");
+                stream.write_all(&out).await.map_err(io_err)?;
+                reader.classic_lines(stream).await.map_err(io_err)
+            }
+            Transport::TextAck => {
+                stream
+                    .write_all(format!("CONNACK admin\r\nd\r\n{words}\r\n").as_bytes())
+                    .await
+                    .map_err(io_err)?;
+                let welcome = reader.line(stream).await.map_err(io_err)?;
+                if !welcome.as_deref().is_some_and(|w| w.starts_with("Welcome")) {
+                    return Err(NameClientError::Protocol {
+                        addr,
+                        reason: format!("expected `Welcome …`, got {welcome:?}"),
+                    });
+                }
+                let mut lines = Vec::new();
+                loop {
+                    match reader.line(stream).await.map_err(io_err)? {
+                        Some(l) if l == "<ACK>" => break,
+                        Some(l) if l == END_OF_MESSAGE => {}
+                        Some(l) => lines.push(l),
+                        None => {
+                            return Err(NameClientError::Protocol {
+                                addr,
+                                reason: "closed before <ACK>".into(),
+                            })
+                        }
+                    }
+                }
+                Ok(lines)
+            }
+            Transport::Tcp => self.converse_tcp(stream, &words).await,
+        }
+    }
+
+    async fn converse_tcp(&self, stream: &mut TcpStream, words: &str) -> Result<Vec<String>> {
+        let addr = self.addr();
+        let io_err = |source| NameClientError::Io {
+            addr: addr.clone(),
+            source,
+        };
+        let sender = b"admin\0";
+        let mut out = vec![b'Y', b'A', 0xE4, 0x1E, 0, 0, b'R', b'P'];
+        out.extend((sender.len() as i32).to_le_bytes());
+        out.extend(sender);
+        let body = Bottle::parse_text(words).to_bytes();
+        let command = [2, 0, 0, 0, b'~', 0, 0, 1, b'd', 0];
+        out.extend([b'Y', b'A', 10, 0, 0, 0, b'R', b'P', 2, 1]);
+        out.extend([0xFF; 8]);
+        out.extend((command.len() as i32).to_le_bytes());
+        out.extend((body.len() as i32).to_le_bytes());
+        out.extend(0i32.to_le_bytes());
+        out.extend(command);
+        out.extend(&body);
+        stream.write_all(&out).await.map_err(io_err)?;
+        let mut header = [0u8; 8];
+        stream.read_exact(&mut header).await.map_err(io_err)?;
+        // Reply (classic lines or a binary Bottle), then the 8-byte ack.
+        const ACK: [u8; 8] = [b'Y', b'A', 0, 0, 0, 0, b'R', b'P'];
+        let mut buf = Vec::new();
+        let mut chunk = [0u8; 4096];
+        loop {
+            if buf.len() >= 8 && buf[buf.len() - 8..] == ACK {
+                let reply = &buf[..buf.len() - 8];
+                let end = format!("{END_OF_MESSAGE}\r\n");
+                if reply.ends_with(end.as_bytes()) {
+                    let text = String::from_utf8_lossy(reply);
+                    return Ok(text
+                        .lines()
+                        .filter(|l| *l != END_OF_MESSAGE)
+                        .map(str::to_string)
+                        .collect());
+                }
+                if let Ok((b, used)) = Bottle::decode_prefix(reply) {
+                    if used == reply.len() {
+                        return Ok(vec![b.to_text()]);
+                    }
+                }
+            }
+            if buf.len() > MAX_REPLY {
+                return Err(NameClientError::Protocol {
+                    addr,
+                    reason: format!("reply over {MAX_REPLY} bytes"),
+                });
+            }
+            let n = stream.read(&mut chunk).await.map_err(io_err)?;
+            if n == 0 {
+                return Err(NameClientError::Protocol {
+                    addr,
+                    reason: "closed before the ack".into(),
+                });
+            }
+            buf.extend_from_slice(&chunk[..n]);
+        }
+    }
+
+    fn parse_registration(&self, line: &str) -> Result<Registration> {
+        Registration::parse_line(line).map_err(|source| NameClientError::Registration {
+            addr: self.addr(),
+            source,
+        })
+    }
+
+    fn expect_registration(&self, lines: &[String], what: &str) -> Result<Registration> {
+        match lines.iter().find(|l| l.starts_with("registration ")) {
+            Some(l) => self.parse_registration(l),
+            None => Err(NameClientError::Protocol {
+                addr: self.addr(),
+                reason: format!("no registration line in reply to {what}: {lines:?}"),
+            }),
+        }
+    }
+
+    /// Registers `name`; the server picks host (our IP as it sees it) and port number.
+    pub async fn register(&self, name: &str) -> Result<Registration> {
+        let cmd = Command {
+            bottle_mode: false,
+            request: Request::Register {
+                name: name.into(),
+                carrier: None,
+                host: None,
+                port: None,
+                wire_type: None,
+            },
+        };
+        let lines = self.request(&cmd).await?;
+        self.expect_registration(&lines, &format!("register {name}"))
+    }
+
+    /// Registers `name` at an explicit host and port (carrier `tcp`).
+    pub async fn register_at(&self, name: &str, host: &str, port: u16) -> Result<Registration> {
+        let cmd = Command {
+            bottle_mode: false,
+            request: Request::Register {
+                name: name.into(),
+                carrier: Some("tcp".into()),
+                host: Some(host.into()),
+                port: Some(i32::from(port)),
+                wire_type: None,
+            },
+        };
+        let lines = self.request(&cmd).await?;
+        self.expect_registration(&lines, &format!("register {name} tcp {host} {port}"))
+    }
+
+    /// Removes the registration of `name` (no error if there was none).
+    pub async fn unregister(&self, name: &str) -> Result<()> {
+        self.request(&Command {
+            bottle_mode: false,
+            request: Request::Unregister { name: name.into() },
+        })
+        .await?;
+        Ok(())
+    }
+
+    /// Where `name` is, or `None` if it is not registered.
+    pub async fn query(&self, name: &str) -> Result<Option<Registration>> {
+        let lines = self
+            .request(&Command {
+                bottle_mode: false,
+                request: Request::Query { name: name.into() },
+            })
+            .await?;
+        match lines.iter().find(|l| l.starts_with("registration ")) {
+            Some(l) => self.parse_registration(l).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// Every registration (the server's own and `fallback` included), in the server's order.
+    /// Lines that are not a valid registration (e.g. a port number above 65535) are skipped.
+    pub async fn list(&self) -> Result<Vec<Registration>> {
+        let lines = self
+            .request(&Command {
+                bottle_mode: false,
+                request: Request::List { prefix: None },
+            })
+            .await?;
+        Ok(lines
+            .iter()
+            .filter(|l| l.starts_with("registration "))
+            .filter_map(|l| match Registration::parse_line(l) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    tracing::warn!("name server at {}: skipping list entry: {e}", self.addr());
+                    None
+                }
+            })
+            .collect())
+    }
+
+    /// Sets property `key` of `name` to `values`; returns the values as stored (sorted), or
+    /// `None` if the port is not registered.
+    pub async fn set(&self, name: &str, key: &str, values: &[&str]) -> Result<Option<Vec<String>>> {
+        let cmd = Command {
+            bottle_mode: false,
+            request: Request::Set {
+                name: name.into(),
+                key: key.into(),
+                values: values.iter().map(|v| v.to_string()).collect(),
+            },
+        };
+        let lines = self.request(&cmd).await?;
+        Ok(self.property_values(&lines, name, key))
+    }
+
+    /// The values of property `key` of `name`, or `None` if the port is not registered.
+    pub async fn get(&self, name: &str, key: &str) -> Result<Option<Vec<String>>> {
+        let cmd = Command {
+            bottle_mode: false,
+            request: Request::Get {
+                name: name.into(),
+                key: key.into(),
+            },
+        };
+        let lines = self.request(&cmd).await?;
+        Ok(self.property_values(&lines, name, key))
+    }
+
+    fn property_values(&self, lines: &[String], name: &str, key: &str) -> Option<Vec<String>> {
+        let head = format!("port {name} property {key} =");
+        let line = lines.iter().find(|l| l.starts_with(&head))?;
+        Some(
+            line[head.len()..]
+                .split_whitespace()
+                .map(str::to_string)
+                .collect(),
+        )
+    }
+
+    /// Tells the server a port is up (reply `[ok]`).
+    pub async fn announce(&self, name: &str) -> Result<()> {
+        let lines = self
+            .request(&Command {
+                bottle_mode: false,
+                request: Request::Announce {
+                    name: name.into(),
+                    active: None,
+                },
+            })
+            .await?;
+        if lines.iter().any(|l| l == "[ok]") {
+            Ok(())
+        } else {
+            Err(NameClientError::Protocol {
+                addr: self.addr(),
+                reason: format!("announce answered {lines:?}"),
+            })
+        }
+    }
+
+    /// The conf file path this client's address came from, if any.
+    pub fn conf_path(&self) -> Option<PathBuf> {
+        self.origin.strip_prefix("from ").map(PathBuf::from)
+    }
+}
+
+/// Reads CR LF / LF terminated reply lines from a socket, bounded in total size.
+#[derive(Default)]
+struct ReplyReader {
+    buf: Vec<u8>,
+    total: usize,
+}
+
+impl ReplyReader {
+    async fn line(&mut self, stream: &mut TcpStream) -> io::Result<Option<String>> {
+        loop {
+            if let Some(i) = self.buf.iter().position(|&b| b == b'\n') {
+                let raw: Vec<u8> = self.buf.drain(..=i).collect();
+                let text: String = String::from_utf8_lossy(&raw)
+                    .chars()
+                    .filter(|c| !matches!(c, '\r' | '\n' | '\0'))
+                    .collect();
+                return Ok(Some(text));
+            }
+            if self.total > MAX_REPLY {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!("reply over {MAX_REPLY} bytes"),
+                ));
+            }
+            let mut chunk = [0u8; 4096];
+            let n = stream.read(&mut chunk).await?;
+            if n == 0 {
+                if self.buf.is_empty() {
+                    return Ok(None);
+                }
+                let rest = String::from_utf8_lossy(&std::mem::take(&mut self.buf)).into_owned();
+                return Ok(Some(rest));
+            }
+            self.total += n;
+            self.buf.extend_from_slice(&chunk[..n]);
+        }
+    }
+
+    /// Lines up to (not including) the final `*…`/`[…` line; `[ok]`-style final lines are kept.
+    async fn classic_lines(&mut self, stream: &mut TcpStream) -> io::Result<Vec<String>> {
+        let mut lines = Vec::new();
+        while let Some(l) = self.line(stream).await? {
+            if is_final_reply_line(&l) {
+                if l != END_OF_MESSAGE {
+                    lines.push(l);
+                }
+                break;
+            }
+            lines.push(l);
+        }
+        Ok(lines)
+    }
+}

@@ -1,0 +1,193 @@
+//! `careful yarp …`: YARP tools built on the library. This file holds the nested command enum
+//! (other tools add their variants to [`YarpCommand`]) and the name-server commands:
+//! `careful yarp server` (an embedded `yarpserver`) and `careful yarp name …` (like `yarp name`).
+
+use crate::yarp::conf::{self, ConfEnv, ServerAddress};
+use crate::yarp::names::{Registration, END_OF_MESSAGE};
+use crate::yarp::net::nameclient::NameClient;
+use crate::yarp::net::nameserver::{NameServer, NameServerConfig};
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand};
+use std::process::ExitCode;
+
+/// The `careful yarp` sub-commands.
+#[derive(Subcommand, Debug)]
+pub enum YarpCommand {
+    /// Runs a YARP name server (like `yarpserver`) until Ctrl-C.
+    Server(ServerArgs),
+    /// Asks the name server (like `yarp name …`).
+    #[command(subcommand)]
+    Name(NameCommand),
+}
+
+/// Options of `careful yarp server`.
+#[derive(Args, Debug)]
+pub struct ServerArgs {
+    /// TCP port to listen on (also the base of the port-number range, P+2…P+9999).
+    #[arg(long, default_value_t = crate::yarp::names::DEFAULT_PORT)]
+    pub socket: u16,
+    /// IP address to listen on and to register; other machines need a non-loopback address.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub ip: String,
+    /// Write `IP SOCKET yarp` to the YARP conf file of the namespace so clients find the server.
+    #[arg(long)]
+    pub write_conf: bool,
+    /// Most connections served at once.
+    #[arg(long, default_value_t = 256)]
+    pub max_connections: usize,
+}
+
+/// `careful yarp name` sub-commands.
+#[derive(Subcommand, Debug)]
+pub enum NameCommand {
+    /// Lists every registration.
+    List(ServerChoice),
+    /// Shows where a port is.
+    Query {
+        /// Port name.
+        name: String,
+        #[command(flatten)]
+        server: ServerChoice,
+    },
+    /// Registers a port name (server-chosen address, or HOST and PORT).
+    Register {
+        /// Port name.
+        name: String,
+        /// Host to register (requires PORT).
+        host: Option<String>,
+        /// Port number to register.
+        port: Option<u16>,
+        #[command(flatten)]
+        server: ServerChoice,
+    },
+    /// Removes a registration.
+    Unregister {
+        /// Port name.
+        name: String,
+        #[command(flatten)]
+        server: ServerChoice,
+    },
+}
+
+/// Which name server to ask.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ServerChoice {
+    /// `HOST:PORT` of the name server (default: from the YARP conf file).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub server: Option<String>,
+}
+
+impl ServerChoice {
+    fn client(&self) -> anyhow::Result<NameClient> {
+        match &self.server {
+            Some(s) => {
+                let (host, port) = s
+                    .rsplit_once(':')
+                    .with_context(|| format!("--server {s:?}: expected HOST:PORT"))?;
+                let port: u16 = port
+                    .parse()
+                    .with_context(|| format!("--server {s:?}: port {port:?} is not a number"))?;
+                Ok(NameClient::new(host, port))
+            }
+            None => Ok(NameClient::locate()?),
+        }
+    }
+}
+
+/// Runs one `careful yarp …` command.
+pub fn run(cmd: YarpCommand) -> anyhow::Result<ExitCode> {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        match cmd {
+            YarpCommand::Server(args) => server(args).await,
+            YarpCommand::Name(n) => name(n).await,
+        }
+    })
+}
+
+async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
+    let env = ConfEnv::from_process();
+    let namespace = env.namespace();
+    let config = NameServerConfig {
+        namespace: namespace.clone(),
+        registered_host: Some(args.ip.clone()),
+        max_connections: args.max_connections,
+        ..NameServerConfig::default()
+    };
+    let handle = NameServer::bind_with((args.ip.as_str(), args.socket), config)
+        .await
+        .with_context(|| format!("cannot listen on {}:{}", args.ip, args.socket))?;
+    let addr = handle.local_addr();
+    if args.write_conf {
+        let path = env.conf_path(&namespace);
+        let sa = ServerAddress {
+            host: args.ip.clone(),
+            port: addr.port(),
+            mode: "yarp".into(),
+        };
+        conf::write_conf(&path, &sa)?;
+        eprintln!(
+            "wrote {} ({})",
+            path.display(),
+            conf::format_conf(&sa).trim_end()
+        );
+    }
+    eprintln!("name server {namespace} at tcp://{addr}/ (Ctrl-C stops it)");
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
+    handle.shutdown().await;
+    eprintln!("name server stopped");
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_registration(r: &Registration) {
+    println!("{}", r.to_line());
+}
+
+async fn name(cmd: NameCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        NameCommand::List(server) => {
+            for r in server.client()?.list().await? {
+                print_registration(&r);
+            }
+            println!("{END_OF_MESSAGE}");
+        }
+        NameCommand::Query { name, server } => match server.client()?.query(&name).await? {
+            Some(r) => print_registration(&r),
+            None => {
+                eprintln!("{name} is not registered");
+                return Ok(ExitCode::FAILURE);
+            }
+        },
+        NameCommand::Register {
+            name,
+            host,
+            port,
+            server,
+        } => {
+            let client = server.client()?;
+            let r = match (host, port) {
+                (None, None) => client.register(&name).await?,
+                (Some(h), Some(p)) => client.register_at(&name, &h, p).await?,
+                _ => bail!("register {name}: give both HOST and PORT, or neither"),
+            };
+            print_registration(&r);
+        }
+        NameCommand::Unregister { name, server } => {
+            server.client()?.unregister(&name).await?;
+            println!("{END_OF_MESSAGE}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,440 @@
+//! The embedded name server and the name client over real loopback TCP: a byte-exact replay of
+//! the name-server traffic recorded from a real `yarpserver` (proto/vectors/nameserver/), our
+//! client against our server over all transports, conf discovery, and bad peers.
+
+use careful::yarp::bottle::Bottle;
+use careful::yarp::conf::{self, ConfEnv, ServerAddress};
+use careful::yarp::names::{LineReader, NameSerFilter, Registration};
+use careful::yarp::net::nameclient::{NameClient, NameClientError, Transport};
+use careful::yarp::net::nameserver::{NameServer, NameServerConfig, NameServerHandle};
+use proptest::prelude::*;
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+
+/// Generous bound for anything a test waits on, so that a bug fails instead of hanging.
+const BOUND: Duration = Duration::from_secs(20);
+
+fn vectors_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("proto/vectors/nameserver")
+}
+
+fn hex(s: &str) -> Vec<u8> {
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex"))
+        .collect()
+}
+
+async fn start(config: NameServerConfig) -> NameServerHandle {
+    NameServer::bind_with("127.0.0.1:0", config)
+        .await
+        .expect("bind loopback")
+}
+
+fn client(h: &NameServerHandle) -> NameClient {
+    NameClient::new("127.0.0.1", h.local_addr().port())
+}
+
+/// Sends `request`, closes our sending side, and returns everything the server wrote.
+async fn exchange(h: &NameServerHandle, request: &[u8]) -> Vec<u8> {
+    let mut s = TcpStream::connect(h.local_addr()).await.expect("connect");
+    s.write_all(request).await.expect("write");
+    s.shutdown().await.expect("shutdown write");
+    let mut out = Vec::new();
+    tokio::time::timeout(BOUND, s.read_to_end(&mut out))
+        .await
+        .expect("server closes")
+        .expect("read");
+    out
+}
+
+/// The name-server connections of the five recorded scenarios, replayed in recording order
+/// against one server, must get byte-identical replies.
+///
+/// Normalisation (see proto/vectors/nameserver/README.md): the server's number range is based
+/// at 10000 as in the recording (our socket is ephemeral), and one port is registered before the
+/// replay because the recorded server had already handed out 10002 before the first transcript.
+#[tokio::test]
+async fn replays_recorded_yarpserver_dialogue_byte_for_byte() {
+    let h = start(NameServerConfig {
+        allocation_base: Some(10000),
+        ..Default::default()
+    })
+    .await;
+    let placeholder = client(&h).register("/unrecorded/first-port").await.unwrap();
+    assert_eq!(placeholder.port, 10002);
+    let mut checked = 0;
+    for scenario in [
+        "bottles-tcp",
+        "bottles-fast_tcp",
+        "bottles-text",
+        "image",
+        "rpc",
+    ] {
+        let path = vectors_dir().join(format!("{scenario}.json"));
+        let text =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let rows: Vec<serde_json::Value> = serde_json::from_str(&text).unwrap();
+        assert!(!rows.is_empty(), "{scenario}: no vectors");
+        for row in rows {
+            let request = hex(row["request_hex"].as_str().unwrap());
+            let expected = hex(row["reply_hex"].as_str().unwrap());
+            let got = exchange(&h, &request).await;
+            assert_eq!(
+                String::from_utf8_lossy(&got),
+                String::from_utf8_lossy(&expected),
+                "{scenario} connection {} request {:?}",
+                row["connection"],
+                String::from_utf8_lossy(&request)
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 19 * 3 + 34 + 17);
+    // Everything the scenarios registered they also unregistered.
+    assert_eq!(
+        h.names(),
+        vec!["/root", "/unrecorded/first-port", "fallback"]
+    );
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn client_and_server_agree_over_every_transport() {
+    let h = start(NameServerConfig::default()).await;
+    let base = h.local_addr().port() as i64;
+    for (i, t) in [
+        Transport::Raw,
+        Transport::NameSer,
+        Transport::TextAck,
+        Transport::Tcp,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let c = client(&h).with_transport(t);
+        let name = format!("/t{i}/port");
+        let r = c
+            .register(&name)
+            .await
+            .unwrap_or_else(|e| panic!("{t:?}: {e}"));
+        assert_eq!(r.host, "127.0.0.1", "{t:?}");
+        assert_eq!(r.carrier, "tcp");
+        assert_eq!(
+            r.port as i64,
+            base + 2 + i as i64,
+            "{t:?}: numbers come from the counter in order"
+        );
+        assert_eq!(c.query(&name).await.unwrap(), Some(r.clone()), "{t:?}");
+        assert_eq!(c.query("/nobody").await.unwrap(), None, "{t:?}");
+        let listed = c.list().await.unwrap();
+        assert!(listed.contains(&r), "{t:?}: {listed:?}");
+        assert_eq!(listed[0].name, "/root");
+        assert_eq!(listed[0].port, h.local_addr().port());
+        assert_eq!(
+            c.set(&name, "offers", &["tcp", "text", "fast_tcp"])
+                .await
+                .unwrap(),
+            Some(vec!["fast_tcp".into(), "tcp".into(), "text".into()]),
+            "{t:?}"
+        );
+        assert_eq!(c.get(&name, "offers").await.unwrap().unwrap().len(), 3);
+        assert_eq!(c.get("/nobody", "offers").await.unwrap(), None);
+        c.announce(&name)
+            .await
+            .unwrap_or_else(|e| panic!("{t:?}: {e}"));
+        let at = c
+            .register_at(&format!("{name}/fixed"), "10.1.2.3", 31000)
+            .await
+            .unwrap();
+        assert_eq!((at.host.as_str(), at.port), ("10.1.2.3", 31000));
+        c.unregister(&format!("{name}/fixed")).await.unwrap();
+        c.unregister(&name).await.unwrap();
+        assert_eq!(c.query(&name).await.unwrap(), None, "{t:?}");
+    }
+    assert_eq!(h.names(), vec!["/root", "fallback"]);
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn bottle_mode_over_text_ack_is_what_yarp_clean_reads() {
+    let h = start(NameServerConfig::default()).await;
+    client(&h).register("/w").await.unwrap();
+    let got = exchange(&h, b"CONNACK admin\r\nd\r\nbot list\r\nd\r\ngc\r\nq\r\n").await;
+    let text = String::from_utf8(got).unwrap();
+    let lines: Vec<&str> = text.split("\r\n").collect();
+    assert_eq!(lines[0], "Welcome admin");
+    let reply = Bottle::parse_text(lines[1]);
+    assert_eq!(reply.get(0).and_then(|v| v.as_str()), Some("ports"));
+    // `yarp clean` reads each entry as (name …) (ip …) (port_number …) (carrier …).
+    let w = reply
+        .get(2)
+        .and_then(|v| v.as_list())
+        .expect("second port (byte order: /root, /w, fallback)");
+    assert_eq!(
+        w.get(1)
+            .and_then(|v| v.as_list())
+            .and_then(|b| b.get(1))
+            .and_then(|v| v.as_str()),
+        Some("/w")
+    );
+    assert_eq!(
+        &lines[2..],
+        [
+            "<ACK>",
+            "garbage collection done.",
+            "*** end of message",
+            "<ACK>",
+            "<ACK>",
+            ""
+        ]
+    );
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn connect_carrier_gets_welcome_but_no_replies() {
+    let h = start(NameServerConfig::default()).await;
+    let got = exchange(&h, b"CONNECT /me\r\nd\r\nregister /quiet\r\n").await;
+    assert_eq!(got, b"Welcome /me\r\n");
+    // The request was still carried out.
+    assert!(h.lookup("/quiet").is_some());
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn conf_discovery_leads_the_client_to_the_server() {
+    let h = start(NameServerConfig::default()).await;
+    let dir = tempfile::tempdir().unwrap();
+    let env = ConfEnv::with_config_home(dir.path());
+    let addr = ServerAddress {
+        host: "127.0.0.1".into(),
+        port: h.local_addr().port(),
+        mode: "yarp".into(),
+    };
+    conf::write_conf(&env.conf_path(&env.namespace()), &addr).unwrap();
+    let c = NameClient::from_conf(&env).unwrap();
+    assert_eq!(c.conf_path(), Some(dir.path().join("yarp.conf")));
+    let root = c
+        .query("/root")
+        .await
+        .unwrap()
+        .expect("server registers itself");
+    assert_eq!(root.port, h.local_addr().port());
+    h.shutdown().await;
+
+    // Nothing listens there any more: the error says where the address came from and what to do.
+    let err = c.query("/root").await.unwrap_err();
+    assert!(matches!(err, NameClientError::NoServer { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.contains(&format!("no YARP name server at 127.0.0.1:{}", addr.port)),
+        "{msg}"
+    );
+    assert!(
+        msg.contains(&dir.path().join("yarp.conf").display().to_string()),
+        "{msg}"
+    );
+    assert!(msg.contains("careful yarp server"), "{msg}");
+
+    let missing =
+        NameClient::from_conf(&ConfEnv::with_config_home(dir.path().join("none"))).unwrap_err();
+    assert!(missing.to_string().contains("yarp.conf"), "{missing}");
+}
+
+/// Reads until the server closes the connection (EOF or reset); returns what arrived.
+async fn read_until_closed(s: &mut TcpStream) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match tokio::time::timeout(BOUND, s.read(&mut buf))
+            .await
+            .expect("server closes the connection")
+        {
+            Ok(0) | Err(_) => return out,
+            Ok(n) => out.extend_from_slice(&buf[..n]),
+        }
+    }
+}
+
+#[tokio::test]
+async fn bad_peers_lose_only_their_own_connection() {
+    let h = start(NameServerConfig {
+        max_line: 1024,
+        max_message: 4096,
+        ..Default::default()
+    })
+    .await;
+    let c = client(&h);
+    // Unknown carrier: an explanation, then closed.
+    let mut s = TcpStream::connect(h.local_addr()).await.unwrap();
+    s.write_all(b"GARBAGE!more").await.unwrap();
+    let got = read_until_closed(&mut s).await;
+    assert!(
+        got.starts_with(b"* Error. Protocol not found."),
+        "{:?}",
+        String::from_utf8_lossy(&got)
+    );
+
+    // A line over the limit: closed, nothing answered.
+    let mut s = TcpStream::connect(h.local_addr()).await.unwrap();
+    s.write_all(b"NAME_SERVER ").await.unwrap();
+    let _ = s.write_all(&vec![b'x'; 2048]).await;
+    assert!(read_until_closed(&mut s).await.is_empty());
+
+    // A tcp index announcing more than the message limit: closed after the header reply.
+    let mut s = TcpStream::connect(h.local_addr()).await.unwrap();
+    let mut m = vec![
+        b'Y', b'A', 0xE4, 0x1E, 0, 0, b'R', b'P', 2, 0, 0, 0, b'x', 0,
+    ];
+    m.extend([
+        b'Y', b'A', 10, 0, 0, 0, b'R', b'P', 1, 1, 255, 255, 255, 255, 255, 255, 255, 255,
+    ]);
+    m.extend(1_000_000i32.to_le_bytes());
+    m.extend(0i32.to_le_bytes());
+    s.write_all(&m).await.unwrap();
+    assert_eq!(
+        read_until_closed(&mut s).await.len(),
+        8,
+        "only the 8-byte header reply"
+    );
+
+    // A tcp message whose body is not a Bottle, and one without the '~' port command.
+    for payload in [
+        vec![0, 0, 0, 0, b'~', b'd', 0, 1, 0xff, 0xff, 0xff, 0x7f],
+        vec![9u8; 12],
+    ] {
+        let mut s = TcpStream::connect(h.local_addr()).await.unwrap();
+        let mut m = vec![
+            b'Y', b'A', 0xE4, 0x1E, 0, 0, b'R', b'P', 2, 0, 0, 0, b'x', 0,
+        ];
+        m.extend([
+            b'Y', b'A', 10, 0, 0, 0, b'R', b'P', 1, 1, 255, 255, 255, 255, 255, 255, 255, 255,
+        ]);
+        m.extend((payload.len() as i32).to_le_bytes());
+        m.extend(0i32.to_le_bytes());
+        m.extend(&payload);
+        s.write_all(&m).await.unwrap();
+        assert_eq!(read_until_closed(&mut s).await.len(), 8);
+    }
+
+    // Probes: nothing, or fewer than 8 bytes, then close.
+    drop(TcpStream::connect(h.local_addr()).await.unwrap());
+    assert!(exchange(&h, b"ping\n").await.is_empty());
+
+    // The server is still fine.
+    assert_eq!(c.register("/still/here").await.unwrap().name, "/still/here");
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn a_flood_of_connections_is_capped() {
+    let h = start(NameServerConfig {
+        max_connections: 4,
+        ..Default::default()
+    })
+    .await;
+    let mut idle = Vec::new();
+    for _ in 0..4 {
+        idle.push(TcpStream::connect(h.local_addr()).await.unwrap());
+    }
+    // The fifth is accepted by the kernel, then closed by the server without a word.
+    let mut extra = TcpStream::connect(h.local_addr()).await.unwrap();
+    assert!(read_until_closed(&mut extra).await.is_empty());
+    // The held connections still work.
+    let mut first = idle.remove(0);
+    first.write_all(b"NAME_SERVER query /root\n").await.unwrap();
+    first.shutdown().await.unwrap();
+    let got = read_until_closed(&mut first).await;
+    assert!(
+        got.starts_with(b"registration name /root ip 127.0.0.1 port "),
+        "{:?}",
+        String::from_utf8_lossy(&got)
+    );
+    drop(idle);
+    // Once they are gone, new clients are served again (the slots free asynchronously).
+    let c = client(&h);
+    let mut served = false;
+    for _ in 0..200 {
+        if let Ok(Some(_)) = c.query("/root").await {
+            served = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(served, "slots never came back");
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn shutdown_closes_open_connections_and_the_socket() {
+    let h = start(NameServerConfig::default()).await;
+    let addr = h.local_addr();
+    // A connection that has been served and stays open (name_ser connections may carry more
+    // requests), and one that never sent anything.
+    let mut served = TcpStream::connect(addr).await.unwrap();
+    served
+        .write_all(b"NAME_SERVER query /root\n")
+        .await
+        .unwrap();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 256];
+    while !got.ends_with(b"*** end of message\r\n") {
+        let n = tokio::time::timeout(BOUND, served.read(&mut buf))
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(n > 0, "closed before the reply ended");
+        got.extend_from_slice(&buf[..n]);
+    }
+    let mut silent = TcpStream::connect(addr).await.unwrap();
+    tokio::time::timeout(BOUND, h.shutdown())
+        .await
+        .expect("shutdown finishes");
+    assert!(read_until_closed(&mut served).await.is_empty());
+    assert!(read_until_closed(&mut silent).await.is_empty());
+    assert!(
+        TcpStream::connect(addr).await.is_err(),
+        "listener is closed"
+    );
+}
+
+#[test]
+fn registration_lines_from_the_recording_parse() {
+    let text = std::fs::read_to_string(vectors_dir().join("bottles-tcp.json")).unwrap();
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&text).unwrap();
+    let reply = rows[0]["reply_text"].as_str().unwrap();
+    let r = Registration::parse_line(reply.lines().next().unwrap()).unwrap();
+    assert_eq!(
+        (r.name.as_str(), r.host.as_str(), r.port, r.carrier.as_str()),
+        ("/cap/tcp/w", "127.0.0.1", 10003, "tcp")
+    );
+}
+
+proptest! {
+    #[test]
+    fn name_ser_framing_and_parsing_never_panic(data in proptest::collection::vec(any::<u8>(), 0..2048), cut in 0usize..2048) {
+        let mut f = NameSerFilter::new();
+        let mut kept = Vec::new();
+        let cut = cut.min(data.len());
+        f.filter(&data[..cut], &mut kept);
+        f.filter(&data[cut..], &mut kept);
+        let mut lines = LineReader::new(256, 1024);
+        if lines.push(&kept).is_ok() {
+            while let Ok(Some(text)) = lines.pop_text_bottle() {
+                let cmd = Bottle::parse_text(&text);
+                let mut db = careful::yarp::names::NameDb::new("/root", "127.0.0.1", 10000);
+                let reply = db.apply(&cmd, Some("127.0.0.1")).unwrap();
+                let _ = reply.render(true);
+                let _ = reply.render(false);
+            }
+        }
+    }
+
+    #[test]
+    fn registration_parser_never_panics(line in ".{0,200}") {
+        let _ = Registration::parse_line(&line);
+    }
+}

@@ -3,27 +3,51 @@
 //! bad input (oversize lengths, truncation, unknown carriers, garbage, floods, slow readers).
 //! Every wait is bounded; nothing here measures time.
 
-#[path = "support/mini_names.rs"]
-mod mini_names;
-
 use careful::yarp::bottle::{Bottle, Value};
 use careful::yarp::carrier::{yarp_number, Carrier, Limits, TCP_ACK};
 use careful::yarp::image::{Image, PixelCode};
+use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
 use careful::yarp::net::port::NameClient;
 use careful::yarp::net::rpc::{self, admin_call, RpcClient};
 use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions, RpcServer};
 use careful::yarp::stamp::Stamp;
-use mini_names::MiniNames;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 
 const WAIT: Duration = Duration::from_secs(10);
 
-async fn setup() -> (MiniNames, NameClient) {
-    let ns = MiniNames::start().await;
-    let names = NameClient::new("127.0.0.1", ns.addr.port());
-    (ns, names)
+/// The embedded name server on loopback port 0, and a client for it.
+async fn setup() -> (Names, NameClient) {
+    let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
+    let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+    (
+        Names {
+            server: ns,
+            client: names.clone(),
+        },
+        names,
+    )
+}
+
+/// The test's name server.
+struct Names {
+    server: NameServerHandle,
+    client: NameClient,
+}
+
+impl Names {
+    fn has(&self, name: &str) -> bool {
+        self.server.lookup(name).is_some()
+    }
+
+    /// Registers a mock peer listening at `port`.
+    async fn insert(&self, name: &str, port: u16) {
+        self.client
+            .register_at(name, "127.0.0.1", port)
+            .await
+            .unwrap();
+    }
 }
 
 fn sample() -> Bottle {
@@ -263,7 +287,7 @@ async fn our_writer_to_a_mock_yarp_reader() {
         .unwrap();
     let reader = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let rport = reader.local_addr().unwrap().port();
-    ns.insert("/mock/r", rport);
+    ns.insert("/mock/r", rport).await;
     // yarp connect's admin dialogue, byte for byte as in the captures.
     let mut a = TcpStream::connect(w.addr()).await.unwrap();
     a.write_all(b"CONNACK admin\r\n").await.unwrap();
@@ -649,7 +673,8 @@ async fn slow_reader_loses_oldest_and_never_holds_up_the_others() {
     .unwrap();
     // The slow reader: accepts, answers the header, then never acks.
     let slow = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    ns.insert("/q/slow", slow.local_addr().unwrap().port());
+    ns.insert("/q/slow", slow.local_addr().unwrap().port())
+        .await;
     let slow_port = slow.local_addr().unwrap().port();
     let slow_task = tokio::spawn(async move {
         let (mut s, _) = slow.accept().await.unwrap();

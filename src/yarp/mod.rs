@@ -7,7 +7,9 @@
 pub mod bottle;
 pub mod carrier;
 pub mod command;
+pub mod conf;
 pub mod image;
+pub mod names;
 pub mod net;
 pub mod stamp;
 pub mod text;

@@ -1,5 +1,6 @@
-//! The tokio layer of the YARP protocol: connections, ports, RPC, and (in `admin`) the pure
-//! admin dialogue every port answers.
+//! The tokio layer of the YARP protocol: connections, ports, RPC, the name-server client and
+//! the embedded name server, over the sans-IO codecs; `admin` is the pure admin dialogue every
+//! port answers.
 //!
 //! Typical use: `OutputPort::open("/me/out:o", &names, PortOptions::default())`, then
 //! `port.write(&bottle, Some(stamp))`; `InputPort::open(…)` and `port.read().await`;
@@ -7,7 +8,8 @@
 
 pub mod admin;
 pub mod connection;
-pub mod names_shim;
+pub mod nameclient;
+pub mod nameserver;
 pub mod port;
 pub mod rpc;
 

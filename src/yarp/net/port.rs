@@ -8,11 +8,12 @@
 
 use super::admin::{self, AdminRequest, Direction, Route};
 use super::connection::{Connection, ConnectionError, Incoming};
-pub use super::names_shim::{NameClient, NameClientError, Registration};
+pub use super::nameclient::{NameClient, NameClientError};
 use crate::yarp::bottle::{Bottle, DecodeError};
 use crate::yarp::carrier::{Carrier, Limits};
 use crate::yarp::command::PortCommand;
 use crate::yarp::image::{Image, ImageError};
+pub use crate::yarp::names::Registration;
 use crate::yarp::stamp::Stamp;
 use bytes::Bytes;
 use std::collections::VecDeque;

@@ -1,5 +1,6 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod yarp_io;
 pub mod yarp_name;
 
 use clap::{Parser, Subcommand};

@@ -18,6 +18,16 @@ pub enum YarpCommand {
     /// Asks the name server (like `yarp name …`).
     #[command(subcommand)]
     Name(NameCommand),
+    /// Opens an input port and prints what arrives (like `yarp read`).
+    Read(super::yarp_io::ReadArgs),
+    /// Opens an output port and sends each stdin line as a Bottle (like `yarp write`).
+    Write(super::yarp_io::WriteArgs),
+    /// Connects two ports (like `yarp connect`).
+    Connect(super::yarp_io::ConnectArgs),
+    /// Disconnects two ports (like `yarp disconnect`).
+    Disconnect(super::yarp_io::DisconnectArgs),
+    /// Sends each stdin line to a port and prints the reply (like `yarp rpc`).
+    Rpc(super::yarp_io::RpcArgs),
 }
 
 /// Options of `careful yarp server`.
@@ -111,6 +121,11 @@ pub fn run(cmd: YarpCommand) -> anyhow::Result<ExitCode> {
         match cmd {
             YarpCommand::Server(args) => server(args).await,
             YarpCommand::Name(n) => name(n).await,
+            YarpCommand::Read(a) => super::yarp_io::read(a).await,
+            YarpCommand::Write(a) => super::yarp_io::write(a).await,
+            YarpCommand::Connect(a) => super::yarp_io::connect(a).await,
+            YarpCommand::Disconnect(a) => super::yarp_io::disconnect(a).await,
+            YarpCommand::Rpc(a) => super::yarp_io::rpc_session(a).await,
         }
     })
 }

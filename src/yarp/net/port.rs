@@ -255,6 +255,8 @@ struct SendQueue {
     cap: usize,
     dropped: AtomicU64,
     closing: AtomicBool,
+    /// A message taken from the queue whose sending (and ack) is not finished.
+    in_flight: AtomicBool,
 }
 
 impl SendQueue {
@@ -265,6 +267,7 @@ impl SendQueue {
             cap: cap.max(1),
             dropped: AtomicU64::new(0),
             closing: AtomicBool::new(false),
+            in_flight: AtomicBool::new(false),
         }
     }
 
@@ -283,12 +286,28 @@ impl SendQueue {
         first_drop
     }
 
+    /// Takes the next message, marking it in flight until [`Self::sent`].
     fn pop(&self) -> Option<Arc<Outgoing>> {
-        self.items.lock().expect("queue lock").pop_front()
+        let mut q = self.items.lock().expect("queue lock");
+        let m = q.pop_front();
+        if m.is_some() {
+            self.in_flight.store(true, Ordering::SeqCst);
+        }
+        m
+    }
+
+    /// The message taken by the last `pop` is sent (and acked, on tcp) or failed.
+    fn sent(&self) {
+        self.in_flight.store(false, Ordering::SeqCst);
     }
 
     fn len(&self) -> usize {
         self.items.lock().expect("queue lock").len()
+    }
+
+    /// Messages not yet delivered: queued plus the one in flight.
+    fn pending(&self) -> usize {
+        self.len() + usize::from(self.in_flight.load(Ordering::SeqCst))
     }
 
     fn close(&self) {
@@ -1070,8 +1089,13 @@ async fn run_output(
             let waiter = queue.notify.notified();
             if let Some(m) = queue.pop() {
                 let blocks: Vec<&[u8]> = m.payload.blocks().iter().map(|b| b.as_ref()).collect();
-                conn.write_message(&m.command, &blocks).await?;
-                conn.read_ack().await?;
+                let r = async {
+                    conn.write_message(&m.command, &blocks).await?;
+                    conn.read_ack().await
+                }
+                .await;
+                queue.sent();
+                r?;
                 continue;
             }
             if queue.closing.load(Ordering::SeqCst) {
@@ -1210,13 +1234,16 @@ impl OutputPort {
             .collect()
     }
 
-    /// Waits until every reader's queue is empty (all messages sent and, on tcp, acked), up to
-    /// `timeout`. Returns whether it emptied.
+    /// Waits until every reader has been sent everything queued (and, on tcp, acked it), up
+    /// to `timeout`. Returns whether that happened.
     pub async fn flush(&self, timeout: Duration) -> bool {
         let deadline = tokio::time::Instant::now() + timeout;
         loop {
-            if self.outputs().iter().all(|o| o.queued == 0) {
-                // The last message may still be in flight: a short settle for its ack.
+            let pending: usize = {
+                let st = self.handle.core.state.lock().expect("state lock");
+                st.outputs.iter().map(|o| o.queue.pending()).sum()
+            };
+            if pending == 0 {
                 return true;
             }
             if tokio::time::Instant::now() >= deadline {

@@ -2,7 +2,10 @@
 //! captures). For every port-to-port connection: the initiator's bytes go through our
 //! acceptor-side decoders and the acceptor's bytes through our initiator-side decoders; the
 //! decoded values must be what real YARP printed (`*.log`), and our encoders must produce the
-//! same bytes as real YARP for the same messages.
+//! same bytes as real YARP for the same messages. The `replay` tests then send the captured
+//! initiator bytes over loopback to our own ports (writer, reader, RPC server) and require the
+//! captured acceptor bytes back (admin dialogues byte for byte; data connections after the
+//! header reply's port number, which is ours).
 //!
 //! Block split: YARP sends a Bottle message as two blocks (port command, body) and an image as
 //! three (command, 60-byte header, pixels); our encoder uses the same split, so whole messages
@@ -554,4 +557,164 @@ fn transcript_parser_sees_every_connection() {
             8
         )
     ));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Replays over real loopback sockets: the captured initiator bytes are sent to our ports, and
+// our ports must answer with the captured acceptor bytes.
+
+mod replay {
+    use super::*;
+    use careful::yarp::net::nameclient::NameClient;
+    use careful::yarp::net::nameserver::NameServer;
+    use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
+    use std::time::Duration;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::net::TcpStream;
+
+    const WAIT: Duration = Duration::from_secs(10);
+
+    /// Sends `request` to `addr` and reads exactly `expect_len` bytes back.
+    async fn exchange(addr: std::net::SocketAddr, request: &[u8], expect_len: usize) -> Vec<u8> {
+        let mut s = TcpStream::connect(addr).await.unwrap();
+        s.write_all(request).await.unwrap();
+        let mut got = vec![0u8; expect_len];
+        tokio::time::timeout(WAIT, s.read_exact(&mut got))
+            .await
+            .expect("bounded wait")
+            .expect("reply bytes");
+        got
+    }
+
+    async fn replay_scenario(name: &str, label: &str) {
+        let (conns, log) = load(name);
+        let names_map = port_names(&conns);
+        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
+        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+        let w_name = format!("/cap/{label}/w");
+        let r_name = format!("/cap/{label}/r");
+        let w = OutputPort::open(&w_name, &names, PortOptions::default())
+            .await
+            .unwrap();
+        let r = InputPort::open(
+            &r_name,
+            &names,
+            PortOptions {
+                input_policy: InputPolicy::Fifo { bound: 8 },
+                ..PortOptions::default()
+            },
+        )
+        .await
+        .unwrap();
+        // The replayed writer goes to a second reader: on `r` it would replace (as a duplicate
+        // source) the real connection that our writer opened on [add], and the later
+        // `[list] [out]` would differ from the capture.
+        let replay_r = InputPort::open(
+            &format!("/replay/{label}/r"),
+            &names,
+            PortOptions {
+                input_policy: InputPolicy::Fifo { bound: 8 },
+                ..PortOptions::default()
+            },
+        )
+        .await
+        .unwrap();
+        for c in port_to_port(&conns) {
+            let to_acceptor = c.stream(Dir::Out);
+            let mut expected = c.stream(Dir::In);
+            let acceptor = names_map[&c.acceptor_port].as_str();
+            if acceptor == w_name {
+                // An admin dialogue with the writer: byte-identical answers.
+                let got = exchange(w.addr(), &to_acceptor, expected.len()).await;
+                assert_eq!(
+                    String::from_utf8_lossy(&got),
+                    String::from_utf8_lossy(&expected),
+                    "{name}: connection {} (admin)",
+                    c.number
+                );
+            } else {
+                assert_eq!(acceptor, r_name);
+                // The data connection: our header reply carries our own port number.
+                if label != "text" {
+                    expected[..8].copy_from_slice(&yarp_number_of(replay_r.addr().port()));
+                }
+                let got = exchange(replay_r.addr(), &to_acceptor, expected.len()).await;
+                assert_eq!(got, expected, "{name}: connection {} (data)", c.number);
+                let mut texts = Vec::new();
+                for _ in 0..3 {
+                    let d = replay_r
+                        .read_timeout(WAIT)
+                        .await
+                        .expect("replayed delivery");
+                    assert_eq!(d.source, w_name);
+                    texts.push((d.bottle().unwrap().to_text(), d.stamp));
+                }
+                assert_eq!(texts[0].0, log[&format!("{label} plain")]);
+                let stamp = texts[1].1.expect("envelope");
+                assert_eq!(
+                    format!("{} {}", texts[1].0, stamp.to_yarp_envelope()),
+                    log[&format!("{label} env")]
+                );
+            }
+        }
+        assert!(r.try_read().is_none(), "our writer sent nothing itself");
+        w.close().await.unwrap();
+        r.close().await.unwrap();
+        replay_r.close().await.unwrap();
+        ns.shutdown().await;
+    }
+
+    fn yarp_number_of(port: u16) -> [u8; 8] {
+        carrier::yarp_number(i32::from(port))
+    }
+
+    #[tokio::test]
+    async fn replay_tcp_into_our_ports() {
+        replay_scenario("bottles-tcp", "tcp").await;
+    }
+
+    #[tokio::test]
+    async fn replay_fast_tcp_into_our_ports() {
+        replay_scenario("bottles-fast_tcp", "fast_tcp").await;
+    }
+
+    #[tokio::test]
+    async fn replay_text_into_our_ports() {
+        replay_scenario("bottles-text", "text").await;
+    }
+
+    #[tokio::test]
+    async fn replay_rpc_into_our_server() {
+        let (conns, _) = load("rpc");
+        let names_map = port_names(&conns);
+        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
+        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+        // The server of the scenario: replies `ack <first word>`, as the capture's RpcServer.
+        let srv = careful::yarp::net::RpcServer::open(
+            "/cap/rpc/srv",
+            &names,
+            PortOptions::default(),
+            |req: Bottle| {
+                let first = req.get(0).cloned().unwrap_or(Value::Int32(0));
+                Bottle(vec![Value::String("ack".into()), first])
+            },
+        )
+        .await
+        .unwrap();
+        let mut replayed = 0;
+        for c in port_to_port(&conns) {
+            if names_map[&c.acceptor_port] != "/cap/rpc/srv" {
+                continue;
+            }
+            let mut expected = c.stream(Dir::In);
+            expected[..8].copy_from_slice(&yarp_number_of(srv.addr().port()));
+            let got = exchange(srv.addr(), &c.stream(Dir::Out), expected.len()).await;
+            // Header reply, the raw reply Bottle, the ack, then the ack of `q`: as YARP.
+            assert_eq!(got, expected, "rpc connection {}", c.number);
+            replayed += 1;
+        }
+        assert_eq!(replayed, 1);
+        srv.close().await.unwrap();
+        ns.shutdown().await;
+    }
 }

@@ -767,3 +767,60 @@ async fn input_close_asks_the_source_to_disconnect() {
     assert!(w.outputs().is_empty());
     w.close().await.unwrap();
 }
+
+#[tokio::test]
+async fn a_reader_that_vanishes_is_dropped_and_the_others_keep_receiving() {
+    let (ns, names) = setup().await;
+    let w = OutputPort::open("/v/w", &names, PortOptions::default())
+        .await
+        .unwrap();
+    let good = InputPort::open(
+        "/v/good",
+        &names,
+        PortOptions {
+            input_policy: InputPolicy::Fifo { bound: 16 },
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .unwrap();
+    // A mock text reader: reads the header, answers Welcome, reads one message, then vanishes.
+    let gone = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    ns.insert("/v/gone", gone.local_addr().unwrap().port())
+        .await;
+    let mock = tokio::spawn(async move {
+        let (mut s, _) = gone.accept().await.unwrap();
+        assert_eq!(read_line(&mut s).await, "CONNECT /v/w");
+        s.write_all(b"Welcome /v/w\r\n").await.unwrap();
+        assert_eq!(read_line(&mut s).await, "D");
+        assert_eq!(read_line(&mut s).await, "1 one");
+        // Gone without a word.
+    });
+    w.connect("/v/gone", Carrier::Text).await.unwrap();
+    w.connect("/v/good", Carrier::Tcp).await.unwrap();
+    w.write(Bottle::parse_text("1 one"), None);
+    tokio::time::timeout(WAIT, mock).await.unwrap().unwrap();
+    let mut k = 2;
+    let mut dropped = false;
+    // Keep writing until the port notices (bounded); the good reader gets every message.
+    assert_eq!(
+        good.read_timeout(WAIT).await.unwrap().bottle().unwrap(),
+        Bottle::parse_text("1 one")
+    );
+    while k < 400 {
+        w.write(Bottle::new().with(k), None);
+        assert_eq!(
+            good.read_timeout(WAIT).await.unwrap().bottle().unwrap(),
+            Bottle::new().with(k)
+        );
+        if w.outputs().iter().all(|o| o.to != "/v/gone") {
+            dropped = true;
+            break;
+        }
+        k += 1;
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert!(dropped, "the vanished reader was removed");
+    w.close().await.unwrap();
+    good.close().await.unwrap();
+}

@@ -2,6 +2,9 @@
 //! the name-server traffic recorded from a real `yarpserver` (proto/vectors/nameserver/), our
 //! client against our server over all transports, conf discovery, and bad peers.
 
+#[path = "common/real_yarp.rs"]
+mod real_yarp;
+
 use careful::yarp::bottle::Bottle;
 use careful::yarp::conf::{self, ConfEnv, ServerAddress};
 use careful::yarp::names::{LineReader, NameSerFilter, Registration};
@@ -98,6 +101,76 @@ async fn replays_recorded_yarpserver_dialogue_byte_for_byte() {
         h.names(),
         vec!["/root", "/unrecorded/first-port", "fallback"]
     );
+    h.shutdown().await;
+}
+
+/// Sends `request` and reads until `done` holds for what arrived or the server closes.
+async fn converse(h: &NameServerHandle, request: &[u8], done: impl Fn(&[u8]) -> bool) -> Vec<u8> {
+    let mut s = TcpStream::connect(h.local_addr()).await.expect("connect");
+    s.write_all(request).await.expect("write");
+    let mut out = Vec::new();
+    let mut buf = [0u8; 65536];
+    while !done(&out) {
+        let n = tokio::time::timeout(BOUND, s.read(&mut buf))
+            .await
+            .expect("reply in time")
+            .expect("read");
+        if n == 0 {
+            break;
+        }
+        out.extend_from_slice(&buf[..n]);
+    }
+    out
+}
+
+/// 78 requests (every request word, each `register` form, `bot` mode, unknown words, framing
+/// edge cases of `name_ser`, the `*` description `yarp ping` asks for, the `[ver]` admin
+/// message `yarp exists` sends) sent to a real yarpserver by
+/// scripts/record_nameserver_differential.py over raw lines, `CONNACK` and `tcp`; our server
+/// must answer each byte for byte. Normalisation: our server registers itself
+/// and allocates from the recorded port 21500 (its socket is ephemeral), and on `tcp` the first
+/// 8 reply bytes (the header reply holding the listening socket's port) are compared as a YARP
+/// number only.
+#[tokio::test]
+async fn answers_like_a_real_yarpserver_to_every_request_word() {
+    let text = std::fs::read_to_string(vectors_dir().join("yarpserver-differential.json")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let port = doc["server_port"].as_u64().unwrap() as u16;
+    let config = NameServerConfig {
+        allocation_base: Some(port),
+        registered_port: Some(port),
+        ..Default::default()
+    };
+    let h = start(config).await;
+    let rows = doc["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 78);
+    for row in rows {
+        let transport = row["transport"].as_str().unwrap();
+        let request = hex(row["request_hex"].as_str().unwrap());
+        let expected = hex(row["reply_hex"].as_str().unwrap());
+        let mut got = match transport {
+            "raw" => exchange(&h, &request).await,
+            "text_ack" => converse(&h, &request, |o| o.ends_with(b"<ACK>\r\n")).await,
+            "tcp" => {
+                converse(&h, &request, |o| {
+                    o.len() > 16 && o.ends_with(b"YA\0\0\0\0RP")
+                })
+                .await
+            }
+            other => panic!("unknown transport {other}"),
+        };
+        if transport == "tcp" {
+            assert_eq!(&got[..2], b"YA");
+            assert_eq!(&got[6..8], b"RP");
+            got[..8].copy_from_slice(&expected[..8]);
+        }
+        assert_eq!(
+            String::from_utf8_lossy(&got),
+            String::from_utf8_lossy(&expected),
+            "{transport} {:?}",
+            row["request"]
+        );
+    }
     h.shutdown().await;
 }
 
@@ -329,6 +402,40 @@ async fn bad_peers_lose_only_their_own_connection() {
     h.shutdown().await;
 }
 
+/// Random bytes after every carrier header the server knows (and after none): each connection
+/// ends by itself, and the server keeps serving. Seeded, so a failure is reproducible.
+#[tokio::test]
+async fn random_bytes_after_any_header_never_take_the_server_down() {
+    use rand::{Rng, SeedableRng};
+    let h = start(NameServerConfig {
+        max_line: 512,
+        max_message: 8192,
+        ..Default::default()
+    })
+    .await;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x6e616d65);
+    let headers: [&[u8]; 6] = [
+        b"NAME_SER",
+        b"CONNACK ",
+        b"CONNECT ",
+        b"YA\xe4\x1e\0\0RP",
+        b"YA\x64\x1e\0\0RP",
+        b"",
+    ];
+    for i in 0..60 {
+        let mut data = headers[i % headers.len()].to_vec();
+        let n = rng.gen_range(0..3000);
+        data.extend((0..n).map(|_| rng.gen::<u8>()));
+        let mut s = TcpStream::connect(h.local_addr()).await.unwrap();
+        let _ = s.write_all(&data).await;
+        let _ = s.shutdown().await;
+        read_until_closed(&mut s).await;
+    }
+    let r = client(&h).register("/after/noise").await.unwrap();
+    assert_eq!(r.name, "/after/noise");
+    h.shutdown().await;
+}
+
 #[tokio::test]
 async fn a_flood_of_connections_is_capped() {
     let h = start(NameServerConfig {
@@ -437,4 +544,217 @@ proptest! {
     fn registration_parser_never_panics(line in ".{0,200}") {
         let _ = Registration::parse_line(&line);
     }
+}
+
+/// Real YARP 3.5 tools against our server (protocol notes §11 scenario 2): `yarp name list`,
+/// `yarp read`/`yarp write` registering, `yarp connect` finding both, data flowing, `yarp exists`
+/// and `yarp clean` removing a dead registration. Skipped (with a SKIPPED line) without YARP.
+#[test]
+fn real_yarp_tools_work_against_our_server() {
+    let Some(bin) = real_yarp::require_yarp("real_yarp_tools_work_against_our_server") else {
+        return;
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let port = real_yarp::free_port_block();
+    let h = rt
+        .block_on(NameServer::bind_with(
+            ("127.0.0.1", port),
+            NameServerConfig::default(),
+        ))
+        .expect("bind");
+    let world = real_yarp::YarpWorld::new(bin, port);
+
+    let list = world.yarp(&["name", "list"]);
+    assert!(
+        list.contains(&format!(
+            "registration name /root ip 127.0.0.1 port {port} type tcp"
+        )),
+        "{list}"
+    );
+    assert!(list.trim_end().ends_with("*** end of message"), "{list}");
+
+    let mut reader = GroupChild::spawn(world.command("yarp").args(["read", "/careful-test/r"]));
+    let lines = real_yarp::Lines::of(&mut reader.0);
+    let mut writer = GroupChild::spawn(world.command("yarp").args(["write", "/careful-test/w"]));
+    let mut writer_stdin = writer.0.stdin.take().expect("piped stdin");
+    // Both register with us (bounded wait: they start asynchronously).
+    let registered = (0..400).any(|_| {
+        let both = h.lookup("/careful-test/r").is_some() && h.lookup("/careful-test/w").is_some();
+        if !both {
+            std::thread::sleep(Duration::from_millis(25));
+        }
+        both
+    });
+    assert!(
+        registered,
+        "yarp read/write never registered: {:?}",
+        h.names()
+    );
+    let r = h.lookup("/careful-test/r").unwrap();
+    assert!((port + 2..port + 20).contains(&r.port), "{r:?}");
+    assert!(h.names().iter().all(|n| n != "/careful-test/stale"));
+    // A YARP port registers before it listens: wait until both accept connections.
+    real_yarp::wait_for_port(r.port, BOUND);
+    real_yarp::wait_for_port(h.lookup("/careful-test/w").unwrap().port, BOUND);
+
+    world.yarp(&["connect", "/careful-test/w", "/careful-test/r"]);
+    {
+        use std::io::Write;
+        writeln!(writer_stdin, "1 2.5 hello (3 4)").unwrap();
+        writer_stdin.flush().unwrap();
+    }
+    let got = lines.until(BOUND, |l| l.contains("hello"));
+    assert_eq!(got.as_deref(), Some("1 2.5 hello (3 4)"));
+
+    // `yarp exists` connects to the port and checks its `[ver]` admin answer.
+    for (name, expected) in [
+        ("/root", true),
+        ("/careful-test/r", true),
+        ("/careful-test/none", false),
+    ] {
+        let status = status_within(world.command("yarp").args(["exists", name]), BOUND);
+        assert_eq!(status.success(), expected, "yarp exists {name}");
+    }
+
+    // `yarp clean` removes a registration nobody answers at, and keeps the live ones.
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let dead_port = dead.local_addr().unwrap().port();
+    drop(dead);
+    let out = world.yarp(&[
+        "name",
+        "register",
+        "/careful-test/stale",
+        "tcp",
+        "127.0.0.1",
+        &dead_port.to_string(),
+    ]);
+    assert!(out.contains("/careful-test/stale"), "{out}");
+    world.yarp(&["clean"]);
+    assert!(h.lookup("/careful-test/stale").is_none(), "{:?}", h.names());
+    assert!(h.lookup("/careful-test/r").is_some());
+    drop((reader, writer, world));
+    rt.block_on(h.shutdown());
+}
+
+/// Runs a command to its end, killing it if it takes longer than `limit`.
+fn status_within(cmd: &mut std::process::Command, limit: Duration) -> std::process::ExitStatus {
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{cmd:?} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A child in its own process group, terminated as a group when dropped (also on a failed
+/// assertion): the pip package's `yarp` entry point runs the real binary as a child, which
+/// killing the entry point alone would leave running.
+struct GroupChild(std::process::Child);
+
+impl GroupChild {
+    fn spawn(cmd: &mut std::process::Command) -> GroupChild {
+        use std::os::unix::process::CommandExt;
+        use std::process::Stdio;
+        let child = cmd
+            .process_group(0)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn");
+        GroupChild(child)
+    }
+}
+
+impl Drop for GroupChild {
+    fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", "--", &group])
+            .status();
+        let _ = self.0.wait();
+    }
+}
+
+/// `careful yarp server --write-conf` and `careful yarp name …` as a person would run them,
+/// finding each other through the conf file in an isolated `YARP_CONFIG_HOME`.
+#[test]
+fn cli_server_and_name_commands_find_each_other() {
+    use std::process::{Command, Stdio};
+    let exe = env!("CARGO_BIN_EXE_careful");
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let out = Command::new(exe)
+            .args(args)
+            .env("YARP_CONFIG_HOME", dir.path())
+            .env_remove("YARP_NAMESPACE")
+            .stdin(Stdio::null())
+            .output()
+            .expect("run careful");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (ok, _, err) = run(&["yarp", "name", "list"]);
+    assert!(!ok);
+    assert!(
+        err.contains("yarp.conf") && err.contains("careful yarp server"),
+        "{err}"
+    );
+
+    let server = GroupChild::spawn(
+        Command::new(exe)
+            .args(["yarp", "server", "--socket", "0", "--write-conf"])
+            .env("YARP_CONFIG_HOME", dir.path())
+            .env_remove("YARP_NAMESPACE"),
+    );
+    let conf_file = dir.path().join("yarp.conf");
+    let mut text = String::new();
+    for _ in 0..400 {
+        text = std::fs::read_to_string(&conf_file).unwrap_or_default();
+        if text.ends_with('\n') {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    let addr = conf::parse_conf(&text, &conf_file).expect("server wrote its conf file");
+    assert_eq!(addr.host, "127.0.0.1");
+
+    let (ok, out, err) = run(&["yarp", "name", "register", "/cli/x"]);
+    assert!(ok, "{err}");
+    let r = Registration::parse_line(out.trim()).unwrap();
+    assert_eq!((r.name.as_str(), r.port), ("/cli/x", addr.port + 2));
+    let (ok, out, _) = run(&["yarp", "name", "query", "/cli/x"]);
+    assert!(ok);
+    assert_eq!(Registration::parse_line(out.trim()).unwrap(), r);
+    let (_, out, _) = run(&["yarp", "name", "list"]);
+    let listed: Vec<String> = out
+        .lines()
+        .filter_map(|l| Registration::parse_line(l).ok())
+        .map(|r| r.name)
+        .collect();
+    assert_eq!(listed, ["/cli/x", "/root", "fallback"]);
+    assert_eq!(out.lines().last(), Some("*** end of message"));
+    assert!(run(&["yarp", "name", "unregister", "/cli/x"]).0);
+    let (ok, _, err) = run(&["yarp", "name", "query", "/cli/x"]);
+    assert!(!ok && err.contains("not registered"), "{err}");
+    drop(server);
 }

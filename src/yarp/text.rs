@@ -493,6 +493,8 @@ mod tests {
     use super::*;
 
     #[test]
+    // 3.14159 is a value from a real capture, not an approximation of PI.
+    #[allow(clippy::approx_constant)]
     fn yarp_float_text() {
         // Values seen in real `yarp read` output (yarp-captures/*.log).
         assert_eq!(format_float(3.14159), "3.14158999999999988262");

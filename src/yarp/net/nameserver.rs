@@ -36,6 +36,9 @@ pub struct NameServerConfig {
     pub registered_host: Option<String>,
     /// Base P of the number range P+2…P+9999; default: the bound port.
     pub allocation_base: Option<u16>,
+    /// The port number put in the server's own registration; default: the bound port (set it
+    /// when clients reach the server through a forwarded port).
+    pub registered_port: Option<u16>,
     /// Longest text line accepted, in bytes.
     pub max_line: usize,
     /// Largest message accepted (a tcp payload, a multi-line text Bottle), in bytes.
@@ -46,6 +49,8 @@ pub struct NameServerConfig {
     pub header_timeout: Duration,
     /// How long a connection may stay silent between messages (`None`: forever, as YARP).
     pub idle_timeout: Option<Duration>,
+    /// How long one reply may take to be written (a peer that never reads is dropped).
+    pub write_timeout: Duration,
 }
 
 impl Default for NameServerConfig {
@@ -54,11 +59,13 @@ impl Default for NameServerConfig {
             namespace: DEFAULT_NAMESPACE.to_string(),
             registered_host: None,
             allocation_base: None,
+            registered_port: None,
             max_line: 64 * 1024,
             max_message: 16 * 1024 * 1024,
             max_connections: 256,
             header_timeout: Duration::from_secs(10),
             idle_timeout: None,
+            write_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -88,26 +95,20 @@ impl NameServer {
             None => local_addr.ip().to_string(),
         };
         let base = config.allocation_base.unwrap_or(local_addr.port());
-        let db = Arc::new(Mutex::new(NameDb::new(&config.namespace, &host, base)));
-        // The server's own entry must show the port it really listens on.
-        if base != local_addr.port() {
-            let cmd = format!(
-                "register {} tcp {} {}",
-                config.namespace,
-                host,
-                local_addr.port()
-            );
-            let _ = lock(&db).apply(&Bottle::parse_text(&cmd), None);
-            let _ = lock(&db).apply(
-                &Bottle::parse_text(&format!("set {} nameserver true", config.namespace)),
-                None,
-            );
-        }
+        let own_port = config.registered_port.unwrap_or(local_addr.port());
+        let db = Arc::new(Mutex::new(NameDb::with_base(
+            &config.namespace,
+            &host,
+            own_port,
+            base,
+        )));
         let (stop_tx, stop_rx) = watch::channel(false);
         let ctx = Arc::new(Context {
             db: db.clone(),
             config,
             local_port: local_addr.port(),
+            own_host: host,
+            own_port,
         });
         let task = tokio::spawn(accept_loop(listener, ctx, stop_rx));
         Ok(NameServerHandle {
@@ -119,7 +120,8 @@ impl NameServer {
     }
 }
 
-/// A running embedded name server.
+/// A running embedded name server. Dropping the handle stops it (like [`NameServerHandle::shutdown`]
+/// without waiting).
 pub struct NameServerHandle {
     local_addr: SocketAddr,
     stop: watch::Sender<bool>,
@@ -149,10 +151,10 @@ impl NameServerHandle {
         let _ = self.task.await;
     }
 
-    /// Waits until the server stops (it only stops through [`NameServerHandle::shutdown`] or
-    /// a fatal accept error).
-    pub async fn wait(&mut self) {
-        let _ = (&mut self.task).await;
+    /// Waits until the server stops by itself (only a panic in its accept loop does that);
+    /// use [`NameServerHandle::shutdown`] to stop it.
+    pub async fn wait(self) {
+        let _ = self.task.await;
     }
 }
 
@@ -166,6 +168,9 @@ struct Context {
     db: Arc<Mutex<NameDb>>,
     config: NameServerConfig,
     local_port: u16,
+    /// The server's own registered address, for the `*` description.
+    own_host: String,
+    own_port: u16,
 }
 
 async fn accept_loop(listener: TcpListener, ctx: Arc<Context>, mut stop: watch::Receiver<bool>) {
@@ -202,6 +207,9 @@ async fn accept_loop(listener: TcpListener, ctx: Arc<Context>, mut stop: watch::
                 conns.spawn(async move {
                     match serve(stream, peer, &ctx).await {
                         Ok(()) => debug!(%peer, "name server: connection closed"),
+                        // YARP's name_ser clients read one reply line and close with the rest
+                        // unread, which resets the socket: a normal end, not a bad peer.
+                        Err(e) if e.is_hang_up() => debug!(%peer, "name server: peer hung up: {e}"),
                         Err(e) => warn!(%peer, "name server: dropping connection: {e}"),
                     }
                     drop(permit);
@@ -253,6 +261,16 @@ pub enum ConnectionError {
     Truncated,
 }
 
+impl ConnectionError {
+    /// Whether the peer simply went away (reset, broken pipe) rather than misbehaving.
+    pub fn is_hang_up(&self) -> bool {
+        matches!(self, ConnectionError::Io(e) if matches!(
+            e.kind(),
+            io::ErrorKind::ConnectionReset | io::ErrorKind::BrokenPipe | io::ErrorKind::ConnectionAborted
+        ))
+    }
+}
+
 type Result<T> = std::result::Result<T, ConnectionError>;
 
 async fn within<T>(
@@ -292,6 +310,11 @@ async fn read_full<R: AsyncRead + Unpin>(
         return Err(ConnectionError::Truncated);
     }
     Ok(())
+}
+
+/// Writes all of `data` within the configured write timeout.
+async fn send(stream: &mut TcpStream, data: &[u8], ctx: &Context) -> Result<()> {
+    within(Some(ctx.config.write_timeout), stream.write_all(data)).await
 }
 
 fn peer_host(peer: SocketAddr) -> String {
@@ -357,7 +380,7 @@ async fn serve_name_ser(mut stream: TcpStream, host: &str, ctx: &Context) -> Res
     loop {
         while let Some(text) = lines.pop_text_bottle()? {
             let reply = run_request(ctx, &text, host)?;
-            stream.write_all(&reply.render(true)).await?;
+            send(&mut stream, &reply.render(true), ctx).await?;
         }
         let n = within(ctx.config.idle_timeout, stream.read(&mut buf)).await?;
         if n == 0 {
@@ -416,10 +439,23 @@ impl TextInput {
     }
 }
 
-fn admin_refusal() -> Bottle {
+/// The port-admin answer (key `a`): `[ver]` as every YARP port answers it (what `yarp exists`
+/// checks), and YARP's refusal for anything else; connections are not administered here.
+fn admin_reply(cmd: &Bottle) -> Bottle {
+    if cmd
+        .get(0)
+        .and_then(|v| v.as_vocab())
+        .is_some_and(|v| v.is("ver"))
+    {
+        return Bottle::new()
+            .with(Vocab::new("ver"))
+            .with(1)
+            .with(2)
+            .with(3);
+    }
     Bottle::new()
         .with(Vocab::new("fail"))
-        .with("this name server takes no admin commands")
+        .with("send [help] for list of valid commands")
 }
 
 /// Transport (C) over `CONNACK` (with replies and `<ACK>`) or `CONNECT` (neither).
@@ -433,9 +469,7 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
         return Ok(());
     };
     let sender = sender.split_whitespace().next().unwrap_or("").to_string();
-    stream
-        .write_all(format!("Welcome {sender}\r\n").as_bytes())
-        .await?;
+    send(&mut stream, format!("Welcome {sender}\r\n").as_bytes(), ctx).await?;
     while let Some(command) = input.line(&mut stream).await? {
         let Some(key) = command.chars().next() else {
             continue;
@@ -450,17 +484,30 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
                 }
             }
             'a' => {
-                let _ = input.bottle(&mut stream).await?;
+                let cmd = Bottle::parse_text(&input.bottle(&mut stream).await?);
                 if ack {
-                    out.extend(admin_refusal().to_text().as_bytes());
+                    out.extend(admin_reply(&cmd).to_text().as_bytes());
                     out.extend(b"\r\n");
                 }
             }
             'q' => {
                 if ack {
-                    stream.write_all(b"<ACK>\r\n").await?;
+                    send(&mut stream, b"<ACK>\r\n", ctx).await?;
                 }
                 return Ok(());
+            }
+            '*' => {
+                // What any YARP port answers to `*` on a text connection (`yarp ping`).
+                let carrier = if ack { "text_ack" } else { "text" };
+                let ns = &ctx.config.namespace;
+                out.extend(
+                    format!(
+                        "This is {ns} at tcp://{}:{}/\r\nThere are no outgoing connections\r\n\
+                         There is an input connection from {sender} to {ns} using {carrier}\r\n",
+                        ctx.own_host, ctx.own_port
+                    )
+                    .as_bytes(),
+                );
             }
             _ => debug!(command, "name server: port command ignored"),
         }
@@ -468,7 +515,7 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
             out.extend(b"<ACK>\r\n");
         }
         if !out.is_empty() {
-            stream.write_all(&out).await?;
+            send(&mut stream, &out, ctx).await?;
         }
     }
     Ok(())
@@ -529,9 +576,7 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
     let sender: String =
         String::from_utf8_lossy(name.split(|&b| b == 0).next().unwrap_or(&[])).into_owned();
     debug!(sender, "name server: tcp input");
-    stream
-        .write_all(&yarp_number(i32::from(ctx.local_port)))
-        .await?;
+    send(&mut stream, &yarp_number(i32::from(ctx.local_port)), ctx).await?;
     loop {
         let mut prefix = [0u8; 8];
         let n = within(idle, read_upto(&mut stream, &mut prefix)).await?;
@@ -582,12 +627,12 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
                 }
             }
             b'a' => {
-                Bottle::decode_prefix(body)?;
-                admin_refusal().encode(&mut out);
+                let (cmd, _) = Bottle::decode_prefix(body)?;
+                admin_reply(&cmd).encode(&mut out);
             }
             b'q' => {
                 if ack {
-                    stream.write_all(&yarp_number(0)).await?;
+                    send(&mut stream, &yarp_number(0), ctx).await?;
                 }
                 return Ok(());
             }
@@ -597,7 +642,7 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
             out.extend(yarp_number(0));
         }
         if !out.is_empty() {
-            stream.write_all(&out).await?;
+            send(&mut stream, &out, ctx).await?;
         }
     }
 }
@@ -617,6 +662,15 @@ mod tests {
         assert!(split_port_command(&[0, 0, 0, 0, b'x', b'd', 0, 1]).is_err());
         assert!(split_port_command(&[2, 0, 0, 0, b'~', 0, 0, 1, b'd']).is_err());
         assert!(split_port_command(&[1, 2, 3]).is_err());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn port_command_split_never_panics(payload in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64)) {
+            if let Ok((_, body)) = split_port_command(&payload) {
+                proptest::prop_assert!(body.len() + 8 <= payload.len());
+            }
+        }
     }
 
     #[test]

@@ -138,6 +138,11 @@ async fn our_writer_to_our_reader_on_every_carrier() {
         );
         assert_eq!(d.source, "/t/w");
         assert_eq!(d.carrier, carrier);
+        // A raw envelope is cut at its first control character, as YARP does.
+        w.write_with_envelope(Bottle::new().with(1), Some("5 2.5\r\nD".into()));
+        let d = r.read_timeout(WAIT).await.expect("raw envelope delivery");
+        assert_eq!(d.envelope.as_deref(), Some("5 2.5"), "{carrier}");
+        assert_eq!(d.stamp, Some(Stamp::new(5, 2.5)));
         w.write(Bottle::parse_text("0 1 2 3"), None);
         let d = r.read_timeout(WAIT).await.expect("second delivery");
         assert_eq!(d.bottle().unwrap(), Bottle::parse_text("0 1 2 3"));

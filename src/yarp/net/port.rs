@@ -1187,12 +1187,22 @@ impl OutputPort {
     }
 
     /// Sends a message to every reader, with `stamp` as its envelope (none if `None`).
+    ///
+    /// The envelope belongs to this one message (YARP's `setEnvelope` is sticky until replaced;
+    /// pass the Stamp on every write to get the same wire traffic).
     pub fn write(&self, payload: impl Into<Payload>, stamp: Option<Stamp>) {
         self.write_with_envelope(payload, stamp.map(|s| s.to_envelope()));
     }
 
-    /// Sends a message with a raw envelope text (any Portable's text form).
+    /// Sends a message with a raw envelope text (any Portable's text form). As YARP does, the
+    /// text is cut at its first control character, so it always fits on the command line.
     pub fn write_with_envelope(&self, payload: impl Into<Payload>, envelope: Option<String>) {
+        let envelope = envelope.map(|mut e| {
+            if let Some(at) = e.find(|c: char| (c as u32) < 32) {
+                e.truncate(at);
+            }
+            e
+        });
         let payload = payload.into();
         if payload.is_empty() {
             // YARP would read the next message's bytes as this one's body.

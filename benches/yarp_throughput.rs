@@ -2,7 +2,7 @@
 //!
 //! Cases: a 60-float64 Bottle and a 320×240 rgb Image, over tcp and fast_tcp, through
 //! `OutputPort` → `InputPort` with the embedded name server. Throughput is one-way messages per
-//! second (the writer is paced by its reader queue so nothing is dropped); latency is a
+//! second (the writer's reader queue holds every message, so nothing is dropped); latency is a
 //! port-to-port ping-pong (A:o → B:i, B echoes on B:o → A:i), p50 and p99. The floor is a raw
 //! loopback TCP socket pair moving the same number of bytes per message.
 //!
@@ -47,7 +47,9 @@ fn opts(reader_queue: usize) -> PortOptions {
 
 async fn ports_case(names: &NameClient, case: &Case, carrier: Carrier, tag: &str) -> Row {
     // Throughput.
-    let w = OutputPort::open(&format!("/bench/{tag}/w"), names, opts(256))
+    // The reader queue holds every message (they share one payload buffer), so the writer
+    // never waits and nothing is dropped: the time is the pipeline's.
+    let w = OutputPort::open(&format!("/bench/{tag}/w"), names, opts(case.messages + 1))
         .await
         .unwrap();
     let r = InputPort::open(&format!("/bench/{tag}/r"), names, opts(256))
@@ -62,10 +64,6 @@ async fn ports_case(names: &NameClient, case: &Case, carrier: Carrier, tag: &str
     };
     let writer = async {
         for _ in 0..case.messages {
-            // Pace on the reader queue so that nothing is dropped.
-            while w.outputs().first().is_some_and(|o| o.queued >= 128) {
-                tokio::task::yield_now().await;
-            }
             w.write(case.payload.clone(), None);
         }
     };

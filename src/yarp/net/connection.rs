@@ -281,20 +281,54 @@ impl Connection {
     // -----------------------------------------------------------------------------------------
     // Initiator side
 
-    /// Writes one message: the command, then the body blocks (binary). On text carriers the
-    /// body is decoded as a Bottle and sent as its text (YARP does the same for images).
-    pub async fn write_message(&mut self, command: &PortCommand, body: &[&[u8]]) -> Result<()> {
+    /// Appends one message's wire bytes to `out`: index, command and body on binary carriers;
+    /// the command line and the body's Bottle text on text carriers (YARP sends images as text
+    /// the same way).
+    pub fn encode_message(
+        &self,
+        command: &PortCommand,
+        body: &[&[u8]],
+        out: &mut Vec<u8>,
+    ) -> Result<()> {
         if self.carrier.is_text() {
-            let mut out = command.to_text_line();
+            out.extend_from_slice(command.to_text_line().as_bytes());
             if command.has_body() {
                 let joined: Vec<u8> = body.concat();
                 let b = Bottle::decode(&joined)?;
-                out.push_str(&b.to_text());
-                out.push_str("\r\n");
+                out.extend_from_slice(b.to_text().as_bytes());
+                out.extend_from_slice(b"\r\n");
             }
-            self.stream.write_all(out.as_bytes()).await?;
             return Ok(());
         }
+        let cmd = command.to_binary();
+        let mut lens = Vec::with_capacity(body.len() + 1);
+        lens.push(cmd.len());
+        lens.extend(body.iter().filter(|b| !b.is_empty()).map(|b| b.len()));
+        encode_index(&lens, out);
+        out.extend_from_slice(&cmd);
+        for b in body {
+            out.extend_from_slice(b);
+        }
+        Ok(())
+    }
+
+    /// Writes bytes made by [`Self::encode_message`] (one or several messages).
+    pub async fn write_encoded(&mut self, bytes: &[u8]) -> Result<()> {
+        self.stream.write_all(bytes).await?;
+        Ok(())
+    }
+
+    /// Writes one message: the command, then the body blocks (binary). On text carriers the
+    /// body is decoded as a Bottle and sent as its text.
+    pub async fn write_message(&mut self, command: &PortCommand, body: &[&[u8]]) -> Result<()> {
+        let total: usize = body.iter().map(|b| b.len()).sum();
+        if self.carrier.is_text() || total <= 16 * 1024 {
+            // Small messages go out in one write (one segment).
+            let mut out = Vec::with_capacity(64 + total);
+            self.encode_message(command, body, &mut out)?;
+            return self.write_encoded(&out).await;
+        }
+        // Large bodies: the index and command, then the blocks as they are, without a copy.
         let cmd = command.to_binary();
         let mut lens = Vec::with_capacity(body.len() + 1);
         lens.push(cmd.len());
@@ -302,18 +336,9 @@ impl Connection {
         let mut head = Vec::with_capacity(24 + 4 * lens.len() + cmd.len());
         encode_index(&lens, &mut head);
         head.extend_from_slice(&cmd);
-        // Small bodies go out in one write (one segment); large ones avoid a copy.
-        let total: usize = body.iter().map(|b| b.len()).sum();
-        if total <= 16 * 1024 {
-            for b in body {
-                head.extend_from_slice(b);
-            }
-            self.stream.write_all(&head).await?;
-        } else {
-            self.stream.write_all(&head).await?;
-            for b in body.iter().filter(|b| !b.is_empty()) {
-                self.stream.write_all(b).await?;
-            }
+        self.stream.write_all(&head).await?;
+        for b in body.iter().filter(|b| !b.is_empty()) {
+            self.stream.write_all(b).await?;
         }
         Ok(())
     }

@@ -1088,12 +1088,19 @@ async fn run_output(
         loop {
             let waiter = queue.notify.notified();
             if let Some(m) = queue.pop() {
-                let blocks: Vec<&[u8]> = m.payload.blocks().iter().map(|b| b.as_ref()).collect();
-                let r = async {
-                    conn.write_message(&m.command, &blocks).await?;
-                    conn.read_ack().await
-                }
-                .await;
+                let r = if conn.carrier().requires_ack() {
+                    // One message, then its ack: YARP's only flow control.
+                    let blocks: Vec<&[u8]> =
+                        m.payload.blocks().iter().map(|b| b.as_ref()).collect();
+                    async {
+                        conn.write_message(&m.command, &blocks).await?;
+                        conn.read_ack().await
+                    }
+                    .await
+                } else {
+                    // No acks: whatever else is queued goes out in the same write.
+                    send_batch(&mut conn, &queue, m).await
+                };
                 queue.sent();
                 r?;
                 continue;
@@ -1128,6 +1135,44 @@ async fn run_output(
     if let Some(c) = core.upgrade() {
         c.forget_output(id);
     }
+}
+
+/// Most bytes coalesced into one write on carriers without acks.
+const BATCH_BYTES: usize = 256 * 1024;
+
+/// Bodies larger than this are written from their own buffers rather than copied into a batch.
+const SMALL_BODY: usize = 16 * 1024;
+
+/// Writes `first` and whatever else is queued, small messages coalesced into writes of up to
+/// [`BATCH_BYTES`] (carriers without acks only; the receiver sees the same message sequence).
+async fn send_batch(
+    conn: &mut Connection,
+    queue: &SendQueue,
+    first: Arc<Outgoing>,
+) -> Result<(), ConnectionError> {
+    let mut buf = Vec::new();
+    let mut next = Some(first);
+    while let Some(m) = next.take() {
+        let blocks: Vec<&[u8]> = m.payload.blocks().iter().map(|b| b.as_ref()).collect();
+        if m.payload.len() > SMALL_BODY && !conn.carrier().is_text() {
+            if !buf.is_empty() {
+                conn.write_encoded(&buf).await?;
+                buf.clear();
+            }
+            conn.write_message(&m.command, &blocks).await?;
+        } else {
+            conn.encode_message(&m.command, &blocks, &mut buf)?;
+            if buf.len() >= BATCH_BYTES {
+                conn.write_encoded(&buf).await?;
+                buf.clear();
+            }
+        }
+        next = queue.pop();
+    }
+    if !buf.is_empty() {
+        conn.write_encoded(&buf).await?;
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 pub mod import;
 pub mod plot;
 pub mod synth;
+pub mod yarp_io;
 pub mod yarp_name;
 
 use clap::{Parser, Subcommand};

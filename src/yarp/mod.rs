@@ -5,6 +5,8 @@
 //! and owns connections.
 
 pub mod bottle;
+pub mod carrier;
+pub mod command;
 pub mod conf;
 pub mod floattext;
 pub mod image;

@@ -98,7 +98,11 @@ impl YarpWorld {
         // yarpserver listens before it has registered itself: wait until it answers for /root.
         let deadline = Instant::now() + Duration::from_secs(20);
         while !query_answers(self.port, "/root") {
-            assert!(Instant::now() < deadline, "yarpserver on {} never registered /root", self.port);
+            assert!(
+                Instant::now() < deadline,
+                "yarpserver on {} never registered /root",
+                self.port
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
@@ -202,7 +206,9 @@ pub fn query_answers(port: u16, name: &str) -> bool {
         return false;
     };
     let _ = s.set_read_timeout(Some(Duration::from_secs(2)));
-    if s.write_all(format!("NAME_SERVER query {name}\n").as_bytes()).is_err() {
+    if s.write_all(format!("NAME_SERVER query {name}\n").as_bytes())
+        .is_err()
+    {
         return false;
     }
     let mut found = false;
@@ -266,4 +272,10 @@ pub fn send_line(child: &mut Child, line: &str) {
     let stdin = child.stdin.as_mut().expect("child stdin piped");
     writeln!(stdin, "{line}").unwrap();
     stdin.flush().unwrap();
+}
+
+/// Closes a child's stdin, so a tool that reads until EOF (and only then flushes a piped
+/// stdout, as `yarp rpc` does) finishes.
+pub fn close_stdin(child: &mut Child) {
+    drop(child.stdin.take());
 }

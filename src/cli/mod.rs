@@ -1,5 +1,6 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod demo;
 pub mod import;
 pub mod plot;
 pub mod synth;
@@ -26,7 +27,7 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Runs the end-to-end demo on embedded defaults (no robot, no outside name server).
-    Demo,
+    Demo(demo::DemoArgs),
     /// YARP tools: a name server and name-server queries (`careful yarp server`, `careful yarp name …`).
     #[command(subcommand)]
     Yarp(yarp_name::YarpCommand),
@@ -43,7 +44,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let (what, result) = match cli.command {
-        Command::Demo => ("demo", Ok(ExitCode::SUCCESS)),
+        Command::Demo(args) => ("demo", done(demo::run(&args))),
         Command::Yarp(cmd) => ("yarp", yarp_name::run(cmd)),
         Command::Plot(args) => ("plot", done(plot::run(&args))),
         Command::Synth(args) => ("synth", done(synth::run(&args))),

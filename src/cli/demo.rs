@@ -1,0 +1,254 @@
+//! `careful demo`: the product on its embedded defaults, no robot and no outside server needed.
+//!
+//! It finds a YARP name server (the conf file's, if one answers) or starts the embedded one on
+//! loopback, opens a writer and a reader port, connects them with the same admin dialogue
+//! `yarp connect` uses, and sends Bottles with envelopes and 320×240 images across, printing what
+//! crossed and how fast.
+
+use crate::yarp::bottle::{Bottle, Value};
+use crate::yarp::carrier::Carrier;
+use crate::yarp::image::{Image, PixelCode};
+use crate::yarp::net::nameclient::NameClient;
+use crate::yarp::net::nameserver::{NameServer, NameServerHandle};
+use crate::yarp::net::rpc;
+use crate::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
+use crate::yarp::stamp::Stamp;
+use anyhow::{bail, Context};
+use clap::Args;
+use std::time::{Duration, Instant, SystemTime};
+
+/// Options of `careful demo`.
+#[derive(Args, Debug, Clone)]
+pub struct DemoArgs {
+    /// Bottles (60 float64, like one MoCap frame of 15 markers) to send.
+    #[arg(long, default_value_t = 5000)]
+    pub bottles: usize,
+    /// 320×240 rgb images to send.
+    #[arg(long, default_value_t = 200)]
+    pub images: usize,
+    /// Carrier between the demo's writer and reader (tcp, fast_tcp, text, text_ack).
+    #[arg(long, default_value = "tcp")]
+    pub carrier: String,
+    /// Always start the embedded name server, even if the YARP conf file names a live one.
+    #[arg(long)]
+    pub embedded: bool,
+}
+
+/// Runs the demo.
+pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    let carrier = match Carrier::from_name(&args.carrier) {
+        Some(c) if c.is_supported() => c,
+        _ => bail!(
+            "carrier {:?} is not supported (use tcp, fast_tcp, text or text_ack)",
+            args.carrier
+        ),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(demo(args, carrier))
+}
+
+/// A name server to use: a live one from the conf file, else our embedded one.
+async fn name_server(
+    embedded_only: bool,
+) -> anyhow::Result<(NameClient, Option<NameServerHandle>)> {
+    if !embedded_only {
+        if let Ok(client) = NameClient::locate() {
+            let client = client.with_timeouts(Duration::from_millis(500), Duration::from_secs(2));
+            if let Ok(Some(_)) = client.query("/root").await {
+                println!("name server: {} ({})", client.addr(), client.origin());
+                return Ok((client, None));
+            }
+        }
+    }
+    let server = NameServer::bind("127.0.0.1:0")
+        .await
+        .context("starting the embedded name server on 127.0.0.1")?;
+    let addr = server.local_addr();
+    println!("name server: embedded, at {addr} (no live YARP name server found, or --embedded)");
+    Ok((
+        NameClient::new(addr.ip().to_string(), addr.port()),
+        Some(server),
+    ))
+}
+
+fn now() -> f64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// Latency percentiles in microseconds from one-way delays in seconds.
+fn percentiles_us(mut d: Vec<f64>) -> (f64, f64) {
+    if d.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    d.sort_by(f64::total_cmp);
+    let at = |q: f64| d[((d.len() - 1) as f64 * q).round() as usize] * 1e6;
+    (at(0.5), at(0.99))
+}
+
+async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
+    let (names, server) = name_server(args.embedded).await?;
+    let queue = args.bottles.max(args.images).max(16);
+    let opts = PortOptions {
+        reader_queue: queue,
+        input_policy: InputPolicy::Fifo { bound: queue },
+        ..PortOptions::default()
+    };
+    let out = OutputPort::open("/careful/demo/out:o", &names, opts.clone()).await?;
+    let inp = InputPort::open("/careful/demo/in:i", &names, opts).await?;
+    rpc::connect(&names, out.name(), inp.name(), Some(carrier))
+        .await
+        .context("connecting the demo ports")?;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while out.outputs().is_empty() {
+        if Instant::now() > deadline {
+            bail!("the writer never connected to the reader");
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    println!(
+        "ports: {} ({}) -> {} ({}) over {carrier}",
+        out.name(),
+        out.addr(),
+        inp.name(),
+        inp.addr()
+    );
+
+    // Bottles: one MoCap-like frame each, 15 markers × (x y z visible).
+    let frame = |k: usize| -> Bottle {
+        (0..60)
+            .map(|i| {
+                let v = if i % 4 == 3 {
+                    0.0
+                } else {
+                    100.0 * (i / 4) as f64 + 0.25 * k as f64
+                };
+                Value::Float64(v)
+            })
+            .collect()
+    };
+    let start = Instant::now();
+    let mut delays = Vec::with_capacity(args.bottles);
+    let mut first: Option<(Stamp, Bottle)> = None;
+    let sender = async {
+        for k in 0..args.bottles {
+            out.write(&frame(k), Some(Stamp::new(k as i32, now())));
+            if k % 64 == 63 {
+                tokio::task::yield_now().await;
+            }
+        }
+    };
+    let receiver = async {
+        for _ in 0..args.bottles {
+            let Some(d) = inp.read_timeout(Duration::from_secs(10)).await else {
+                bail!("a Bottle did not arrive within 10 s");
+            };
+            let arrived = now();
+            let stamp = d.stamp.context("a Bottle arrived without its envelope")?;
+            delays.push(arrived - stamp.time);
+            if first.is_none() {
+                first = Some((stamp, d.bottle()?));
+            }
+        }
+        Ok(())
+    };
+    let ((), received) = tokio::join!(sender, receiver);
+    received?;
+    let secs = start.elapsed().as_secs_f64();
+    if let Some((stamp, b)) = &first {
+        let text = b.to_text();
+        let shown: String = text.chars().take(72).collect();
+        println!(
+            "first Bottle: envelope {stamp}, {} values: {shown} …",
+            b.len()
+        );
+    }
+    let (p50, p99) = percentiles_us(delays);
+    println!(
+        "Bottles, as fast as they go: {} crossed in {:.3} s = {:.0} msg/s \
+         (one-way delay with the queue full: p50 {:.0} µs, p99 {:.0} µs)",
+        args.bottles,
+        secs,
+        args.bottles as f64 / secs,
+        p50,
+        p99
+    );
+
+    // Paced like the Optotrak (here 1 kHz, ten times its rate): what one sample waits.
+    let paced = args.bottles.min(500);
+    let mut delays = Vec::with_capacity(paced);
+    let mut tick = tokio::time::interval(Duration::from_millis(1));
+    for k in 0..paced {
+        tick.tick().await;
+        out.write(&frame(k), Some(Stamp::new(k as i32, now())));
+        let d = inp
+            .read_timeout(Duration::from_secs(10))
+            .await
+            .context("a paced Bottle did not arrive within 10 s")?;
+        delays.push(now() - d.stamp.map(|s| s.time).unwrap_or(0.0));
+    }
+    let (p50, p99) = percentiles_us(delays);
+    println!("Bottles, paced at 1 kHz: {paced} crossed; one-way latency p50 {p50:.0} µs, p99 {p99:.0} µs");
+
+    // Images: 320×240 rgb, a moving gradient so each frame differs.
+    let mut img = Image::new(PixelCode::RGB, 320, 240)?;
+    let start = Instant::now();
+    let mut delays = Vec::with_capacity(args.images);
+    let mut checked = 0usize;
+    let sender = async {
+        for k in 0..args.images {
+            for y in 0..240usize {
+                for (x, px) in img.row_mut(y).chunks_exact_mut(3).enumerate() {
+                    px.copy_from_slice(&[(x + k) as u8, y as u8, k as u8]);
+                }
+            }
+            out.write(&img, Some(Stamp::new(k as i32, now())));
+            tokio::task::yield_now().await;
+        }
+    };
+    let receiver = async {
+        for k in 0..args.images {
+            let Some(d) = inp.read_timeout(Duration::from_secs(10)).await else {
+                bail!("image {k} did not arrive within 10 s");
+            };
+            let arrived = now();
+            let got = d.image()?;
+            if (got.width, got.height, got.code) != (320, 240, PixelCode::RGB) {
+                bail!("image {k} arrived as {got:?}");
+            }
+            if got.row(17)[3 * 5..3 * 5 + 3] != [(5 + k) as u8, 17, k as u8] {
+                bail!("image {k} pixels changed on the way");
+            }
+            checked += 1;
+            delays.push(arrived - d.stamp.map(|s| s.time).unwrap_or(arrived));
+        }
+        Ok(())
+    };
+    let ((), received) = tokio::join!(sender, receiver);
+    received?;
+    let secs = start.elapsed().as_secs_f64();
+    let (p50, p99) = percentiles_us(delays);
+    let bytes = (args.images * img.encoded_len()) as f64;
+    println!(
+        "images: {checked} of 320×240 rgb ({} bytes each) crossed in {secs:.3} s = {:.0} frames/s, {:.0} MB/s; \
+         one-way latency p50 {p50:.0} µs, p99 {p99:.0} µs",
+        img.encoded_len(),
+        args.images as f64 / secs,
+        bytes / secs / 1e6,
+    );
+    let dropped: u64 = out.outputs().iter().map(|o| o.dropped).sum::<u64>() + inp.dropped();
+    println!("dropped: {dropped}");
+
+    out.close().await?;
+    inp.close().await?;
+    if let Some(s) = server {
+        s.shutdown().await;
+    }
+    Ok(())
+}

@@ -138,7 +138,7 @@ async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
     let mut first: Option<(Stamp, Bottle)> = None;
     let sender = async {
         for k in 0..args.bottles {
-            out.write(&frame(k), Some(Stamp::new(k as i32, now())));
+            out.write(frame(k), Some(Stamp::new(k as i32, now())));
             if k % 64 == 63 {
                 tokio::task::yield_now().await;
             }
@@ -186,7 +186,7 @@ async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
     let mut tick = tokio::time::interval(Duration::from_millis(1));
     for k in 0..paced {
         tick.tick().await;
-        out.write(&frame(k), Some(Stamp::new(k as i32, now())));
+        out.write(frame(k), Some(Stamp::new(k as i32, now())));
         let d = inp
             .read_timeout(Duration::from_secs(10))
             .await

@@ -6,6 +6,12 @@
 //! port-to-port ping-pong (A:o → B:i, B echoes on B:o → A:i), p50 and p99. The floor is a raw
 //! loopback TCP socket pair moving the same number of bytes per message.
 //!
+//! RPC round trips (`RpcClient::call` → an echoing `RpcServer`, one connection) are measured for
+//! us and, when real YARP 3.5 is installed (`CAREFUL_YARP_BIN`), for YARP itself in the same run:
+//! `scripts/bench_yarp.py` drives YARP's `BufferedPort` (one-way, strict writes) and `Port`
+//! write-with-reply against an isolated `yarpserver` on loopback, and the table shows our rate
+//! as a multiple of YARP's.
+//!
 //! Run: `cargo bench --bench yarp_throughput` (set `BENCH_QUICK=1` for a short run).
 
 use careful::yarp::bottle::{Bottle, Value};
@@ -13,7 +19,10 @@ use careful::yarp::carrier::Carrier;
 use careful::yarp::image::{Image, PixelCode};
 use careful::yarp::net::nameclient::NameClient;
 use careful::yarp::net::nameserver::NameServer;
+use careful::yarp::net::rpc::{RpcClient, RpcServer};
 use careful::yarp::net::{InputPolicy, InputPort, OutputPort, Payload, PortOptions};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
@@ -165,6 +174,199 @@ async fn raw_case(label: &str, size: usize, messages: usize, pings: usize) -> Ro
     }
 }
 
+/// Our RPC round trip: `RpcClient::call` to an `RpcServer` that echoes, over one connection.
+async fn rpc_case(
+    names: &NameClient,
+    request: &Bottle,
+    carrier: Carrier,
+    pings: usize,
+    tag: &str,
+) -> (Duration, Duration) {
+    let server = RpcServer::open(
+        &format!("/bench/{tag}/rpc"),
+        names,
+        PortOptions::default(),
+        |req| req,
+    )
+    .await
+    .unwrap();
+    let mut client = RpcClient::connect_at(
+        server.addr(),
+        server.name(),
+        &format!("/bench/{tag}/c"),
+        carrier,
+        Duration::from_secs(10),
+    )
+    .await
+    .unwrap();
+    let mut rtts = Vec::with_capacity(pings);
+    for _ in 0..pings {
+        let t = Instant::now();
+        client.call(request).await.unwrap();
+        rtts.push(t.elapsed());
+    }
+    client.close().await.unwrap();
+    server.close().await.unwrap();
+    rtts.sort();
+    (percentile(&rtts, 0.5), percentile(&rtts, 0.99))
+}
+
+/// Real YARP 3.5 run through `scripts/bench_yarp.py`, or why not.
+struct RealYarp {
+    bin: PathBuf,
+    conf: tempfile::TempDir,
+    server: Child,
+}
+
+impl RealYarp {
+    fn start() -> Result<RealYarp, String> {
+        let bin = PathBuf::from(
+            std::env::var_os("CAREFUL_YARP_BIN")
+                .ok_or("CAREFUL_YARP_BIN not set (scripts/setup.sh --yarp)")?,
+        );
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
+        let port = listener.local_addr().unwrap().port();
+        drop(listener);
+        let conf = tempfile::tempdir().map_err(|e| e.to_string())?;
+        std::fs::write(
+            conf.path().join("yarp.conf"),
+            format!("127.0.0.1 {port} yarp\n"),
+        )
+        .map_err(|e| e.to_string())?;
+        let server = Self::command(&bin, conf.path(), "yarpserver")
+            .args(["--read", "--socket", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .map_err(|e| format!("yarpserver: {e}"))?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            if Instant::now() > deadline {
+                return Err("yarpserver did not start".into());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        Ok(RealYarp { bin, conf, server })
+    }
+
+    fn command(bin: &Path, conf: &Path, name: &str) -> Command {
+        use std::os::unix::process::CommandExt;
+        let mut c = Command::new(bin.join(name));
+        c.env("YARP_CONFIG_HOME", conf)
+            .env("YARP_QUIET", "1")
+            .process_group(0);
+        c
+    }
+
+    fn script(&self, args: &[&str]) -> Command {
+        let mut c = Self::command(&self.bin, self.conf.path(), "python");
+        c.arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/scripts/bench_yarp.py"
+        ))
+        .args(args)
+        .stderr(Stdio::null());
+        c
+    }
+
+    /// Runs a server role (reader/echo) and a client role (writer/rpc); returns the JSON line
+    /// printed by `json_from` (0 = server, 1 = client).
+    fn pair(
+        &self,
+        server: &[&str],
+        client: &[&str],
+        json_from: usize,
+    ) -> Option<serde_json::Value> {
+        let mut srv = self.script(server).stdout(Stdio::piped()).spawn().ok()?;
+        let mut out = std::io::BufReader::new(srv.stdout.take()?);
+        let mut line = String::new();
+        use std::io::BufRead;
+        out.read_line(&mut line).ok()?; // "ready"
+        let cli = self.script(client).stdout(Stdio::piped()).output().ok()?;
+        let text = if json_from == 1 {
+            String::from_utf8_lossy(&cli.stdout).into_owned()
+        } else {
+            let mut all = String::new();
+            let _ = out.read_line(&mut all);
+            all
+        };
+        kill_group(&mut srv);
+        text.lines().find_map(|l| serde_json::from_str(l).ok())
+    }
+
+    /// One-way messages per second and RPC round-trip p50/p99 (µs) for a kind and carrier.
+    fn measure(
+        &self,
+        kind: &str,
+        carrier: &str,
+        messages: usize,
+        pings: usize,
+        tag: &str,
+    ) -> Option<(f64, f64, f64)> {
+        let (r, w, e, c) = (
+            format!("/yb/{tag}/r"),
+            format!("/yb/{tag}/w"),
+            format!("/yb/{tag}/e"),
+            format!("/yb/{tag}/c"),
+        );
+        let n = messages.to_string();
+        let tput = self.pair(
+            &["reader", "--name", &r, "--n", &n, "--kind", kind],
+            &[
+                "writer",
+                "--name",
+                &w,
+                "--to",
+                &r,
+                "--carrier",
+                carrier,
+                "--n",
+                &n,
+                "--kind",
+                kind,
+            ],
+            0,
+        )?;
+        let p = pings.to_string();
+        let lat = self.pair(
+            &["echo", "--name", &e],
+            &[
+                "rpc",
+                "--name",
+                &c,
+                "--to",
+                &e,
+                "--carrier",
+                carrier,
+                "--n",
+                &p,
+                "--kind",
+                kind,
+            ],
+            1,
+        )?;
+        Some((
+            tput["per_s"].as_f64()?,
+            lat["p50_us"].as_f64()?,
+            lat["p99_us"].as_f64()?,
+        ))
+    }
+}
+
+fn kill_group(child: &mut Child) {
+    let _ = Command::new("kill")
+        .args(["-TERM", "--", &format!("-{}", child.id())])
+        .status();
+    let _ = child.wait();
+}
+
+impl Drop for RealYarp {
+    fn drop(&mut self) {
+        kill_group(&mut self.server);
+    }
+}
+
 fn us(d: Duration) -> String {
     format!("{:.1}", d.as_secs_f64() * 1e6)
 }
@@ -197,37 +399,78 @@ fn main() {
                 pings: 300 / scale,
             },
         ];
+        let yarp = match RealYarp::start() {
+            Ok(y) => Some(y),
+            Err(why) => {
+                println!("real YARP 3.5 baseline skipped: {why}");
+                None
+            }
+        };
         println!(
-            "{:<28} {:>12} {:>8} {:>10} {:>10} {:>8}",
-            "case", "msg/s", "vs raw", "rtt p50 µs", "rtt p99 µs", "vs raw"
+            "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8}",
+            "case", "msg/s", "vs raw", "vs YARP", "rtt p50 µs", "rtt p99 µs", "vs raw"
         );
+        // An image-sized RPC request, as the YARP script sends it (its bindings cannot build blobs).
+        let blob = Bottle::new().with("a".repeat(320 * 240 * 3));
         for (k, case) in cases.iter().enumerate() {
             // The same bytes a tcp message of this payload puts on the wire, for the floor.
             let wire = case.payload.len() + 8 + 18 + 4 * 4;
             let raw = raw_case(case.label, wire, case.messages, case.pings).await;
-            let mut rows = Vec::new();
-            for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
-                rows.push(ports_case(&names, case, carrier, &format!("c{k}{j}")).await);
-            }
             println!(
-                "{:<28} {:>12.0} {:>8} {:>10} {:>10} {:>8}",
+                "{:<30} {:>10.0} {:>8} {:>8} {:>11} {:>11} {:>8}",
                 raw.label,
                 raw.per_sec,
                 "1.00",
+                "",
                 us(raw.p50),
                 us(raw.p99),
                 "1.00"
             );
-            for r in rows {
+            let rpc_request = if k == 0 { floats.clone() } else { blob.clone() };
+            for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
+                let tag = format!("c{k}{j}");
+                let kind = if k == 0 { "bottle" } else { "image" };
+                let real = yarp
+                    .as_ref()
+                    .and_then(|y| y.measure(kind, carrier.name(), case.messages, case.pings, &tag));
+                let ours = ports_case(&names, case, carrier, &tag).await;
+                let (rpc50, rpc99) =
+                    rpc_case(&names, &rpc_request, carrier, case.pings, &tag).await;
+                let vs_yarp = real
+                    .map(|(per_s, _, _)| format!("{:.1}×", ours.per_sec / per_s))
+                    .unwrap_or_default();
                 println!(
-                    "{:<28} {:>12.0} {:>8.2} {:>10} {:>10} {:>8.2}",
-                    r.label,
-                    r.per_sec,
-                    r.per_sec / raw.per_sec,
-                    us(r.p50),
-                    us(r.p99),
-                    r.p50.as_secs_f64() / raw.p50.as_secs_f64()
+                    "{:<30} {:>10.0} {:>8.2} {:>8} {:>11} {:>11} {:>8.2}",
+                    format!("{} ports", ours.label),
+                    ours.per_sec,
+                    ours.per_sec / raw.per_sec,
+                    vs_yarp,
+                    us(ours.p50),
+                    us(ours.p99),
+                    ours.p50.as_secs_f64() / raw.p50.as_secs_f64()
                 );
+                println!(
+                    "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8.2}",
+                    format!("{} {carrier} rpc", case.label),
+                    "",
+                    "",
+                    "",
+                    us(rpc50),
+                    us(rpc99),
+                    rpc50.as_secs_f64() / raw.p50.as_secs_f64()
+                );
+                if let Some((per_s, p50, p99)) = real {
+                    println!(
+                        "{:<30} {:>10.0} {:>8.2} {:>8} {:>11.1} {:>11.1} {:>8.2}",
+                        format!("{} {carrier} YARP 3.5", case.label),
+                        per_s,
+                        per_s / raw.per_sec,
+                        "1.0×",
+                        p50,
+                        p99,
+                        p50 * 1e-6 / raw.p50.as_secs_f64()
+                    );
+                }
             }
         }
         ns.shutdown().await;

@@ -97,9 +97,10 @@ def rpc(a):
     wait_connected(port)
     msg = make_bottle()
     if a.kind == "image":
-        # an image-sized request: the rgb bytes as one blob element
+        # an image-sized request: 320*240*3 bytes as one string element (the Python bindings
+        # cannot build a blob); the Rust side sends the same
         msg = yarp.Bottle()
-        msg.add(yarp.Value(bytearray(320 * 240 * 3)))
+        msg.addString("a" * (320 * 240 * 3))
     reply = yarp.Bottle()
     lat = []
     for i in range(a.n):

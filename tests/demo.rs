@@ -27,9 +27,18 @@ fn demo_exchanges_bottles_and_images_over_every_carrier() {
         assert!(ok, "{carrier}: demo failed:\n{out}\n{err}");
         assert!(out.contains("name server: embedded"), "{out}");
         assert!(out.contains(&format!("over {carrier}")), "{out}");
-        assert!(out.contains("Bottles, as fast as they go: 300 crossed"), "{out}");
-        assert!(out.contains("Bottles, paced at 1 kHz: 300 crossed"), "{out}");
-        assert!(out.contains("images: 5 of 320×240 rgb (230460 bytes each)"), "{out}");
+        assert!(
+            out.contains("Bottles, as fast as they go: 300 crossed"),
+            "{out}"
+        );
+        assert!(
+            out.contains("Bottles, paced at 1 kHz: 300 crossed"),
+            "{out}"
+        );
+        assert!(
+            out.contains("images: 5 of 320×240 rgb (230460 bytes each)"),
+            "{out}"
+        );
         assert!(out.contains("first Bottle: envelope 0 "), "{out}");
         assert!(out.contains("dropped: 0"), "{out}");
     }

@@ -262,6 +262,29 @@ impl Connection {
         Ok(())
     }
 
+    /// Sends a reply and then the ack in one write, so the requester wakes once (two writes
+    /// would be two segments with `TCP_NODELAY`, and a round trip pays for both).
+    pub async fn write_reply_and_ack(&mut self, reply: &Bottle) -> Result<()> {
+        let mut out = Vec::new();
+        if self.carrier.supports_reply() {
+            if self.carrier.is_text() {
+                out.extend_from_slice(reply.to_text().as_bytes());
+                out.extend_from_slice(b"\r\n");
+            } else {
+                reply.encode(&mut out);
+            }
+        }
+        match self.carrier {
+            Carrier::Tcp => out.extend_from_slice(&TCP_ACK),
+            Carrier::TextAck => out.extend_from_slice(TEXT_ACK),
+            _ => {}
+        }
+        if !out.is_empty() {
+            self.stream.write_all(&out).await?;
+        }
+        Ok(())
+    }
+
     /// Writes raw text lines (the human answers to `*`, `/NAME`, … on text carriers).
     pub async fn write_text(&mut self, text: &str) -> Result<()> {
         self.stream.write_all(text.as_bytes()).await?;

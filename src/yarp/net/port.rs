@@ -1004,17 +1004,17 @@ async fn handle(
             };
             // Always answer a `d` on a reply-capable carrier, so the sender never waits.
             if reply {
-                conn.write_reply(&answer).await?;
+                conn.write_reply_and_ack(&answer).await?;
+            } else {
+                conn.write_ack().await?;
             }
-            conn.write_ack().await?;
         }
         PortCommand::Admin => {
             let reply = match Bottle::decode(&msg.body) {
                 Ok(b) => core.admin(&b).await,
                 Err(_) => admin::unknown_reply(),
             };
-            conn.write_reply(&reply).await?;
-            conn.write_ack().await?;
+            conn.write_reply_and_ack(&reply).await?;
         }
         PortCommand::Quit => {
             conn.write_ack().await?;

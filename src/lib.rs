@@ -11,4 +11,6 @@ pub mod dsp;
 pub mod kinematics;
 pub mod mocap;
 pub mod resample;
+pub mod session;
+pub mod synth;
 pub mod yarp;

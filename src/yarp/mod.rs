@@ -5,6 +5,11 @@
 //! and owns connections.
 
 pub mod bottle;
+pub mod carrier;
+pub mod command;
+pub mod conf;
 pub mod image;
+pub mod names;
+pub mod net;
 pub mod stamp;
 pub mod text;

@@ -101,6 +101,74 @@ async fn replays_recorded_yarpserver_dialogue_byte_for_byte() {
     h.shutdown().await;
 }
 
+/// Sends `request` and reads until `done` holds for what arrived or the server closes.
+async fn converse(h: &NameServerHandle, request: &[u8], done: impl Fn(&[u8]) -> bool) -> Vec<u8> {
+    let mut s = TcpStream::connect(h.local_addr()).await.expect("connect");
+    s.write_all(request).await.expect("write");
+    let mut out = Vec::new();
+    let mut buf = [0u8; 65536];
+    while !done(&out) {
+        let n = tokio::time::timeout(BOUND, s.read(&mut buf))
+            .await
+            .expect("reply in time")
+            .expect("read");
+        if n == 0 {
+            break;
+        }
+        out.extend_from_slice(&buf[..n]);
+    }
+    out
+}
+
+/// 67 requests (every request word, each `register` form, `bot` mode, unknown words) sent to a
+/// real yarpserver by scripts/record_nameserver_differential.py over raw lines, `CONNACK` and
+/// `tcp`; our server must answer each byte for byte. Normalisation: our server registers itself
+/// and allocates from the recorded port 21500 (its socket is ephemeral), and on `tcp` the first
+/// 8 reply bytes (the header reply holding the listening socket's port) are compared as a YARP
+/// number only.
+#[tokio::test]
+async fn answers_like_a_real_yarpserver_to_every_request_word() {
+    let text = std::fs::read_to_string(vectors_dir().join("yarpserver-differential.json")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let port = doc["server_port"].as_u64().unwrap() as u16;
+    let config = NameServerConfig {
+        allocation_base: Some(port),
+        registered_port: Some(port),
+        ..Default::default()
+    };
+    let h = start(config).await;
+    let rows = doc["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 67);
+    for row in rows {
+        let transport = row["transport"].as_str().unwrap();
+        let request = hex(row["request_hex"].as_str().unwrap());
+        let expected = hex(row["reply_hex"].as_str().unwrap());
+        let mut got = match transport {
+            "raw" => exchange(&h, &request).await,
+            "text_ack" => converse(&h, &request, |o| o.ends_with(b"<ACK>\r\n")).await,
+            "tcp" => {
+                converse(&h, &request, |o| {
+                    o.len() > 16 && o.ends_with(b"YA\0\0\0\0RP")
+                })
+                .await
+            }
+            other => panic!("unknown transport {other}"),
+        };
+        if transport == "tcp" {
+            assert_eq!(&got[..2], b"YA");
+            assert_eq!(&got[6..8], b"RP");
+            got[..8].copy_from_slice(&expected[..8]);
+        }
+        assert_eq!(
+            String::from_utf8_lossy(&got),
+            String::from_utf8_lossy(&expected),
+            "{transport} {:?}",
+            row["request"]
+        );
+    }
+    h.shutdown().await;
+}
+
 #[tokio::test]
 async fn client_and_server_agree_over_every_transport() {
     let h = start(NameServerConfig::default()).await;

@@ -730,11 +730,17 @@ impl NameDb {
     /// A fresh database for a server named `namespace` reachable at `host:port`, with `/root`
     /// (the namespace) and `fallback` registered and property `nameserver true` on the former.
     pub fn new(namespace: &str, host: &str, port: u16) -> NameDb {
-        let p = i32::from(port);
+        NameDb::with_base(namespace, host, port, port)
+    }
+
+    /// Like [`NameDb::new`], but numbers are handed out from `base`+2…`base`+9999 while the
+    /// server registers itself at `port`.
+    pub fn with_base(namespace: &str, host: &str, port: u16, base: u16) -> NameDb {
+        let p = i32::from(base);
         let mut db = NameDb {
             namespace: namespace.to_string(),
             server_host: host.to_string(),
-            server_port: p,
+            server_port: i32::from(port),
             min_port: p + MIN_PORT_OFFSET,
             // Numbers above 65535 cannot be TCP ports; yarpserver does not clamp, we do.
             max_port: (p + MAX_PORT_OFFSET).min(65535),
@@ -751,10 +757,10 @@ impl NameDb {
             &Bottle::parse_text(&format!("register {namespace} tcp {host} {port}")),
             None,
         );
-        let _ = db.apply(
-            &Bottle::parse_text(&format!("register fallback mcast {FALLBACK_GROUP} {port}")),
-            None,
-        );
+        // The fallback entry names the multicast discovery port: the default port range
+        // (10000), whatever the server's own socket is.
+        let fallback = format!("register fallback mcast {FALLBACK_GROUP} {DEFAULT_PORT}");
+        let _ = db.apply(&Bottle::parse_text(&fallback), None);
         let _ = db.apply(
             &Bottle::parse_text(&format!("set {namespace} nameserver true")),
             None,

@@ -36,6 +36,9 @@ pub struct NameServerConfig {
     pub registered_host: Option<String>,
     /// Base P of the number range P+2…P+9999; default: the bound port.
     pub allocation_base: Option<u16>,
+    /// The port number put in the server's own registration; default: the bound port (set it
+    /// when clients reach the server through a forwarded port).
+    pub registered_port: Option<u16>,
     /// Longest text line accepted, in bytes.
     pub max_line: usize,
     /// Largest message accepted (a tcp payload, a multi-line text Bottle), in bytes.
@@ -54,6 +57,7 @@ impl Default for NameServerConfig {
             namespace: DEFAULT_NAMESPACE.to_string(),
             registered_host: None,
             allocation_base: None,
+            registered_port: None,
             max_line: 64 * 1024,
             max_message: 16 * 1024 * 1024,
             max_connections: 256,
@@ -88,21 +92,13 @@ impl NameServer {
             None => local_addr.ip().to_string(),
         };
         let base = config.allocation_base.unwrap_or(local_addr.port());
-        let db = Arc::new(Mutex::new(NameDb::new(&config.namespace, &host, base)));
-        // The server's own entry must show the port it really listens on.
-        if base != local_addr.port() {
-            let cmd = format!(
-                "register {} tcp {} {}",
-                config.namespace,
-                host,
-                local_addr.port()
-            );
-            let _ = lock(&db).apply(&Bottle::parse_text(&cmd), None);
-            let _ = lock(&db).apply(
-                &Bottle::parse_text(&format!("set {} nameserver true", config.namespace)),
-                None,
-            );
-        }
+        let own_port = config.registered_port.unwrap_or(local_addr.port());
+        let db = Arc::new(Mutex::new(NameDb::with_base(
+            &config.namespace,
+            &host,
+            own_port,
+            base,
+        )));
         let (stop_tx, stop_rx) = watch::channel(false);
         let ctx = Arc::new(Context {
             db: db.clone(),

@@ -2,6 +2,9 @@
 //! the name-server traffic recorded from a real `yarpserver` (proto/vectors/nameserver/), our
 //! client against our server over all transports, conf discovery, and bad peers.
 
+#[path = "common/real_yarp.rs"]
+mod real_yarp;
+
 use careful::yarp::bottle::Bottle;
 use careful::yarp::conf::{self, ConfEnv, ServerAddress};
 use careful::yarp::names::{LineReader, NameSerFilter, Registration};
@@ -505,4 +508,88 @@ proptest! {
     fn registration_parser_never_panics(line in ".{0,200}") {
         let _ = Registration::parse_line(&line);
     }
+}
+
+/// Real YARP 3.5 tools against our server (protocol notes §11 scenario 2): `yarp name list`,
+/// `yarp read`/`yarp write` registering, `yarp connect` finding both, data flowing, `yarp exists`
+/// and `yarp clean` removing a dead registration. Skipped (with a SKIPPED line) without YARP.
+#[test]
+fn real_yarp_tools_work_against_our_server() {
+    let Some(bin) = real_yarp::require_yarp("real_yarp_tools_work_against_our_server") else {
+        return;
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let port = real_yarp::free_port_block();
+    let h = rt
+        .block_on(NameServer::bind_with(
+            ("127.0.0.1", port),
+            NameServerConfig::default(),
+        ))
+        .expect("bind");
+    let mut world = real_yarp::YarpWorld::new(bin, port);
+
+    let list = world.yarp(&["name", "list"]);
+    assert!(
+        list.contains(&format!(
+            "registration name /root ip 127.0.0.1 port {port} type tcp"
+        )),
+        "{list}"
+    );
+    assert!(list.trim_end().ends_with("*** end of message"), "{list}");
+
+    let reader = world.spawn("yarp", &["read", "/careful-test/r"]);
+    let lines = real_yarp::Lines::of(reader);
+    let mut writer_stdin = world
+        .spawn("yarp", &["write", "/careful-test/w"])
+        .stdin
+        .take()
+        .expect("piped stdin");
+    // Both register with us (bounded wait: they start asynchronously).
+    let registered = (0..400).any(|_| {
+        let both = h.lookup("/careful-test/r").is_some() && h.lookup("/careful-test/w").is_some();
+        if !both {
+            std::thread::sleep(Duration::from_millis(25));
+        }
+        both
+    });
+    assert!(
+        registered,
+        "yarp read/write never registered: {:?}",
+        h.names()
+    );
+    let r = h.lookup("/careful-test/r").unwrap();
+    assert!((port + 2..port + 20).contains(&r.port), "{r:?}");
+    assert!(h.names().iter().all(|n| n != "/careful-test/stale"));
+
+    world.yarp(&["connect", "/careful-test/w", "/careful-test/r"]);
+    {
+        use std::io::Write;
+        writeln!(writer_stdin, "1 2.5 hello (3 4)").unwrap();
+        writer_stdin.flush().unwrap();
+    }
+    let got = lines.until(BOUND, |l| l.contains("hello"));
+    assert_eq!(got.as_deref(), Some("1 2.5 hello (3 4)"));
+
+    // `yarp clean` removes a registration nobody answers at, and keeps the live ones.
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let dead_port = dead.local_addr().unwrap().port();
+    drop(dead);
+    let out = world.yarp(&[
+        "name",
+        "register",
+        "/careful-test/stale",
+        "tcp",
+        "127.0.0.1",
+        &dead_port.to_string(),
+    ]);
+    assert!(out.contains("/careful-test/stale"), "{out}");
+    world.yarp(&["clean"]);
+    assert!(h.lookup("/careful-test/stale").is_none(), "{:?}", h.names());
+    assert!(h.lookup("/careful-test/r").is_some());
+    drop(world);
+    rt.block_on(h.shutdown());
 }

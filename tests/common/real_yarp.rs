@@ -19,7 +19,10 @@ pub fn yarp_bin() -> Result<PathBuf, String> {
     if dir.join("yarpserver").is_file() && dir.join("yarp").is_file() {
         Ok(dir)
     } else {
-        Err(format!("no yarpserver/yarp in CAREFUL_YARP_BIN={}", dir.display()))
+        Err(format!(
+            "no yarpserver/yarp in CAREFUL_YARP_BIN={}",
+            dir.display()
+        ))
     }
 }
 
@@ -67,8 +70,17 @@ impl YarpWorld {
     /// A world whose `yarp.conf` names `127.0.0.1:port`, with no server started yet.
     pub fn new(bin: PathBuf, port: u16) -> YarpWorld {
         let conf = tempfile::tempdir().expect("tempdir");
-        std::fs::write(conf.path().join("yarp.conf"), format!("127.0.0.1 {port} yarp\n")).unwrap();
-        YarpWorld { bin, conf, port, children: Vec::new() }
+        std::fs::write(
+            conf.path().join("yarp.conf"),
+            format!("127.0.0.1 {port} yarp\n"),
+        )
+        .unwrap();
+        YarpWorld {
+            bin,
+            conf,
+            port,
+            children: Vec::new(),
+        }
     }
 
     /// Starts the real `yarpserver --read` on this world's port and waits until it answers.
@@ -117,7 +129,12 @@ impl YarpWorld {
             std::thread::sleep(Duration::from_millis(20));
         }
         let mut out = String::new();
-        child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+        child
+            .stdout
+            .take()
+            .unwrap()
+            .read_to_string(&mut out)
+            .unwrap();
         out
     }
 

@@ -198,6 +198,9 @@ async fn accept_loop(listener: TcpListener, ctx: Arc<Context>, mut stop: watch::
                 conns.spawn(async move {
                     match serve(stream, peer, &ctx).await {
                         Ok(()) => debug!(%peer, "name server: connection closed"),
+                        // YARP's name_ser clients read one reply line and close with the rest
+                        // unread, which resets the socket: a normal end, not a bad peer.
+                        Err(e) if e.is_hang_up() => debug!(%peer, "name server: peer hung up: {e}"),
                         Err(e) => warn!(%peer, "name server: dropping connection: {e}"),
                     }
                     drop(permit);
@@ -247,6 +250,16 @@ pub enum ConnectionError {
     /// The stream ended inside a message.
     #[error("connection ended inside a message")]
     Truncated,
+}
+
+impl ConnectionError {
+    /// Whether the peer simply went away (reset, broken pipe) rather than misbehaving.
+    pub fn is_hang_up(&self) -> bool {
+        matches!(self, ConnectionError::Io(e) if matches!(
+            e.kind(),
+            io::ErrorKind::ConnectionReset | io::ErrorKind::BrokenPipe | io::ErrorKind::ConnectionAborted
+        ))
+    }
 }
 
 type Result<T> = std::result::Result<T, ConnectionError>;

@@ -400,6 +400,40 @@ async fn bad_peers_lose_only_their_own_connection() {
     h.shutdown().await;
 }
 
+/// Random bytes after every carrier header the server knows (and after none): each connection
+/// ends by itself, and the server keeps serving. Seeded, so a failure is reproducible.
+#[tokio::test]
+async fn random_bytes_after_any_header_never_take_the_server_down() {
+    use rand::{Rng, SeedableRng};
+    let h = start(NameServerConfig {
+        max_line: 512,
+        max_message: 8192,
+        ..Default::default()
+    })
+    .await;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x6e616d65);
+    let headers: [&[u8]; 6] = [
+        b"NAME_SER",
+        b"CONNACK ",
+        b"CONNECT ",
+        b"YA\xe4\x1e\0\0RP",
+        b"YA\x64\x1e\0\0RP",
+        b"",
+    ];
+    for i in 0..60 {
+        let mut data = headers[i % headers.len()].to_vec();
+        let n = rng.gen_range(0..3000);
+        data.extend((0..n).map(|_| rng.gen::<u8>()));
+        let mut s = TcpStream::connect(h.local_addr()).await.unwrap();
+        let _ = s.write_all(&data).await;
+        let _ = s.shutdown().await;
+        read_until_closed(&mut s).await;
+    }
+    let r = client(&h).register("/after/noise").await.unwrap();
+    assert_eq!(r.name, "/after/noise");
+    h.shutdown().await;
+}
+
 #[tokio::test]
 async fn a_flood_of_connections_is_capped() {
     let h = start(NameServerConfig {

@@ -130,20 +130,20 @@ impl fmt::Display for ServerAddress {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfError {
     /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}: {cause}")]
     Read {
         /// The file.
         path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (shown in the message, so not chained as a source).
+        cause: std::io::Error,
     },
     /// The file could not be written.
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}: {cause}")]
     Write {
         /// The file.
         path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (shown in the message, so not chained as a source).
+        cause: std::io::Error,
     },
     /// The contents are not a server address.
     #[error("{path}: {reason}")]
@@ -268,9 +268,9 @@ pub struct LocatedServer {
 pub fn locate(env: &ConfEnv) -> Result<LocatedServer, ConfError> {
     let namespace = env.namespace();
     let path = env.conf_path(&namespace);
-    let text = std::fs::read_to_string(&path).map_err(|source| ConfError::Read {
+    let text = std::fs::read_to_string(&path).map_err(|cause| ConfError::Read {
         path: path.clone(),
-        source,
+        cause,
     })?;
     let address = parse_conf(&text, &path)?;
     Ok(LocatedServer {
@@ -283,14 +283,14 @@ pub fn locate(env: &ConfEnv) -> Result<LocatedServer, ConfError> {
 /// Writes the plain form to `path`, creating its directory.
 pub fn write_conf(path: &Path, addr: &ServerAddress) -> Result<(), ConfError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| ConfError::Write {
+        std::fs::create_dir_all(dir).map_err(|cause| ConfError::Write {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
     }
-    std::fs::write(path, format_conf(addr)).map_err(|source| ConfError::Write {
+    std::fs::write(path, format_conf(addr)).map_err(|cause| ConfError::Write {
         path: path.to_path_buf(),
-        source,
+        cause,
     })
 }
 

@@ -41,27 +41,27 @@ pub enum Transport {
 #[derive(Debug, thiserror::Error)]
 pub enum NameClientError {
     /// Nothing answers at the server address.
-    #[error("no YARP name server at {addr} ({origin}): {source}; start one with `careful yarp server` or `yarpserver`")]
+    #[error("no YARP name server at {addr} ({origin}): {cause}; start one with `careful yarp server` or `yarpserver`")]
     NoServer {
         /// `HOST:PORT`.
         addr: String,
         /// Where the address came from (`from FILE` or `given`).
         origin: String,
-        /// The connect error.
-        source: io::Error,
+        /// The connect error (shown in the message, so not chained as a source).
+        cause: io::Error,
     },
     /// The conf file could not be used.
     #[error(
         "{0}; start a name server with `careful yarp server` (it writes the file) or `yarpserver`"
     )]
-    Conf(#[from] ConfError),
+    Conf(ConfError),
     /// The conversation failed after connecting.
-    #[error("name server at {addr}: {source}")]
+    #[error("name server at {addr}: {cause}")]
     Io {
         /// `HOST:PORT`.
         addr: String,
         /// The error.
-        source: io::Error,
+        cause: io::Error,
     },
     /// The server did not answer in time.
     #[error("name server at {addr} did not answer within {after:?}")]
@@ -80,12 +80,12 @@ pub enum NameClientError {
         reason: String,
     },
     /// A registration line could not be read.
-    #[error("name server at {addr}: {source}")]
+    #[error("name server at {addr}: {cause}")]
     Registration {
         /// `HOST:PORT`.
         addr: String,
         /// The parse error.
-        source: RegistrationError,
+        cause: RegistrationError,
     },
 }
 
@@ -119,7 +119,7 @@ impl NameClient {
 
     /// A client for the server named by the conf file that `env` leads to.
     pub fn from_conf(env: &ConfEnv) -> Result<NameClient> {
-        let found = conf::locate(env)?;
+        let found = conf::locate(env).map_err(NameClientError::Conf)?;
         let mut c = NameClient::new(found.address.host, found.address.port);
         c.origin = format!("from {}", found.path.display());
         c.namespace = found.namespace;
@@ -169,22 +169,22 @@ impl NameClient {
         .await
         {
             Ok(Ok(s)) => s,
-            Ok(Err(source)) => {
+            Ok(Err(cause)) => {
                 return Err(NameClientError::NoServer {
                     addr,
                     origin: self.origin.clone(),
-                    source,
+                    cause,
                 })
             }
             Err(_) => {
-                let source = io::Error::new(
+                let cause = io::Error::new(
                     io::ErrorKind::TimedOut,
                     format!("connect timed out after {:?}", self.connect_timeout),
                 );
                 return Err(NameClientError::NoServer {
                     addr,
                     origin: self.origin.clone(),
-                    source,
+                    cause,
                 });
             }
         };
@@ -201,9 +201,9 @@ impl NameClient {
 
     async fn converse(&self, stream: &mut TcpStream, cmd: &Command) -> Result<Vec<String>> {
         let addr = self.addr();
-        let io_err = |source| NameClientError::Io {
+        let io_err = |cause| NameClientError::Io {
             addr: addr.clone(),
-            source,
+            cause,
         };
         let words = cmd.to_words().join(" ");
         let mut reader = ReplyReader::default();
@@ -258,9 +258,9 @@ impl NameClient {
 
     async fn converse_tcp(&self, stream: &mut TcpStream, words: &str) -> Result<Vec<String>> {
         let addr = self.addr();
-        let io_err = |source| NameClientError::Io {
+        let io_err = |cause| NameClientError::Io {
             addr: addr.clone(),
-            source,
+            cause,
         };
         let sender = b"admin\0";
         let mut out = vec![b'Y', b'A', 0xE4, 0x1E, 0, 0, b'R', b'P'];
@@ -318,9 +318,9 @@ impl NameClient {
     }
 
     fn parse_registration(&self, line: &str) -> Result<Registration> {
-        Registration::parse_line(line).map_err(|source| NameClientError::Registration {
+        Registration::parse_line(line).map_err(|cause| NameClientError::Registration {
             addr: self.addr(),
-            source,
+            cause,
         })
     }
 

@@ -49,6 +49,8 @@ pub struct NameServerConfig {
     pub header_timeout: Duration,
     /// How long a connection may stay silent between messages (`None`: forever, as YARP).
     pub idle_timeout: Option<Duration>,
+    /// How long one reply may take to be written (a peer that never reads is dropped).
+    pub write_timeout: Duration,
 }
 
 impl Default for NameServerConfig {
@@ -63,6 +65,7 @@ impl Default for NameServerConfig {
             max_connections: 256,
             header_timeout: Duration::from_secs(10),
             idle_timeout: None,
+            write_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -303,6 +306,11 @@ async fn read_full<R: AsyncRead + Unpin>(
     Ok(())
 }
 
+/// Writes all of `data` within the configured write timeout.
+async fn send(stream: &mut TcpStream, data: &[u8], ctx: &Context) -> Result<()> {
+    within(Some(ctx.config.write_timeout), stream.write_all(data)).await
+}
+
 fn peer_host(peer: SocketAddr) -> String {
     match peer.ip() {
         IpAddr::V6(v6) => match v6.to_ipv4_mapped() {
@@ -366,7 +374,7 @@ async fn serve_name_ser(mut stream: TcpStream, host: &str, ctx: &Context) -> Res
     loop {
         while let Some(text) = lines.pop_text_bottle()? {
             let reply = run_request(ctx, &text, host)?;
-            stream.write_all(&reply.render(true)).await?;
+            send(&mut stream, &reply.render(true), ctx).await?;
         }
         let n = within(ctx.config.idle_timeout, stream.read(&mut buf)).await?;
         if n == 0 {
@@ -442,9 +450,7 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
         return Ok(());
     };
     let sender = sender.split_whitespace().next().unwrap_or("").to_string();
-    stream
-        .write_all(format!("Welcome {sender}\r\n").as_bytes())
-        .await?;
+    send(&mut stream, format!("Welcome {sender}\r\n").as_bytes(), ctx).await?;
     while let Some(command) = input.line(&mut stream).await? {
         let Some(key) = command.chars().next() else {
             continue;
@@ -467,7 +473,7 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
             }
             'q' => {
                 if ack {
-                    stream.write_all(b"<ACK>\r\n").await?;
+                    send(&mut stream, b"<ACK>\r\n", ctx).await?;
                 }
                 return Ok(());
             }
@@ -477,7 +483,7 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
             out.extend(b"<ACK>\r\n");
         }
         if !out.is_empty() {
-            stream.write_all(&out).await?;
+            send(&mut stream, &out, ctx).await?;
         }
     }
     Ok(())
@@ -538,9 +544,7 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
     let sender: String =
         String::from_utf8_lossy(name.split(|&b| b == 0).next().unwrap_or(&[])).into_owned();
     debug!(sender, "name server: tcp input");
-    stream
-        .write_all(&yarp_number(i32::from(ctx.local_port)))
-        .await?;
+    send(&mut stream, &yarp_number(i32::from(ctx.local_port)), ctx).await?;
     loop {
         let mut prefix = [0u8; 8];
         let n = within(idle, read_upto(&mut stream, &mut prefix)).await?;
@@ -596,7 +600,7 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
             }
             b'q' => {
                 if ack {
-                    stream.write_all(&yarp_number(0)).await?;
+                    send(&mut stream, &yarp_number(0), ctx).await?;
                 }
                 return Ok(());
             }
@@ -606,7 +610,7 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
             out.extend(yarp_number(0));
         }
         if !out.is_empty() {
-            stream.write_all(&out).await?;
+            send(&mut stream, &out, ctx).await?;
         }
     }
 }
@@ -626,6 +630,15 @@ mod tests {
         assert!(split_port_command(&[0, 0, 0, 0, b'x', b'd', 0, 1]).is_err());
         assert!(split_port_command(&[2, 0, 0, 0, b'~', 0, 0, 1, b'd']).is_err());
         assert!(split_port_command(&[1, 2, 3]).is_err());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn port_command_split_never_panics(payload in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64)) {
+            if let Ok((_, body)) = split_port_command(&payload) {
+                proptest::prop_assert!(body.len() + 8 <= payload.len());
+            }
+        }
     }
 
     #[test]

@@ -1,5 +1,7 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod record;
+pub mod replay;
 pub mod yarp_io;
 pub mod yarp_name;
 
@@ -27,6 +29,10 @@ pub enum Command {
     /// YARP tools: a name server and name-server queries (`careful yarp server`, `careful yarp name …`).
     #[command(subcommand)]
     Yarp(yarp_name::YarpCommand),
+    /// Plays a recorded session onto YARP ports with its original envelopes and timing.
+    Replay(replay::ReplayArgs),
+    /// Records YARP ports into a session folder (yarpdatadumper's layout).
+    Record(record::RecordArgs),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
@@ -38,6 +44,20 @@ pub fn main() -> ExitCode {
             Ok(code) => code,
             Err(e) => {
                 eprintln!("careful yarp: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Replay(args) => match replay::run(args) {
+            Ok(code) => code,
+            Err(e) => {
+                eprintln!("careful replay: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Record(args) => match record::run(args) {
+            Ok(code) => code,
+            Err(e) => {
+                eprintln!("careful record: {e:#}");
                 ExitCode::FAILURE
             }
         },

@@ -8,3 +8,5 @@ pub mod dumper;
 pub mod format;
 pub mod import;
 pub mod pnm;
+pub mod record;
+pub mod replay;

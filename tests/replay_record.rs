@@ -1,0 +1,547 @@
+//! The recorded-stream replay harness: sessions written with the dumper writer are replayed over
+//! real loopback ports (embedded name server) into our recorder and into plain input ports, and
+//! the results compared with the originals (envelopes, payloads, order). The schedule is checked
+//! as computed values, never against the wall clock; timing is printed, not asserted.
+
+use careful::session::dumper::{DumpFolder, DumpOptions, DumpWriter, Entry, Payload, StampMode};
+use careful::session::record::{RecordOptions, Recorder};
+use careful::session::replay::{
+    play, schedule_time, DataLogReader, Pace, Pacer, PortMap, PortSink, ReplayError, ReplayOptions,
+    Schedule, StreamSource,
+};
+use careful::yarp::bottle::{Bottle, Value};
+use careful::yarp::carrier::Carrier;
+use careful::yarp::image::{Image, PixelCode};
+use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
+use careful::yarp::net::port::NameClient;
+use careful::yarp::net::{InputPolicy, InputPort, PortOptions};
+use careful::yarp::stamp::Stamp;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+const WAIT: Duration = Duration::from_secs(20);
+const T0: f64 = 1_600_000_000.25;
+
+async fn names() -> (NameServerHandle, NameClient) {
+    let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
+    let client = NameClient::new("127.0.0.1", ns.local_addr().port());
+    (ns, client)
+}
+
+fn image(code: PixelCode, k: u8) -> Image {
+    let (w, h) = (32u32, 24u32);
+    let depth = code.depth().unwrap();
+    let packed: Vec<u8> = (0..w * h * depth as u32)
+        .map(|i| (i as u8).wrapping_mul(7).wrapping_add(k * 31))
+        .collect();
+    Image::from_packed(code, w, h, &packed).unwrap()
+}
+
+/// A two-stream session: `/test/mocap` (Bottles at 100 Hz, one without envelope) and
+/// `/test/cam` (RGB frames at 20 Hz, one of them BGR), both with tx+rx stamps.
+fn write_session(dir: &Path, mocap_n: usize) -> (usize, usize) {
+    let mut mocap = DumpWriter::create_at(&dir.join("mocap"), DumpOptions::bottles()).unwrap();
+    mocap.connection(T0 - 1.0, "/test/mocap", true).unwrap();
+    for i in 0..mocap_n {
+        let t = T0 + i as f64 * 0.01;
+        let b: Bottle = vec![
+            Value::Int32(i as i32),
+            Value::Float64(0.1 * i as f64 - 3.0),
+            Value::String(format!("m{i}")),
+        ]
+        .into_iter()
+        .collect();
+        let env = (i != 7).then(|| Stamp::new(100 + i as i32, t));
+        mocap.write_bottle(env, t + 0.0004, &b).unwrap();
+    }
+    mocap.connection(T0 + 10.0, "/test/mocap", false).unwrap();
+    mocap.finish().unwrap();
+    let mut cam = DumpWriter::create_at(&dir.join("cam"), DumpOptions::images()).unwrap();
+    cam.connection(T0 - 1.0, "/test/cam", true).unwrap();
+    let frames = 5;
+    for k in 0..frames {
+        let t = T0 + 0.003 + k as f64 * 0.05;
+        let code = if k == 2 {
+            PixelCode::BGR
+        } else {
+            PixelCode::RGB
+        };
+        cam.write_image(
+            Some(Stamp::new(k as i32, t)),
+            t + 0.002,
+            &image(code, k as u8),
+        )
+        .unwrap();
+    }
+    cam.finish().unwrap();
+    (mocap_n, frames)
+}
+
+/// Every entry of every stream, ordered as the schedule must be: by schedule time, ties by
+/// stream index (computed here from whole-folder reads, independently of the lazy merge).
+fn expected_order(streams: &[StreamSource]) -> Vec<(usize, Entry)> {
+    let mut all = Vec::new();
+    for (i, s) in streams.iter().enumerate() {
+        let f = DumpFolder::read(&s.dir).unwrap();
+        for e in f.entries {
+            all.push((i, e));
+        }
+    }
+    all.sort_by(|a, b| {
+        let ta = schedule_time(&a.1, streams[a.0].info.stamp_mode);
+        let tb = schedule_time(&b.1, streams[b.0].info.stamp_mode);
+        ta.total_cmp(&tb).then(a.0.cmp(&b.0))
+    });
+    all
+}
+
+#[test]
+fn discovers_streams_and_their_ports() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_session(tmp.path(), 10);
+    let streams = StreamSource::discover(tmp.path()).unwrap();
+    let found: Vec<(&str, &str)> = streams
+        .iter()
+        .map(|s| (s.folder.as_str(), s.port.as_str()))
+        .collect();
+    assert_eq!(found, vec![("cam", "/test/cam"), ("mocap", "/test/mocap")]);
+    // A single dumper folder is a one-stream session.
+    let one = StreamSource::discover(&tmp.path().join("mocap")).unwrap();
+    assert_eq!(one.len(), 1);
+    assert_eq!(one[0].port, "/test/mocap");
+    // Nested dumper folders (ports /a and /a/b) are both found.
+    let nested = tempfile::tempdir().unwrap();
+    for (sub, port) in [("a", "/a"), ("a/b", "/a/b")] {
+        let mut w =
+            DumpWriter::create_at(&nested.path().join(sub), DumpOptions::bottles()).unwrap();
+        w.connection(1.0, port, true).unwrap();
+        w.finish().unwrap();
+    }
+    let n = StreamSource::discover(nested.path()).unwrap();
+    let ports: Vec<&str> = n.iter().map(|s| s.port.as_str()).collect();
+    assert_eq!(ports, vec!["/a", "/a/b"]);
+    // No dumper folder at all is an error naming the path.
+    let empty = tempfile::tempdir().unwrap();
+    let err = StreamSource::discover(empty.path()).unwrap_err();
+    assert!(matches!(err, ReplayError::NoStreams(_)), "{err}");
+}
+
+#[test]
+fn schedule_merges_streams_in_time_order_and_speed_scales_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (m, f) = write_session(tmp.path(), 30);
+    let streams = StreamSource::discover(tmp.path()).unwrap();
+    let at1: Vec<_> = Schedule::new(&streams, 1.0)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let at4: Vec<_> = Schedule::new(&streams, 4.0)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(at1.len(), m + f);
+    let expected = expected_order(&streams);
+    let got: Vec<(usize, &Entry)> = at1.iter().map(|s| (s.stream, &s.entry)).collect();
+    let want: Vec<(usize, &Entry)> = expected.iter().map(|(i, e)| (*i, e)).collect();
+    assert_eq!(got, want, "merged order");
+    let start = schedule_time(&expected[0].1, StampMode::TxRx);
+    for (a, b) in at1.iter().zip(&at4) {
+        assert_eq!((a.stream, &a.entry), (b.stream, &b.entry));
+        let t = schedule_time(&a.entry, StampMode::TxRx);
+        assert!((a.offset - (t - start)).abs() < 1e-9);
+        assert!((a.due.as_secs_f64() - a.offset).abs() < 1e-6);
+        assert!(
+            (b.due.as_secs_f64() - a.due.as_secs_f64() / 4.0).abs() < 1e-6,
+            "{:?} at 4x vs {:?} at 1x",
+            b.due,
+            a.due
+        );
+    }
+    for w in at1.windows(2) {
+        assert!(w[0].due <= w[1].due);
+    }
+    // Envelopes come from the tx stamp; the message stored without one has none.
+    let no_env: Vec<_> = at1.iter().filter(|s| s.envelope.is_none()).collect();
+    assert_eq!(no_env.len(), 1);
+    assert_eq!(no_env[0].entry.seq, -1);
+    let seventh = at1
+        .iter()
+        .find(|s| s.entry.payload == Payload::Bottle(Bottle::parse_text("8 -2.2 \"m8\"")))
+        .unwrap();
+    assert_eq!(seventh.envelope, Some(Stamp::new(108, T0 + 0.08)));
+    assert!(matches!(
+        Schedule::new(&streams, 0.0),
+        Err(ReplayError::BadSpeed(_))
+    ));
+    assert!(matches!(
+        Schedule::new(&streams, f64::NAN),
+        Err(ReplayError::BadSpeed(_))
+    ));
+}
+
+#[test]
+fn pacer_targets_come_from_the_absolute_schedule() {
+    let start = Instant::now();
+    let p = Pacer::new(start);
+    let due = [0u64, 10, 20, 30].map(Duration::from_millis);
+    // Message 1 goes out 15 ms late; message 2's target does not move.
+    let sent1 = start + Duration::from_millis(25);
+    assert_eq!(p.lateness(due[1], sent1), Duration::from_millis(15));
+    assert_eq!(p.wait(due[2], sent1), Duration::ZERO);
+    assert_eq!(p.target(due[3]), start + Duration::from_millis(30));
+    assert_eq!(
+        p.wait(due[3], sent1 + Duration::from_millis(1)),
+        Duration::from_millis(4)
+    );
+    assert_eq!(p.lateness(due[0], start), Duration::ZERO);
+}
+
+#[test]
+fn a_malformed_data_line_errors_with_file_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bad");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("info.log"),
+        "Type: Bottle;\nStamp: tx;\n[1.000000] /bad [connected]\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("data.log"),
+        "0 1.000000 1 2\n1 1.010000 3 4\n\nx 1.020000 5 6\n3 1.030000 7\n",
+    )
+    .unwrap();
+    let streams = StreamSource::discover(tmp.path()).unwrap();
+    let items: Vec<_> = Schedule::new(&streams, 1.0).unwrap().collect();
+    assert_eq!(items.len(), 3, "two messages, then the error, then the end");
+    assert!(items[0].is_ok() && items[1].is_ok());
+    let msg = items[2].as_ref().unwrap_err().to_string();
+    assert!(msg.contains("data.log"), "{msg}");
+    assert!(msg.contains("line 4"), "{msg}");
+    assert!(msg.contains("field 1"), "{msg}");
+    // The lazy reader numbers lines as the file does, blank lines included.
+    let r =
+        DataLogReader::open(&dir.join("data.log"), streams[0].info.kind, StampMode::Tx).unwrap();
+    let lines: Vec<_> = r.map(|e| e.map(|e| e.line)).collect();
+    assert_eq!(
+        lines[..2]
+            .iter()
+            .map(|l| *l.as_ref().unwrap())
+            .collect::<Vec<_>>(),
+        [1, 2]
+    );
+    assert!(lines[2].is_err());
+    assert_eq!(lines.len(), 3);
+    // A missing time column in tx mode names the field.
+    std::fs::write(dir.join("data.log"), "0 1.000000 1\n5\n").unwrap();
+    let items: Vec<_> = Schedule::new(&streams, 1.0).unwrap().collect();
+    let msg = items.last().unwrap().as_ref().unwrap_err().to_string();
+    assert!(msg.contains("line 2") && msg.contains("field 2"), "{msg}");
+}
+
+#[test]
+fn port_names_are_remapped_and_checked() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_session(tmp.path(), 3);
+    let streams = StreamSource::discover(tmp.path()).unwrap();
+    let default = PortMap::default().names_for(&streams).unwrap();
+    assert_eq!(default, vec!["/test/cam", "/test/mocap"]);
+    let map = PortMap::parse(&["/test/cam=/robot/eye".into()], Some("/replay".into())).unwrap();
+    assert_eq!(
+        map.names_for(&streams).unwrap(),
+        vec!["/replay/robot/eye", "/replay/test/mocap"]
+    );
+    // A folder name works as the old name too.
+    let map = PortMap::parse(&["mocap=/m".into()], None).unwrap();
+    assert_eq!(map.names_for(&streams).unwrap(), vec!["/test/cam", "/m"]);
+    // Two streams on one port, a rule no stream uses, bad names and bad syntax are refused.
+    let dup = PortMap::parse(&["/test/cam=/test/mocap".into()], None).unwrap();
+    let e = dup.names_for(&streams).unwrap_err().to_string();
+    assert!(e.contains("both") && e.contains("/test/mocap"), "{e}");
+    let unused = PortMap::parse(&["/nope=/x".into()], None).unwrap();
+    assert!(unused
+        .names_for(&streams)
+        .unwrap_err()
+        .to_string()
+        .contains("/nope"));
+    let bad = PortMap::parse(&["/test/cam=no slash".into()], None).unwrap();
+    assert!(bad.names_for(&streams).is_err());
+    assert!(PortMap::parse(&["/a".into()], None).is_err());
+    assert!(PortMap::parse(&[], Some("relative".into())).is_err());
+}
+
+/// Replays `session` (names from `map`) into our recorder and returns the recorded folder.
+async fn replay_into_recorder(
+    session: &Path,
+    out: &Path,
+    map: &PortMap,
+    pace: Pace,
+    recorder_queues: (usize, usize),
+) -> (Vec<StreamSource>, Vec<String>, Duration) {
+    let (ns, client) = names().await;
+    let streams = StreamSource::discover(session).unwrap();
+    let ports = map.names_for(&streams).unwrap();
+    let sink = PortSink::open(&ports, &client, PortOptions::default())
+        .await
+        .unwrap();
+    for p in &ports {
+        assert!(ns.lookup(p).is_some(), "{p} registered");
+    }
+    let mut ropts = RecordOptions::new(out, ports.clone());
+    ropts.input_bound = recorder_queues.0;
+    ropts.writer_queue = recorder_queues.1;
+    let recorder = Recorder::start(&client, ropts).await.unwrap();
+    assert!(sink.wait_for_readers(WAIT).await, "recorder connected");
+    let speed = match pace {
+        Pace::Clock { speed } => speed,
+        Pace::Readers => 1.0,
+    };
+    let schedule = Schedule::new(&streams, speed).unwrap();
+    let opts = ReplayOptions {
+        pace,
+        keep_lateness: true,
+        ..ReplayOptions::default()
+    };
+    let report = tokio::time::timeout(WAIT, play(schedule, &streams, &sink, &opts))
+        .await
+        .expect("bounded replay")
+        .unwrap();
+    let total = report.total();
+    assert_eq!(
+        sink.dropped().iter().sum::<u64>(),
+        0,
+        "replay dropped nothing"
+    );
+    sink.close(WAIT).await.unwrap();
+    assert!(
+        recorder.wait_written(total, WAIT).await,
+        "all {total} written"
+    );
+    let rec = recorder.stop().await.unwrap();
+    assert_eq!(rec.dropped, 0);
+    assert!(rec.error.is_none(), "{:?}", rec.error);
+    let mut sorted = report.lateness.clone();
+    sorted.sort();
+    println!(
+        "replay of {total} messages in {:?}: lateness p50 {:?} max {:?}; writer behind {} times (max {} queued)",
+        report.elapsed,
+        sorted.get(sorted.len() / 2).copied().unwrap_or_default(),
+        report.max_late,
+        rec.behind,
+        rec.max_queued
+    );
+    ns.shutdown().await;
+    (streams, ports, report.elapsed)
+}
+
+fn same_image_files(a: &DumpFolder, ea: &Entry, b: &DumpFolder, eb: &Entry) {
+    let (Payload::Image { file: fa, code: ca }, Payload::Image { file: fb, code: cb }) =
+        (&ea.payload, &eb.payload)
+    else {
+        panic!("not images: {ea:?} {eb:?}");
+    };
+    assert_eq!(ca, cb, "pixel code tag");
+    let ba = std::fs::read(a.dir.join(fa)).unwrap();
+    let bb = std::fs::read(b.dir.join(fb)).unwrap();
+    assert!(ba == bb, "frame {fa} vs {fb} differ");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replayed_session_records_back_equal() {
+    let src = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    write_session(src.path(), 40);
+    let map = PortMap::parse(&[], Some("/replay".into())).unwrap();
+    let speed = 5.0;
+    let (streams, ports, _) = replay_into_recorder(
+        src.path(),
+        out.path(),
+        &map,
+        Pace::Clock { speed },
+        (256, 1024),
+    )
+    .await;
+    assert_recorded_equal(&streams, &ports, out.path(), Some(speed));
+}
+
+/// Checks the recording in `out` against the original streams: type, connection lines, every
+/// envelope and payload in order (frames byte for byte); with `speed`, prints how far arrival
+/// times are from the scaled schedule (loose sanity bound only).
+fn assert_recorded_equal(
+    streams: &[StreamSource],
+    ports: &[String],
+    out: &Path,
+    speed: Option<f64>,
+) {
+    let toml = std::fs::read_to_string(out.join("session.toml")).unwrap();
+    for (s, port) in streams.iter().zip(ports) {
+        let original = DumpFolder::read(&s.dir).unwrap();
+        let dir = out.join(port.trim_start_matches('/'));
+        let recorded = DumpFolder::read(&dir).unwrap();
+        assert!(toml.contains(&format!("port = \"{port}\"")), "{toml}");
+        assert_eq!(recorded.info.kind, original.info.kind, "{port}: type");
+        assert_eq!(recorded.info.stamp_mode, StampMode::TxRx);
+        // info.log: the sender (the replay port) connected, then disconnected.
+        let ev: Vec<(&str, bool)> = recorded
+            .info
+            .events
+            .iter()
+            .map(|e| (e.port.as_str(), e.connected))
+            .collect();
+        assert_eq!(ev, vec![(port.as_str(), true), (port.as_str(), false)]);
+        assert_eq!(recorded.entries.len(), original.entries.len(), "{port}");
+        let mut worst = 0.0f64;
+        let rx0 = recorded.entries[0].extra_time.unwrap();
+        let t0 = schedule_time(&original.entries[0], StampMode::TxRx);
+        for (a, b) in original.entries.iter().zip(&recorded.entries) {
+            assert_eq!(a.seq, b.seq, "{port} line {}: envelope count", a.line);
+            assert_eq!(a.time, b.time, "{port} line {}: envelope time", a.line);
+            match &a.payload {
+                Payload::Bottle(_) => assert_eq!(a.payload, b.payload, "line {}", a.line),
+                Payload::Image { .. } => same_image_files(&original, a, &recorded, b),
+            }
+            if let Some(speed) = speed {
+                let want = (schedule_time(a, StampMode::TxRx) - t0) / speed;
+                let got = b.extra_time.unwrap() - rx0;
+                worst = worst.max((got - want).abs());
+            }
+        }
+        if speed.is_some() {
+            println!("{port}: worst relative arrival error {:.3} ms", worst * 1e3);
+            // Loose sanity only: the recording spans about the replayed schedule, not seconds more.
+            assert!(worst < 5.0, "{port}: arrivals off by {worst} s");
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn as_fast_as_possible_under_load_loses_nothing() {
+    // Tiny recorder queues: the writer is behind all the time, back-pressure must hold the
+    // replay instead of anything being dropped.
+    let src = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let n = 1500;
+    write_session(src.path(), n);
+    let (streams, ports, _) = replay_into_recorder(
+        src.path(),
+        out.path(),
+        &PortMap::default(),
+        Pace::Readers,
+        (2, 2),
+    )
+    .await;
+    assert_recorded_equal(&streams, &ports, out.path(), None);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_into_a_plain_input_port_keeps_envelopes_and_order() {
+    let src = tempfile::tempdir().unwrap();
+    let n = 200;
+    write_session(src.path(), n);
+    let (ns, client) = names().await;
+    let streams: Vec<StreamSource> = StreamSource::discover(src.path())
+        .unwrap()
+        .into_iter()
+        .filter(|s| s.port == "/test/mocap")
+        .collect();
+    let map = PortMap::parse(&["/test/mocap=/m:o".into()], None).unwrap();
+    let ports = map.names_for(&streams).unwrap();
+    let sink = PortSink::open(
+        &ports,
+        &client,
+        PortOptions {
+            reader_queue: 4,
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .unwrap();
+    let input = InputPort::open(
+        "/reader:i",
+        &client,
+        PortOptions {
+            input_policy: InputPolicy::Fifo { bound: 8 },
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .unwrap();
+    sink.ports()[0]
+        .connect("/reader:i", Carrier::Tcp)
+        .await
+        .unwrap();
+    assert!(sink.wait_for_readers(WAIT).await);
+    let opts = ReplayOptions {
+        pace: Pace::Readers,
+        ..ReplayOptions::default()
+    };
+    let schedule = Schedule::new(&streams, 1.0).unwrap();
+    let original = DumpFolder::read(&streams[0].dir).unwrap();
+    let reader = async {
+        let mut got = Vec::new();
+        while got.len() < n {
+            match input.read_timeout(WAIT).await {
+                Some(d) => got.push(d),
+                None => break,
+            }
+        }
+        got
+    };
+    let (report, got) = tokio::join!(
+        async {
+            tokio::time::timeout(WAIT, play(schedule, &streams, &sink, &opts))
+                .await
+                .expect("bounded")
+        },
+        reader
+    );
+    assert_eq!(report.unwrap().total(), n as u64);
+    assert_eq!(got.len(), n, "every message arrived");
+    for (e, d) in original.entries.iter().zip(&got) {
+        assert_eq!(d.source, "/m:o");
+        assert_eq!(d.stamp, e.envelope(StampMode::TxRx), "line {}", e.line);
+        if e.seq < 0 {
+            assert!(d.envelope.is_none(), "no envelope for line {}", e.line);
+        }
+        assert_eq!(Payload::Bottle(d.bottle().unwrap()), e.payload);
+    }
+    assert_eq!(input.dropped(), 0);
+    sink.close(WAIT).await.unwrap();
+    input.close().await.unwrap();
+    ns.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recorder_started_before_its_sources_connects_when_they_appear() {
+    let src = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    write_session(src.path(), 20);
+    let (ns, client) = names().await;
+    let streams = StreamSource::discover(src.path()).unwrap();
+    let ports = PortMap::default().names_for(&streams).unwrap();
+    let recorder = Recorder::start(&client, RecordOptions::new(out.path(), ports.clone()))
+        .await
+        .unwrap();
+    let sink = PortSink::open(&ports, &client, PortOptions::default())
+        .await
+        .unwrap();
+    assert!(
+        sink.wait_for_readers(WAIT).await,
+        "recorder retried and connected"
+    );
+    let opts = ReplayOptions {
+        pace: Pace::Clock { speed: 20.0 },
+        ..ReplayOptions::default()
+    };
+    let schedule = Schedule::new(&streams, 20.0).unwrap();
+    let report = tokio::time::timeout(WAIT, play(schedule, &streams, &sink, &opts))
+        .await
+        .expect("bounded")
+        .unwrap();
+    sink.close(WAIT).await.unwrap();
+    assert!(recorder.wait_written(report.total(), WAIT).await);
+    let rec = recorder.stop().await.unwrap();
+    assert_eq!(rec.streams.iter().map(|s| s.written).sum::<u64>(), 25);
+    assert_recorded_equal(&streams, &ports, out.path(), None);
+    ns.shutdown().await;
+}

@@ -1,7 +1,9 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
+pub mod import;
 pub mod record;
 pub mod replay;
+pub mod synth;
 pub mod yarp_io;
 pub mod yarp_name;
 
@@ -33,6 +35,10 @@ pub enum Command {
     Replay(replay::ReplayArgs),
     /// Records YARP ports into a session folder (yarpdatadumper's layout).
     Record(record::RecordArgs),
+    /// Writes synthetic sessions that follow the real protocol.
+    Synth(synth::SynthArgs),
+    /// Turns the published dataset (MoCap CSV, camera dumps, trial table) into sessions.
+    Import(import::ImportArgs),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
@@ -61,5 +67,17 @@ pub fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
+        Command::Synth(args) => report(synth::run(&args)),
+        Command::Import(args) => report(import::run(&args)),
+    }
+}
+
+fn report(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }

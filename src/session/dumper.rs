@@ -7,7 +7,7 @@
 //! payloads as `Bottle::toString()`, frames `%08d.ppm`/`.pgm`, the `_00001` directory suffix).
 
 use super::pnm;
-use crate::yarp::bottle::{Bottle, Value, Vocab};
+use crate::yarp::bottle::{Bottle, Vocab};
 use crate::yarp::image::{Image, PixelCode};
 use crate::yarp::stamp::Stamp;
 use std::fs::{self, File};
@@ -170,24 +170,17 @@ pub struct Entry {
 }
 
 impl Entry {
-    /// The envelope the message was sent with, if it had a valid one and the log recorded it.
-    pub fn envelope(&self, mode: StampMode) -> Option<Stamp> {
-        if self.seq < 0 {
-            return None;
-        }
-        match mode {
-            StampMode::Tx | StampMode::TxRx => Some(Stamp::new(self.seq, self.time)),
-            // Default mode writes the envelope time; `--rxTime` alone writes the arrival time
-            // under the same header, so the time is only the best guess here.
-            StampMode::Rx => Some(Stamp::new(self.seq, self.time)),
-        }
+    /// The envelope the message was sent with, if it had a valid one. In `rx` mode the time is
+    /// the envelope time for the default flags but the arrival time under `--rxTime` alone
+    /// (both write `Stamp: rx;`), so there it is the best available guess.
+    pub fn envelope(&self, _mode: StampMode) -> Option<Stamp> {
+        (self.seq >= 0).then(|| Stamp::new(self.seq, self.time))
     }
 
     /// The reception time when the log recorded it separately.
     pub fn rx_time(&self, mode: StampMode) -> Option<f64> {
         match mode {
-            StampMode::TxRx => self.extra_time,
-            StampMode::Tx => self.extra_time,
+            StampMode::TxRx | StampMode::Tx => self.extra_time,
             StampMode::Rx => (self.seq < 0).then_some(self.time),
         }
     }
@@ -472,6 +465,35 @@ impl DumpFolder {
     }
 }
 
+impl DumpFolder {
+    /// Loads an entry's image in the pixel code it was received with: `bgr` frames (stored as
+    /// RGB files) come back as `bgr`, so writing them again reproduces the folder.
+    pub fn load_image_as_received(&self, entry: &Entry) -> Result<Image, DumpError> {
+        let img = self.load_image(entry)?;
+        match &entry.payload {
+            Payload::Image { code, .. }
+                if *code == PixelCode::BGR && img.code == PixelCode::RGB =>
+            {
+                let rgb = img.to_rgb8().map_err(|e| DumpError::Image {
+                    path: self.dir.clone(),
+                    detail: e.to_string(),
+                })?;
+                let bgr: Vec<u8> = rgb
+                    .chunks_exact(3)
+                    .flat_map(|p| [p[2], p[1], p[0]])
+                    .collect();
+                Image::from_packed(PixelCode::BGR, img.width, img.height, &bgr).map_err(|e| {
+                    DumpError::Image {
+                        path: self.dir.clone(),
+                        detail: e.to_string(),
+                    }
+                })
+            }
+            _ => Ok(img),
+        }
+    }
+}
+
 /// Loads one frame file, choosing the codec by extension.
 pub fn load_image_file(path: &Path) -> Result<Image, DumpError> {
     let ext = path
@@ -748,8 +770,24 @@ impl DumpWriter {
         rx_time: f64,
         values: &[f64],
     ) -> Result<(), DumpError> {
-        let b: Bottle = values.iter().map(|&v| Value::Float64(v)).collect();
-        self.write_bottle(envelope, rx_time, &b)
+        if self.opts.kind != DumpType::Bottle {
+            return Err(self.mismatch("a Bottle"));
+        }
+        // The text of a Bottle of Float64 values is the values joined by spaces; building it
+        // directly avoids the Bottle and uses the fast float path.
+        let mut line = self.prefix(envelope, rx_time);
+        line.reserve(values.len() * 24);
+        for (i, &v) in values.iter().enumerate() {
+            if i > 0 {
+                line.push(' ');
+            }
+            super::floattext::push_float(&mut line, v);
+        }
+        line.push('\n');
+        self.counter += 1;
+        self.data
+            .write_all(line.as_bytes())
+            .map_err(io_err(&self.dir.join("data.log")))
     }
 
     /// Stores an image received with `envelope` at local time `rx_time` as the next frame file.
@@ -783,6 +821,32 @@ impl DumpWriter {
         let line = self.prefix(envelope, rx_time);
         self.counter += 1;
         writeln!(self.data, "{line}{file} [{}]", image.code.name())
+            .map_err(io_err(&self.dir.join("data.log")))
+    }
+
+    /// Stores an already encoded frame file (copied unchanged, renamed to the next counter),
+    /// tagged with the pixel code it was received with.
+    pub fn copy_image_file(
+        &mut self,
+        envelope: Option<Stamp>,
+        rx_time: f64,
+        source: &Path,
+        code: PixelCode,
+    ) -> Result<(), DumpError> {
+        if !self.opts.kind.is_image() {
+            return Err(self.mismatch("an image"));
+        }
+        let ext = source
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("ppm")
+            .to_string();
+        let file = format!("{:08}.{ext}", self.counter);
+        let target = self.dir.join(&file);
+        fs::copy(source, &target).map_err(io_err(source))?;
+        let line = self.prefix(envelope, rx_time);
+        self.counter += 1;
+        writeln!(self.data, "{line}{file} [{}]", code.name())
             .map_err(io_err(&self.dir.join("data.log")))
     }
 

@@ -27,7 +27,7 @@ RAW = [
     "query /nope", "list /a", "list /tmp", "set /a offers tcp text fast_tcp", "set /a ips 127.0.0.1 ::1",
     "get /a offers", "get /a host", "get /a socket", "get /nope x", "check /a offers tcp",
     "check /a offers udp", "route /a /b", "gc", "help", "runners", "announce /a", "announce /a 0",
-    "frob", "", "bot query /a", "bot query /nope", "bot list", "bot get /a offers", "bot set /a k 1 2",
+    "frob", "", "bot announce /a", "bot query /a", "bot query /nope", "bot list", "bot get /a offers", "bot set /a k 1 2",
     "bot register /g", "bot unregister /g", "bot unregister /nope", "bot help", "unregister /a",
     "register /b", "unregister /b", "register /new", "register /b", "set /nope k v", "set /a k",
     "unregister /tmp/port/1", "register ...", "list",
@@ -35,6 +35,25 @@ RAW = [
 TEXT_ACK = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /nope", "register /ta", "help"]
 TCP = ["list", "bot list", "gc", "query /root", "announce /x", "bot query /root", "register /tb",
        "register /tc tcp 1.2.3.4 30000"]
+# Whole raw conversations testing the name_ser framing: no line end; two requests on one
+# connection; a Bottle left open across a line end (the next 12 bytes are swallowed); a
+# missing space after NAME_SERVER; an empty request; a backslash continuation.
+RAW_BYTES = [
+    ("no line end", b"NAME_SERVER query /root"),
+    ("two requests", b"NAME_SERVER query /root\nNAME_SERVER query /nope\n"),
+    ("open list", b"NAME_SERVER query (a\nb)\n"),
+    ("no space", b"NAME_SERVERquery /root\n"),
+    ("empty", b"NAME_SERVER \r\n"),
+    ("continuation", b"NAME_SERVER query /root\\\nNAME_SERVER query /root\n"),
+]
+# Whole text_ack conversations that are not a `d` message: `*` is what `yarp ping` sends.
+# Admin messages (key `a`): `[ver]` is what `yarp exists` checks.
+TEXT_ACK_BYTES = [
+    ("describe", b"CONNACK <ping>\r\n*\r\n"),
+    ("describe as /me", b"CONNACK /me\r\n*\r\n"),
+    ("admin [ver]", b"CONNACK admin\r\na\r\n[ver]\r\n"),
+    ("admin unknown", b"CONNACK admin\r\na\r\nfoo\r\n"),
+]
 ACK = b"YA\x00\x00\x00\x00RP"
 
 
@@ -103,10 +122,16 @@ def main():
             req = raw_request(line)
             rep = converse(port, req, lambda o: False, half_close=True)
             rows.append({"transport": "raw", "request": line, "request_hex": req.hex(), "reply_hex": rep.hex()})
+        for label, req in RAW_BYTES:
+            rep = converse(port, req, lambda o: False, half_close=True)
+            rows.append({"transport": "raw", "request": label, "request_hex": req.hex(), "reply_hex": rep.hex()})
         for line in TEXT_ACK:
             req = text_ack_request(line)
             rep = converse(port, req, lambda o: o.endswith(b"<ACK>\r\n"))
             rows.append({"transport": "text_ack", "request": line, "request_hex": req.hex(), "reply_hex": rep.hex()})
+        for label, req in TEXT_ACK_BYTES:
+            rep = converse(port, req, lambda o: o.endswith(b"<ACK>\r\n"))
+            rows.append({"transport": "text_ack", "request": label, "request_hex": req.hex(), "reply_hex": rep.hex()})
         for line in TCP:
             req = tcp_request(line)
             rep = converse(port, req, lambda o: len(o) > 16 and o.endswith(ACK))

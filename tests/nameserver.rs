@@ -123,9 +123,11 @@ async fn converse(h: &NameServerHandle, request: &[u8], done: impl Fn(&[u8]) -> 
     out
 }
 
-/// 67 requests (every request word, each `register` form, `bot` mode, unknown words) sent to a
-/// real yarpserver by scripts/record_nameserver_differential.py over raw lines, `CONNACK` and
-/// `tcp`; our server must answer each byte for byte. Normalisation: our server registers itself
+/// 78 requests (every request word, each `register` form, `bot` mode, unknown words, framing
+/// edge cases of `name_ser`, the `*` description `yarp ping` asks for, the `[ver]` admin
+/// message `yarp exists` sends) sent to a real yarpserver by
+/// scripts/record_nameserver_differential.py over raw lines, `CONNACK` and `tcp`; our server
+/// must answer each byte for byte. Normalisation: our server registers itself
 /// and allocates from the recorded port 21500 (its socket is ephemeral), and on `tcp` the first
 /// 8 reply bytes (the header reply holding the listening socket's port) are compared as a YARP
 /// number only.
@@ -141,7 +143,7 @@ async fn answers_like_a_real_yarpserver_to_every_request_word() {
     };
     let h = start(config).await;
     let rows = doc["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 67);
+    assert_eq!(rows.len(), 78);
     for row in rows {
         let transport = row["transport"].as_str().unwrap();
         let request = hex(row["request_hex"].as_str().unwrap());
@@ -564,7 +566,7 @@ fn real_yarp_tools_work_against_our_server() {
             NameServerConfig::default(),
         ))
         .expect("bind");
-    let mut world = real_yarp::YarpWorld::new(bin, port);
+    let world = real_yarp::YarpWorld::new(bin, port);
 
     let list = world.yarp(&["name", "list"]);
     assert!(
@@ -575,13 +577,10 @@ fn real_yarp_tools_work_against_our_server() {
     );
     assert!(list.trim_end().ends_with("*** end of message"), "{list}");
 
-    let reader = world.spawn("yarp", &["read", "/careful-test/r"]);
-    let lines = real_yarp::Lines::of(reader);
-    let mut writer_stdin = world
-        .spawn("yarp", &["write", "/careful-test/w"])
-        .stdin
-        .take()
-        .expect("piped stdin");
+    let mut reader = GroupChild::spawn(world.command("yarp").args(["read", "/careful-test/r"]));
+    let lines = real_yarp::Lines::of(&mut reader.0);
+    let mut writer = GroupChild::spawn(world.command("yarp").args(["write", "/careful-test/w"]));
+    let mut writer_stdin = writer.0.stdin.take().expect("piped stdin");
     // Both register with us (bounded wait: they start asynchronously).
     let registered = (0..400).any(|_| {
         let both = h.lookup("/careful-test/r").is_some() && h.lookup("/careful-test/w").is_some();
@@ -598,6 +597,9 @@ fn real_yarp_tools_work_against_our_server() {
     let r = h.lookup("/careful-test/r").unwrap();
     assert!((port + 2..port + 20).contains(&r.port), "{r:?}");
     assert!(h.names().iter().all(|n| n != "/careful-test/stale"));
+    // A YARP port registers before it listens: wait until both accept connections.
+    real_yarp::wait_for_port(r.port, BOUND);
+    real_yarp::wait_for_port(h.lookup("/careful-test/w").unwrap().port, BOUND);
 
     world.yarp(&["connect", "/careful-test/w", "/careful-test/r"]);
     {
@@ -607,6 +609,16 @@ fn real_yarp_tools_work_against_our_server() {
     }
     let got = lines.until(BOUND, |l| l.contains("hello"));
     assert_eq!(got.as_deref(), Some("1 2.5 hello (3 4)"));
+
+    // `yarp exists` connects to the port and checks its `[ver]` admin answer.
+    for (name, expected) in [
+        ("/root", true),
+        ("/careful-test/r", true),
+        ("/careful-test/none", false),
+    ] {
+        let status = status_within(world.command("yarp").args(["exists", name]), BOUND);
+        assert_eq!(status.success(), expected, "yarp exists {name}");
+    }
 
     // `yarp clean` removes a registration nobody answers at, and keeps the live ones.
     let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
@@ -624,6 +636,125 @@ fn real_yarp_tools_work_against_our_server() {
     world.yarp(&["clean"]);
     assert!(h.lookup("/careful-test/stale").is_none(), "{:?}", h.names());
     assert!(h.lookup("/careful-test/r").is_some());
-    drop(world);
+    drop((reader, writer, world));
     rt.block_on(h.shutdown());
+}
+
+/// Runs a command to its end, killing it if it takes longer than `limit`.
+fn status_within(cmd: &mut std::process::Command, limit: Duration) -> std::process::ExitStatus {
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{cmd:?} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A child in its own process group, terminated as a group when dropped (also on a failed
+/// assertion): the pip package's `yarp` entry point runs the real binary as a child, which
+/// killing the entry point alone would leave running.
+struct GroupChild(std::process::Child);
+
+impl GroupChild {
+    fn spawn(cmd: &mut std::process::Command) -> GroupChild {
+        use std::os::unix::process::CommandExt;
+        use std::process::Stdio;
+        let child = cmd
+            .process_group(0)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn");
+        GroupChild(child)
+    }
+}
+
+impl Drop for GroupChild {
+    fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", "--", &group])
+            .status();
+        let _ = self.0.wait();
+    }
+}
+
+/// `careful yarp server --write-conf` and `careful yarp name …` as a person would run them,
+/// finding each other through the conf file in an isolated `YARP_CONFIG_HOME`.
+#[test]
+fn cli_server_and_name_commands_find_each_other() {
+    use std::process::{Command, Stdio};
+    let exe = env!("CARGO_BIN_EXE_careful");
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let out = Command::new(exe)
+            .args(args)
+            .env("YARP_CONFIG_HOME", dir.path())
+            .env_remove("YARP_NAMESPACE")
+            .stdin(Stdio::null())
+            .output()
+            .expect("run careful");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (ok, _, err) = run(&["yarp", "name", "list"]);
+    assert!(!ok);
+    assert!(
+        err.contains("yarp.conf") && err.contains("careful yarp server"),
+        "{err}"
+    );
+
+    let server = GroupChild::spawn(
+        Command::new(exe)
+            .args(["yarp", "server", "--socket", "0", "--write-conf"])
+            .env("YARP_CONFIG_HOME", dir.path())
+            .env_remove("YARP_NAMESPACE"),
+    );
+    let conf_file = dir.path().join("yarp.conf");
+    let mut text = String::new();
+    for _ in 0..400 {
+        text = std::fs::read_to_string(&conf_file).unwrap_or_default();
+        if text.ends_with('\n') {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    let addr = conf::parse_conf(&text, &conf_file).expect("server wrote its conf file");
+    assert_eq!(addr.host, "127.0.0.1");
+
+    let (ok, out, err) = run(&["yarp", "name", "register", "/cli/x"]);
+    assert!(ok, "{err}");
+    let r = Registration::parse_line(out.trim()).unwrap();
+    assert_eq!((r.name.as_str(), r.port), ("/cli/x", addr.port + 2));
+    let (ok, out, _) = run(&["yarp", "name", "query", "/cli/x"]);
+    assert!(ok);
+    assert_eq!(Registration::parse_line(out.trim()).unwrap(), r);
+    let (_, out, _) = run(&["yarp", "name", "list"]);
+    let listed: Vec<String> = out
+        .lines()
+        .filter_map(|l| Registration::parse_line(l).ok())
+        .map(|r| r.name)
+        .collect();
+    assert_eq!(listed, ["/cli/x", "/root", "fallback"]);
+    assert_eq!(out.lines().last(), Some("*** end of message"));
+    assert!(run(&["yarp", "name", "unregister", "/cli/x"]).0);
+    let (ok, _, err) = run(&["yarp", "name", "query", "/cli/x"]);
+    assert!(!ok && err.contains("not registered"), "{err}");
+    drop(server);
 }

@@ -933,6 +933,9 @@ impl NameDb {
                     reply.push(*line);
                 }
             }
+            // yarpserver's subscriber part answers `announce`; with `bot` in front it never sees
+            // the word and the name service does not know it.
+            Request::Announce { .. } if bot => reply.push("old"),
             Request::Announce { .. } => return Ok(Reply::ok()),
             Request::Other(_) => reply.push("old"),
         }
@@ -1294,6 +1297,26 @@ mod tests {
         assert_eq!(
             run(&mut db, "route /a /b"),
             "port /a route /b = tcp://b\r\n*** end of message\r\n"
+        );
+    }
+
+    #[test]
+    fn classic_lines_drop_quotes_and_empty_entries() {
+        let mut db = NameDb::new("/root", "127.0.0.1", 10000);
+        let r = db
+            .apply(&Bottle::parse_text("list /nothing-here"), None)
+            .unwrap();
+        assert!(r.is_classic());
+        assert!(r.classic_lines().is_empty());
+        let r = db.apply(&Bottle::parse_text("route /a /b"), None).unwrap();
+        assert_eq!(
+            r.classic_lines(),
+            vec!["port /a route /b = tcp://b".to_string()]
+        );
+        assert!(!Reply::ok().is_classic());
+        assert_eq!(
+            Reply::ok().render(false),
+            Bottle::new().with(Vocab::new("ok")).to_bytes()
         );
     }
 

@@ -107,6 +107,8 @@ impl NameServer {
             db: db.clone(),
             config,
             local_port: local_addr.port(),
+            own_host: host,
+            own_port,
         });
         let task = tokio::spawn(accept_loop(listener, ctx, stop_rx));
         Ok(NameServerHandle {
@@ -118,7 +120,8 @@ impl NameServer {
     }
 }
 
-/// A running embedded name server.
+/// A running embedded name server. Dropping the handle stops it (like [`NameServerHandle::shutdown`]
+/// without waiting).
 pub struct NameServerHandle {
     local_addr: SocketAddr,
     stop: watch::Sender<bool>,
@@ -148,10 +151,10 @@ impl NameServerHandle {
         let _ = self.task.await;
     }
 
-    /// Waits until the server stops (it only stops through [`NameServerHandle::shutdown`] or
-    /// a fatal accept error).
-    pub async fn wait(&mut self) {
-        let _ = (&mut self.task).await;
+    /// Waits until the server stops by itself (only a panic in its accept loop does that);
+    /// use [`NameServerHandle::shutdown`] to stop it.
+    pub async fn wait(self) {
+        let _ = self.task.await;
     }
 }
 
@@ -165,6 +168,9 @@ struct Context {
     db: Arc<Mutex<NameDb>>,
     config: NameServerConfig,
     local_port: u16,
+    /// The server's own registered address, for the `*` description.
+    own_host: String,
+    own_port: u16,
 }
 
 async fn accept_loop(listener: TcpListener, ctx: Arc<Context>, mut stop: watch::Receiver<bool>) {
@@ -433,10 +439,23 @@ impl TextInput {
     }
 }
 
-fn admin_refusal() -> Bottle {
+/// The port-admin answer (key `a`): `[ver]` as every YARP port answers it (what `yarp exists`
+/// checks), and YARP's refusal for anything else; connections are not administered here.
+fn admin_reply(cmd: &Bottle) -> Bottle {
+    if cmd
+        .get(0)
+        .and_then(|v| v.as_vocab())
+        .is_some_and(|v| v.is("ver"))
+    {
+        return Bottle::new()
+            .with(Vocab::new("ver"))
+            .with(1)
+            .with(2)
+            .with(3);
+    }
     Bottle::new()
         .with(Vocab::new("fail"))
-        .with("this name server takes no admin commands")
+        .with("send [help] for list of valid commands")
 }
 
 /// Transport (C) over `CONNACK` (with replies and `<ACK>`) or `CONNECT` (neither).
@@ -465,9 +484,9 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
                 }
             }
             'a' => {
-                let _ = input.bottle(&mut stream).await?;
+                let cmd = Bottle::parse_text(&input.bottle(&mut stream).await?);
                 if ack {
-                    out.extend(admin_refusal().to_text().as_bytes());
+                    out.extend(admin_reply(&cmd).to_text().as_bytes());
                     out.extend(b"\r\n");
                 }
             }
@@ -476,6 +495,19 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
                     send(&mut stream, b"<ACK>\r\n", ctx).await?;
                 }
                 return Ok(());
+            }
+            '*' => {
+                // What any YARP port answers to `*` on a text connection (`yarp ping`).
+                let carrier = if ack { "text_ack" } else { "text" };
+                let ns = &ctx.config.namespace;
+                out.extend(
+                    format!(
+                        "This is {ns} at tcp://{}:{}/\r\nThere are no outgoing connections\r\n\
+                         There is an input connection from {sender} to {ns} using {carrier}\r\n",
+                        ctx.own_host, ctx.own_port
+                    )
+                    .as_bytes(),
+                );
             }
             _ => debug!(command, "name server: port command ignored"),
         }
@@ -595,8 +627,8 @@ async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) 
                 }
             }
             b'a' => {
-                Bottle::decode_prefix(body)?;
-                admin_refusal().encode(&mut out);
+                let (cmd, _) = Bottle::decode_prefix(body)?;
+                admin_reply(&cmd).encode(&mut out);
             }
             b'q' => {
                 if ack {

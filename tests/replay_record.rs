@@ -3,7 +3,10 @@
 //! the results compared with the originals (envelopes, payloads, order). The schedule is checked
 //! as computed values, never against the wall clock; timing is printed, not asserted.
 
-use careful::session::dumper::{DumpFolder, DumpOptions, DumpWriter, Entry, Payload, StampMode};
+use careful::session::dumper::{
+    dump_dir, DumpFolder, DumpOptions, DumpWriter, Entry, Payload, StampMode,
+};
+use careful::session::format::{SessionFile, Source, StreamKind};
 use careful::session::record::{RecordOptions, Recorder};
 use careful::session::replay::{
     play, schedule_time, DataLogReader, Pace, Pacer, PortMap, PortSink, ReplayError, ReplayOptions,
@@ -373,12 +376,23 @@ fn assert_recorded_equal(
     out: &Path,
     speed: Option<f64>,
 ) {
-    let toml = std::fs::read_to_string(out.join("session.toml")).unwrap();
+    let file = SessionFile::read(out).unwrap();
+    file.check_folders(out).unwrap();
+    assert!(matches!(file.source, Source::Record { .. }));
+    assert_eq!(file.streams.len(), ports.len());
     for (s, port) in streams.iter().zip(ports) {
         let original = DumpFolder::read(&s.dir).unwrap();
-        let dir = out.join(port.trim_start_matches('/'));
+        // yarpdatadumper's folder for the port: `:` and friends become `_`.
+        let dir = dump_dir(out, port, true);
         let recorded = DumpFolder::read(&dir).unwrap();
-        assert!(toml.contains(&format!("port = \"{port}\"")), "{toml}");
+        let entry = file.streams.iter().find(|e| e.port == *port).unwrap();
+        assert_eq!(out.join(&entry.folder), dir);
+        let want_kind = if original.info.kind.is_image() {
+            StreamKind::Camera
+        } else {
+            StreamKind::Other
+        };
+        assert_eq!(entry.kind, want_kind);
         assert_eq!(recorded.info.kind, original.info.kind, "{port}: type");
         assert_eq!(recorded.info.stamp_mode, StampMode::TxRx);
         // info.log: the sender (the replay port) connected, then disconnected.
@@ -544,4 +558,32 @@ async fn recorder_started_before_its_sources_connects_when_they_appear() {
     assert_eq!(rec.streams.iter().map(|s| s.written).sum::<u64>(), 25);
     assert_recorded_equal(&streams, &ports, out.path(), None);
     ns.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_synthetic_session_replays_and_records_back_equal() {
+    use careful::synth::{subject_dir, synthesize, SynthConfig};
+    let src = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let mut cfg = SynthConfig::standard(3);
+    cfg.subjects = 1;
+    cfg.protocol = cfg.protocol.select(&[1]);
+    cfg.camera = Some(careful::session::dumper::DumpType::Image);
+    synthesize(&cfg, src.path()).unwrap();
+    let session = subject_dir(src.path(), 1);
+    let (streams, ports, _) = replay_into_recorder(
+        &session,
+        out.path(),
+        &PortMap::default(),
+        Pace::Readers,
+        (64, 256),
+    )
+    .await;
+    let synth = SessionFile::read(&session).unwrap();
+    for (s, port) in streams.iter().zip(&ports) {
+        // The replay publishes on the ports the synthetic session says it came from.
+        let e = synth.streams.iter().find(|e| e.folder == s.folder).unwrap();
+        assert_eq!(*port, e.port);
+    }
+    assert_recorded_equal(&streams, &ports, out.path(), None);
 }

@@ -9,6 +9,7 @@
 //! Each time that happens it is counted and reported with the number of queued messages.
 
 use super::dumper::{dump_dir, DumpError, DumpOptions, DumpType, DumpWriter};
+use super::format::{SessionFile, Source, StreamEntry, StreamKind, FORMAT_VERSION};
 use crate::yarp::carrier::Carrier;
 use crate::yarp::image::Image;
 use crate::yarp::net::nameclient::NameClient;
@@ -45,6 +46,9 @@ pub enum RecordError {
         /// The operating-system error.
         source: std::io::Error,
     },
+    /// `session.toml` could not be written.
+    #[error("{0}")]
+    Session(String),
     /// The writer thread died.
     #[error("the writer thread panicked")]
     Writer,
@@ -187,6 +191,7 @@ pub struct Recorder {
     pumps: Vec<tokio::task::JoinHandle<u64>>,
     writer: std::thread::JoinHandle<Vec<StreamReport>>,
     port_names: Vec<String>,
+    started: f64,
 }
 
 fn now_secs() -> f64 {
@@ -233,6 +238,7 @@ impl Recorder {
                 })?;
             ports.push(p);
         }
+        let started = now_secs();
         let port_names = ports.iter().map(|p| p.name().to_string()).collect();
         let counters = Arc::new(RecordCounters::new(opts.sources.len()));
         let (tx, rx) = mpsc::channel(opts.writer_queue.max(1));
@@ -272,6 +278,7 @@ impl Recorder {
             pumps,
             writer,
             port_names,
+            started,
         })
     }
 
@@ -313,7 +320,7 @@ impl Recorder {
             .iter()
             .find(|s| s.lost > 0)
             .map(|s| format!("{}: {} messages could not be written", s.source, s.lost));
-        write_session_toml(&self.out, &streams)?;
+        write_session_toml(&self.out, self.started, &streams)?;
         Ok(RecordReport {
             out: self.out,
             streams,
@@ -649,29 +656,42 @@ fn write_loop(
     streams.into_iter().map(|s| s.finish(opts)).collect()
 }
 
-/// Writes `session.toml` listing the recorded streams (port and folder).
-fn write_session_toml(out: &Path, streams: &[StreamReport]) -> Result<(), RecordError> {
-    let mut text = String::from("format = 1\n\n[source]\nkind = \"record\"\n");
-    for s in streams {
-        let folder = s
-            .dir
-            .strip_prefix(out)
-            .unwrap_or(&s.dir)
-            .components()
-            .map(|c| c.as_os_str().to_string_lossy().into_owned())
-            .collect::<Vec<_>>()
-            .join("/");
-        let kind = if s.kind.is_image() { "camera" } else { "other" };
-        text.push_str(&format!(
-            "\n[[streams]]\nport = {}\nfolder = {}\nkind = \"{kind}\"\n",
-            toml_string(&s.source),
-            toml_string(&folder)
-        ));
-    }
-    let path = out.join("session.toml");
-    std::fs::write(&path, text).map_err(|source| RecordError::Io { path, source })
-}
-
-fn toml_string(s: &str) -> String {
-    toml::Value::String(s.to_string()).to_string()
+/// Writes `session.toml`: a recorded session, labels unknown, one stream per source.
+fn write_session_toml(
+    out: &Path,
+    started: f64,
+    streams: &[StreamReport],
+) -> Result<(), RecordError> {
+    let entries = streams
+        .iter()
+        .map(|s| StreamEntry {
+            port: s.source.clone(),
+            folder: s
+                .dir
+                .strip_prefix(out)
+                .unwrap_or(&s.dir)
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+                .join("/"),
+            kind: if s.kind.is_image() {
+                StreamKind::Camera
+            } else {
+                StreamKind::Other
+            },
+            layout: None,
+            rate_hz: None,
+        })
+        .collect();
+    let file = SessionFile {
+        format: FORMAT_VERSION,
+        subject: None,
+        labels_known: false,
+        source: Source::Record { started },
+        streams: entries,
+        trials: Vec::new(),
+    };
+    file.write(out)
+        .map(|_| ())
+        .map_err(|e| RecordError::Session(e.to_string()))
 }

@@ -8,9 +8,9 @@
 //! tokio over any [`MessageSink`]; [`PortSink`] is the sink made of real [`OutputPort`]s.
 
 use super::dumper::{
-    load_image_file, parse_data, DumpError, DumpType, Entry, InfoLog, Payload, StampMode,
+    parse_data, DumpError, DumpFolder, DumpType, Entry, InfoLog, Payload, StampMode,
 };
-use crate::yarp::image::{Image, PixelCode};
+use super::format::SessionFile;
 use crate::yarp::net::nameclient::NameClient;
 use crate::yarp::net::{self, OutputPort, PortError, PortOptions};
 use crate::yarp::stamp::Stamp;
@@ -44,6 +44,9 @@ pub enum ReplayError {
         /// What failed.
         source: PortError,
     },
+    /// The session's `session.toml` is malformed.
+    #[error("{0}")]
+    Session(String),
     /// A speed factor that is not a positive finite number.
     #[error("speed {0} is not a positive finite factor")]
     BadSpeed(f64),
@@ -59,7 +62,8 @@ pub struct StreamSource {
     pub dir: PathBuf,
     /// The folder relative to the session (`"."` for a single-folder session), `/`-separated.
     pub folder: String,
-    /// The original port name: the first connected sender in `info.log`, else `/<folder>`.
+    /// The original port name: the first connected sender in `info.log`, else the stream's
+    /// port in `session.toml`, else `/<folder>`.
     pub port: String,
     /// The folder's `info.log`.
     pub info: InfoLog,
@@ -102,6 +106,17 @@ impl StreamSource {
             return Err(ReplayError::NoStreams(path.to_path_buf()));
         }
         found.sort_by(|a, b| a.folder.cmp(&b.folder));
+        // Folders whose info.log names no sender take their port from session.toml, if any.
+        if path.join(super::format::FILE_NAME).is_file() {
+            let file = SessionFile::read(path).map_err(|e| ReplayError::Session(e.to_string()))?;
+            for s in &mut found {
+                if s.info.source_port().is_none() {
+                    if let Some(e) = file.streams.iter().find(|e| e.folder == s.folder) {
+                        s.port = e.port.clone();
+                    }
+                }
+            }
+        }
         Ok(found)
     }
 
@@ -634,14 +649,13 @@ pub trait MessageSink: Sync {
     fn ready(&self, stream: usize) -> impl std::future::Future<Output = ()> + Send;
 }
 
-/// Builds the wire body of a scheduled entry: Bottles encoded, images loaded from their file and
-/// given back their original pixel order where the dumper converted it (`bgr` stored as RGB).
-pub fn prepare(item: Scheduled, streams: &[StreamSource]) -> Result<Prepared, DumpError> {
+/// Builds the wire body of a scheduled entry: Bottles encoded, images loaded from their file in
+/// the pixel code they were received with (`bgr` frames are stored as RGB PPM files).
+pub fn prepare(item: Scheduled, folders: &[DumpFolder]) -> Result<Prepared, DumpError> {
     let payload = match &item.entry.payload {
         Payload::Bottle(b) => net::Payload::from(b),
-        Payload::Image { file, code } => {
-            let image = load_image_file(&streams[item.stream].dir.join(file))?;
-            net::Payload::from(restore_code(image, *code))
+        Payload::Image { .. } => {
+            net::Payload::from(folders[item.stream].load_image_as_received(&item.entry)?)
         }
     };
     Ok(Prepared {
@@ -652,21 +666,16 @@ pub fn prepare(item: Scheduled, streams: &[StreamSource]) -> Result<Prepared, Du
     })
 }
 
-/// The dumper stores `bgr` frames as RGB PPM and keeps the `[bgr]` tag: swap back so the replay
-/// sends what was received. Other codes are sent as stored.
-fn restore_code(mut image: Image, code: PixelCode) -> Image {
-    if code == PixelCode::BGR && image.code == PixelCode::RGB {
-        let row = image.width as usize * 3;
-        let stride = image.stride();
-        for y in 0..image.height as usize {
-            let r = &mut image.data[y * stride..y * stride + row];
-            for px in r.chunks_exact_mut(3) {
-                px.swap(0, 2);
-            }
-        }
-        image.code = PixelCode::BGR;
-    }
-    image
+/// The streams as dumper folders without their index (the entries come from the schedule).
+fn folder_shells(streams: &[StreamSource]) -> Vec<DumpFolder> {
+    streams
+        .iter()
+        .map(|s| DumpFolder {
+            dir: s.dir.clone(),
+            info: s.info.clone(),
+            entries: Vec::new(),
+        })
+        .collect()
 }
 
 /// Plays `schedule` into `sink`. Files are read and images loaded on a blocking thread at most
@@ -680,10 +689,10 @@ pub async fn play<S: MessageSink>(
 ) -> Result<ReplayReport, ReplayError> {
     let (tx, mut rx) =
         tokio::sync::mpsc::channel::<Result<Prepared, DumpError>>(opts.lookahead.max(1));
-    let owned: Vec<StreamSource> = streams.to_vec();
+    let folders = folder_shells(streams);
     let producer = tokio::task::spawn_blocking(move || {
         for item in schedule {
-            let prepared = item.and_then(|i| prepare(i, &owned));
+            let prepared = item.and_then(|i| prepare(i, &folders));
             let stop = prepared.is_err();
             if tx.blocking_send(prepared).is_err() || stop {
                 return;

@@ -587,3 +587,98 @@ async fn a_synthetic_session_replays_and_records_back_equal() {
     }
     assert_recorded_equal(&streams, &ports, out.path(), None);
 }
+
+/// Which columns of a `data.log` line hold the reception time (they differ between runs).
+fn rx_columns(mode: StampMode, seq: i32) -> &'static [usize] {
+    match (mode, seq < 0) {
+        (StampMode::TxRx, _) => &[2],
+        (StampMode::Tx, true) => &[2],
+        (StampMode::Rx, true) => &[1],
+        _ => &[],
+    }
+}
+
+/// Golden: folders written by the real `yarpdatadumper` (tests/data/datadumper, see its README)
+/// are replayed into our recorder with the same stamp flags; the recording must match the real
+/// one byte for byte except the reception times: `info.log` header and senders, every `data.log`
+/// line's count, envelope time and payload text, every frame file.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_yarpdatadumper_folders_replay_and_record_back_identically() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/datadumper");
+    let (ns, client) = names().await;
+    for name in ["bottles", "images", "mono", "bgr", "noenv", "noenv_tx"] {
+        let real = data.join(name);
+        let streams = StreamSource::discover(&real).unwrap();
+        assert_eq!(streams.len(), 1);
+        let mode = streams[0].info.stamp_mode;
+        let ports = PortMap::default().names_for(&streams).unwrap();
+        let sink = PortSink::open(&ports, &client, PortOptions::default())
+            .await
+            .unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let mut ropts = RecordOptions::new(out.path(), ports.clone());
+        (ropts.tx_time, ropts.rx_time) = match mode {
+            StampMode::TxRx => (true, true),
+            StampMode::Tx => (true, false),
+            StampMode::Rx => (false, false),
+        };
+        ropts.prefix = format!("/golden/{name}");
+        let recorder = Recorder::start(&client, ropts).await.unwrap();
+        assert!(sink.wait_for_readers(WAIT).await);
+        let opts = ReplayOptions {
+            pace: Pace::Readers,
+            ..ReplayOptions::default()
+        };
+        let schedule = Schedule::new(&streams, 1.0).unwrap();
+        let report = tokio::time::timeout(WAIT, play(schedule, &streams, &sink, &opts))
+            .await
+            .expect("bounded")
+            .unwrap();
+        sink.close(WAIT).await.unwrap();
+        assert!(recorder.wait_written(report.total(), WAIT).await);
+        recorder.stop().await.unwrap();
+
+        let dir = dump_dir(out.path(), &ports[0], true);
+        let real_info = std::fs::read_to_string(real.join("info.log")).unwrap();
+        let ours_info = std::fs::read_to_string(dir.join("info.log")).unwrap();
+        let header = |s: &str| s.lines().take(2).collect::<Vec<_>>().join("\n");
+        assert_eq!(
+            header(&ours_info),
+            header(&real_info),
+            "{name}: info.log header"
+        );
+        let senders = |s: &str| {
+            s.lines()
+                .skip(2)
+                .map(|l| l.split_once("] ").unwrap().1.to_string())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(senders(&ours_info), senders(&real_info), "{name}: senders");
+        let real_data = std::fs::read_to_string(real.join("data.log")).unwrap();
+        let ours_data = std::fs::read_to_string(dir.join("data.log")).unwrap();
+        let mask = |s: &str| -> Vec<String> {
+            s.lines()
+                .map(|l| {
+                    let seq: i32 = l.split(' ').next().unwrap().parse().unwrap();
+                    let skip = rx_columns(mode, seq);
+                    l.split(' ')
+                        .enumerate()
+                        .map(|(i, f)| if skip.contains(&i) { "<rx>" } else { f })
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                })
+                .collect()
+        };
+        assert_eq!(mask(&ours_data), mask(&real_data), "{name}: data.log");
+        for e in std::fs::read_dir(&real).unwrap() {
+            let f = e.unwrap().file_name();
+            let f = f.to_str().unwrap();
+            if f.ends_with(".ppm") || f.ends_with(".pgm") {
+                let a = std::fs::read(real.join(f)).unwrap();
+                let b = std::fs::read(dir.join(f)).unwrap();
+                assert!(a == b, "{name}/{f}: frame differs");
+            }
+        }
+    }
+    ns.shutdown().await;
+}

@@ -17,10 +17,17 @@ use careful::yarp::carrier::Carrier;
 use careful::yarp::image::{Image, PixelCode};
 use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
 use careful::yarp::net::port::NameClient;
+use careful::yarp::net::rpc::RpcClient;
 use careful::yarp::net::{InputPolicy, InputPort, PortOptions};
 use careful::yarp::stamp::Stamp;
 use std::path::Path;
 use std::time::{Duration, Instant};
+
+use std::os::unix::process::CommandExt;
+
+#[path = "common/real_yarp.rs"]
+#[allow(dead_code)]
+mod real_yarp;
 
 const WAIT: Duration = Duration::from_secs(20);
 const T0: f64 = 1_600_000_000.25;
@@ -513,9 +520,21 @@ async fn replay_into_a_plain_input_port_keeps_envelopes_and_order() {
     assert_eq!(got.len(), n, "every message arrived");
     for (e, d) in original.entries.iter().zip(&got) {
         assert_eq!(d.source, "/m:o");
-        assert_eq!(d.stamp, e.envelope(StampMode::TxRx), "line {}", e.line);
+        assert_eq!(
+            d.stamp.filter(Stamp::is_valid),
+            e.envelope(StampMode::TxRx),
+            "line {}",
+            e.line
+        );
         if e.seq < 0 {
-            assert!(d.envelope.is_none(), "no envelope for line {}", e.line);
+            // Explicitly invalid, so no reader keeps the previous message's envelope.
+            let raw = d.envelope.as_deref().expect("an envelope");
+            assert_eq!(
+                Stamp::parse(raw).map(|s| s.count),
+                Some(-1),
+                "line {}: {raw:?}",
+                e.line
+            );
         }
         assert_eq!(Payload::Bottle(d.bottle().unwrap()), e.payload);
     }
@@ -681,4 +700,137 @@ async fn real_yarpdatadumper_folders_replay_and_record_back_identically() {
         }
     }
     ns.shutdown().await;
+}
+
+/// A child started in its own process group, killed with that group (by its id) when the test
+/// ends, however it ends: YARP's launchers are Python wrappers around the real binary.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = std::process::Command::new("kill")
+            .args(["-KILL", "--", &group])
+            .stderr(std::process::Stdio::null())
+            .status();
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Masks the reception-time columns of a `data.log` (they differ between recordings).
+fn masked_data(path: &Path, mode: StampMode) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let seq: i32 = l.split(' ').next().unwrap().parse().unwrap();
+            let skip = rx_columns(mode, seq);
+            l.split(' ')
+                .enumerate()
+                .map(|(i, f)| if skip.contains(&i) { "<rx>" } else { f })
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect()
+}
+
+/// Interop: the real `yarpdatadumper` records our replay (real `yarpserver`, real `yarp connect`)
+/// and stores exactly the session we replayed, reception times aside. Skipped without real YARP.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_yarpdatadumper_records_our_replay_as_the_original() {
+    let Some(bin) =
+        real_yarp::require_yarp("real_yarpdatadumper_records_our_replay_as_the_original")
+    else {
+        return;
+    };
+    let port = real_yarp::free_port_block();
+    let mut world = real_yarp::YarpWorld::new(bin, port);
+    world.start_real_server();
+    let client = NameClient::new("127.0.0.1", port);
+    let src = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    write_session(src.path(), 40);
+    let streams = StreamSource::discover(src.path()).unwrap();
+    let ports = PortMap::default().names_for(&streams).unwrap();
+    let sink = PortSink::open(&ports, &client, PortOptions::default())
+        .await
+        .unwrap();
+    let mut dumpers = Vec::new();
+    for (s, p) in streams.iter().zip(&ports) {
+        let name = format!("/dump/{}", s.folder);
+        // yarpdatadumper makes every --dir relative to its working directory.
+        let dir = out.path().join(&s.folder);
+        let kind = if s.info.kind.is_image() {
+            "image"
+        } else {
+            "bottle"
+        };
+        let child = world
+            .command("yarpdatadumper")
+            .current_dir(out.path())
+            .process_group(0)
+            .args([
+                "--name", &name, "--dir", &s.folder, "--type", kind, "--txTime", "--rxTime",
+            ])
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("spawn yarpdatadumper");
+        dumpers.push((KillOnDrop(child), name.clone(), dir));
+        let deadline = Instant::now() + WAIT;
+        while client.query(&name).await.unwrap().is_none() {
+            assert!(Instant::now() < deadline, "{name} did not register");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let connect = world.yarp(&["connect", p, &name]);
+        println!("yarp connect {p} {name}: {}", connect.trim());
+    }
+    assert!(
+        sink.wait_for_readers(WAIT).await,
+        "yarpdatadumper connected"
+    );
+    let opts = ReplayOptions {
+        pace: Pace::Clock { speed: 2.0 },
+        ..ReplayOptions::default()
+    };
+    let schedule = Schedule::new(&streams, 2.0).unwrap();
+    tokio::time::timeout(WAIT, play(schedule, &streams, &sink, &opts))
+        .await
+        .expect("bounded")
+        .unwrap();
+    assert!(sink
+        .ports()
+        .iter()
+        .all(|p| p.outputs().iter().all(|o| o.dropped == 0)));
+    sink.close(WAIT).await.unwrap();
+    // yarpdatadumper flushes its logs when it quits: `quit` on its rpc port. (Its launcher is
+    // a Python wrapper, so a signal to our child would not reach the dumper itself.)
+    for (_, name, _) in &dumpers {
+        let mut rpc = RpcClient::connect(&client, &format!("{name}/rpc"), "/test/quit", WAIT)
+            .await
+            .unwrap();
+        let reply = rpc.call(&Bottle::parse_text("quit")).await;
+        println!("{name}/rpc quit: {reply:?}");
+    }
+    for (c, name, _) in &mut dumpers {
+        let deadline = Instant::now() + WAIT;
+        while c.0.try_wait().unwrap().is_none() {
+            assert!(Instant::now() < deadline, "{name} did not quit");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+    for ((s, p), (_, _, dir)) in streams.iter().zip(&ports).zip(&dumpers) {
+        let info = std::fs::read_to_string(dir.join("info.log")).unwrap();
+        assert!(info.contains(&format!("] {p} [connected]")), "{info}");
+        let ours = masked_data(&s.dir.join("data.log"), StampMode::TxRx);
+        let theirs = masked_data(&dir.join("data.log"), StampMode::TxRx);
+        assert_eq!(theirs, ours, "{p}: yarpdatadumper's data.log");
+        let original = DumpFolder::read(&s.dir).unwrap();
+        let recorded = DumpFolder::read(dir).unwrap();
+        for (a, b) in original.entries.iter().zip(&recorded.entries) {
+            if let Payload::Image { .. } = a.payload {
+                same_image_files(&original, a, &recorded, b);
+            }
+        }
+    }
 }

@@ -633,7 +633,7 @@ pub struct Prepared {
     pub due: Duration,
     /// Stream index.
     pub stream: usize,
-    /// Envelope to attach.
+    /// Envelope to attach (an invalid Stamp for messages recorded without one).
     pub envelope: Option<Stamp>,
     /// The body.
     pub payload: net::Payload,
@@ -649,8 +649,9 @@ pub trait MessageSink: Sync {
     fn ready(&self, stream: usize) -> impl std::future::Future<Output = ()> + Send;
 }
 
-/// Builds the wire body of a scheduled entry: Bottles encoded, images loaded from their file in
-/// the pixel code they were received with (`bgr` frames are stored as RGB PPM files).
+/// Builds the wire message of a scheduled entry: Bottles encoded, images loaded from their file
+/// in the pixel code they were received with (`bgr` frames are stored as RGB PPM files), and
+/// the envelope made explicit.
 pub fn prepare(item: Scheduled, folders: &[DumpFolder]) -> Result<Prepared, DumpError> {
     let payload = match &item.entry.payload {
         Payload::Bottle(b) => net::Payload::from(b),
@@ -661,7 +662,10 @@ pub fn prepare(item: Scheduled, folders: &[DumpFolder]) -> Result<Prepared, Dump
     Ok(Prepared {
         due: item.due,
         stream: item.stream,
-        envelope: item.envelope,
+        // A message recorded without a valid envelope goes out with an explicit invalid Stamp:
+        // a YARP reader keeps the previous message's envelope when one carries none, so a real
+        // yarpdatadumper would otherwise store the stale count and time.
+        envelope: Some(item.envelope.unwrap_or(Stamp::INVALID)),
         payload,
     })
 }

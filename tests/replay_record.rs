@@ -26,7 +26,6 @@ use std::time::{Duration, Instant};
 use std::os::unix::process::CommandExt;
 
 #[path = "common/real_yarp.rs"]
-#[allow(dead_code)]
 mod real_yarp;
 
 const WAIT: Duration = Duration::from_secs(20);

@@ -5,6 +5,7 @@ use super::yarp_io::NameServerArg;
 use crate::session::replay::{
     count_messages, play, Pace, PortMap, PortSink, ReplayOptions, Schedule, StreamSource,
 };
+use crate::yarp::carrier::Carrier;
 use crate::yarp::net::PortOptions;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -30,6 +31,10 @@ pub struct ReplayArgs {
     /// Prepended to every port name (`--prefix /replay`: `/cam` is replayed as `/replay/cam`).
     #[arg(long)]
     pub prefix: Option<String>,
+    /// Connect a replay port to a reader before starting: `PORT=READER` (PORT after --map and
+    /// --prefix; repeatable).
+    #[arg(long = "connect", value_name = "PORT=READER")]
+    pub connect: Vec<String>,
     /// Before starting, wait up to this many seconds for every port to have a reader.
     #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
     pub wait: f64,
@@ -81,6 +86,21 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     for (s, n) in streams.iter().zip(&names) {
         eprintln!("{} ({}) -> {n}", s.folder, s.info.kind.info_name());
     }
+    for c in &args.connect {
+        let (out, reader) = c
+            .split_once('=')
+            .with_context(|| format!("--connect {c:?}: expected PORT=READER"))?;
+        let i = names.iter().position(|n| n == out).with_context(|| {
+            format!(
+                "--connect {c:?}: no replay port {out} (ports: {})",
+                names.join(" ")
+            )
+        })?;
+        sink.ports()[i]
+            .connect(reader, Carrier::Tcp)
+            .await
+            .with_context(|| format!("--connect {c:?}"))?;
+    }
     if args.wait > 0.0
         && !sink
             .wait_for_readers(Duration::from_secs_f64(args.wait))
@@ -92,7 +112,11 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let progress = if std::io::stdout().is_terminal() {
-        let pb = indicatif::ProgressBar::new(count_messages(&streams));
+        // The total comes from counting data.log lines, which takes a while for big sessions:
+        // done on the side while the replay starts.
+        let pb = indicatif::ProgressBar::new(0);
+        let (counted, bar) = (streams.clone(), pb.clone());
+        std::thread::spawn(move || bar.set_length(count_messages(&counted)));
         pb.set_style(
             indicatif::ProgressStyle::with_template(
                 "{elapsed_precise} [{bar:40}] {pos}/{len} messages ({per_sec}, eta {eta})",

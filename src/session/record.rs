@@ -268,7 +268,7 @@ impl Recorder {
             };
             // Connect before returning, so a caller that starts sending right after start()
             // loses nothing; failures are retried by the pump.
-            let connected = pump.try_connect(&port).await;
+            let connected = pump.try_connect(&port, true).await;
             pumps.push(tokio::spawn(pump.run(port, stop_rx.clone(), connected)));
         }
         Ok(Recorder {
@@ -345,11 +345,17 @@ struct Pump {
 }
 
 impl Pump {
-    async fn try_connect(&self, port: &InputPort) -> bool {
+    /// Asks the source to connect to `port`; the first failure is logged at info, retries at
+    /// debug level.
+    async fn try_connect(&self, port: &InputPort, first: bool) -> bool {
         match port.connect_from(&self.source, self.carrier).await {
             Ok(()) => true,
+            Err(e) if first => {
+                tracing::info!(port = %port.name(), "cannot connect from {} yet: {e}; retrying every 0.5 s", self.source);
+                false
+            }
             Err(e) => {
-                tracing::info!(port = %port.name(), "cannot connect from {} yet: {e}; retrying", self.source);
+                tracing::debug!(port = %port.name(), "still cannot connect from {}: {e}", self.source);
                 false
             }
         }
@@ -441,7 +447,7 @@ impl Pump {
                     self.sync_sources(&port, &mut known).await;
                     if !connected && last_try.elapsed() >= Duration::from_millis(500) {
                         last_try = Instant::now();
-                        connected = self.try_connect(&port).await;
+                        connected = self.try_connect(&port, false).await;
                     }
                 }
             }

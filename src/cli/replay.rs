@@ -38,6 +38,10 @@ pub struct ReplayArgs {
     /// Before starting, wait up to this many seconds for every port to have a reader.
     #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
     pub wait: f64,
+    /// The last milliseconds before each send are spent yielding instead of sleeping (the timer
+    /// is only millisecond-accurate); 0 sleeps only and saves CPU at the cost of ~1 ms lateness.
+    #[arg(long, default_value_t = 1.5, value_name = "MS")]
+    pub spin_ms: f64,
     /// Messages queued per reader before the oldest is dropped (paced mode only; the
     /// as-fast-as-possible mode waits instead).
     #[arg(long, default_value_t = 64)]
@@ -60,6 +64,12 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
 async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     if !(args.wait.is_finite() && args.wait >= 0.0) {
         bail!("--wait {}: expected a number of seconds", args.wait);
+    }
+    if !(args.spin_ms.is_finite() && (0.0..=1000.0).contains(&args.spin_ms)) {
+        bail!(
+            "--spin-ms {}: expected 0 to 1000 milliseconds",
+            args.spin_ms
+        );
     }
     let streams = StreamSource::discover(&args.session)?;
     let map = PortMap::parse(&args.map, args.prefix.clone())?;
@@ -129,6 +139,7 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     };
     let ropts = ReplayOptions {
         pace,
+        spin: Duration::from_secs_f64(args.spin_ms / 1e3),
         progress: progress.clone(),
         ..ReplayOptions::default()
     };

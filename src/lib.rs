@@ -8,9 +8,12 @@
 
 pub mod cli;
 pub mod dsp;
+pub mod flow;
 pub mod kinematics;
 pub mod mocap;
+pub mod plot;
 pub mod resample;
+pub mod segment;
 pub mod session;
 pub mod synth;
 pub mod yarp;

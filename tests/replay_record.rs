@@ -25,8 +25,8 @@ use std::time::{Duration, Instant};
 
 use std::os::unix::process::CommandExt;
 
-#[path = "common/real_yarp.rs"]
-mod real_yarp;
+mod common;
+use common::real_yarp;
 
 const WAIT: Duration = Duration::from_secs(20);
 const T0: f64 = 1_600_000_000.25;

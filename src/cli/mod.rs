@@ -1,6 +1,7 @@
 //! The `careful` command line: one sub-command per job, each a thin layer over the library.
 
 pub mod import;
+pub mod plot;
 pub mod record;
 pub mod replay;
 pub mod synth;
@@ -35,6 +36,8 @@ pub enum Command {
     Replay(replay::ReplayArgs),
     /// Records YARP ports into a session folder (yarpdatadumper's layout).
     Record(record::RecordArgs),
+    /// Draws a trial (speed profiles, phases, transport bounds) to SVG or PNG.
+    Plot(plot::PlotArgs),
     /// Writes synthetic sessions that follow the real protocol.
     Synth(synth::SynthArgs),
     /// Turns the published dataset (MoCap CSV, camera dumps, trial table) into sessions.
@@ -44,40 +47,18 @@ pub enum Command {
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.command {
-        Command::Demo => ExitCode::SUCCESS,
-        Command::Yarp(cmd) => match yarp_name::run(cmd) {
-            Ok(code) => code,
-            Err(e) => {
-                eprintln!("careful yarp: {e:#}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Replay(args) => match replay::run(args) {
-            Ok(code) => code,
-            Err(e) => {
-                eprintln!("careful replay: {e:#}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Record(args) => match record::run(args) {
-            Ok(code) => code,
-            Err(e) => {
-                eprintln!("careful record: {e:#}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Synth(args) => report(synth::run(&args)),
-        Command::Import(args) => report(import::run(&args)),
-    }
-}
-
-fn report(result: anyhow::Result<()>) -> ExitCode {
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
+    let (what, result) = match cli.command {
+        Command::Demo => ("demo", Ok(ExitCode::SUCCESS)),
+        Command::Yarp(cmd) => ("yarp", yarp_name::run(cmd)),
+        Command::Replay(args) => ("replay", replay::run(args)),
+        Command::Record(args) => ("record", record::run(args)),
+        Command::Plot(args) => ("plot", done(plot::run(&args))),
+        Command::Synth(args) => ("synth", done(synth::run(&args))),
+        Command::Import(args) => ("import", done(import::run(&args))),
+    };
+    result.unwrap_or_else(|e| {
+        eprintln!("careful {what}: {e:#}");
+        ExitCode::FAILURE
+    })
 }

@@ -8,6 +8,7 @@ pub mod bottle;
 pub mod carrier;
 pub mod command;
 pub mod conf;
+pub mod floattext;
 pub mod image;
 pub mod names;
 pub mod net;

@@ -7,6 +7,7 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -94,6 +95,16 @@ impl YarpWorld {
             .expect("spawn yarpserver");
         self.children.push(child);
         wait_for_port(self.port, Duration::from_secs(20));
+        // yarpserver listens before it has registered itself: wait until it answers for /root.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !query_answers(self.port, "/root") {
+            assert!(
+                Instant::now() < deadline,
+                "yarpserver on {} never registered /root",
+                self.port
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     /// A command for one of the YARP binaries with this world's environment.
@@ -102,8 +113,10 @@ impl YarpWorld {
         c.env("YARP_CONFIG_HOME", self.conf.path())
             .env_remove("YARP_NAMESPACE")
             .env("YARP_COLORED_OUTPUT", "0")
-            .env("YARP_QUIET", "1")
-            .stdin(Stdio::null());
+            .env_remove("YARP_QUIET") // it silences `yarp connect`, whose output the tests read
+            .stdin(Stdio::null())
+            // The pip entry points run the real binary as a child: kill whole groups.
+            .process_group(0);
         c
     }
 
@@ -122,8 +135,7 @@ impl YarpWorld {
                 break;
             }
             if Instant::now() > deadline {
-                let _ = child.kill();
-                let _ = child.wait();
+                kill_group(&mut child);
                 panic!("yarp {args:?} did not finish in 20 s");
             }
             std::thread::sleep(Duration::from_millis(20));
@@ -166,11 +178,48 @@ impl YarpWorld {
 
 impl Drop for YarpWorld {
     fn drop(&mut self) {
-        for c in &mut self.children {
-            let _ = c.kill();
-            let _ = c.wait();
+        // Clients first, the name server (if ours started one, index 0) last.
+        for c in self.children.iter_mut().rev() {
+            kill_group(c);
         }
     }
+}
+
+/// Ends a child started in its own process group, and everything it started.
+pub fn kill_group(child: &mut Child) {
+    let group = format!("-{}", child.id());
+    let _ = Command::new("kill").args(["-TERM", "--", &group]).status();
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
+    let _ = child.wait();
+}
+
+/// Whether the name server on `port` has a registration for `name` (raw `NAME_SERVER query`).
+pub fn query_answers(port: u16, name: &str) -> bool {
+    let Ok(mut s) = TcpStream::connect(("127.0.0.1", port)) else {
+        return false;
+    };
+    let _ = s.set_read_timeout(Some(Duration::from_secs(2)));
+    if s.write_all(format!("NAME_SERVER query {name}\n").as_bytes())
+        .is_err()
+    {
+        return false;
+    }
+    let mut found = false;
+    for line in BufReader::new(s).lines() {
+        let Ok(line) = line else { break };
+        found |= line.starts_with("registration name");
+        if line.starts_with('*') || line.starts_with('[') {
+            break;
+        }
+    }
+    found
 }
 
 /// Waits until something accepts TCP connections on `127.0.0.1:port`.
@@ -223,4 +272,10 @@ pub fn send_line(child: &mut Child, line: &str) {
     let stdin = child.stdin.as_mut().expect("child stdin piped");
     writeln!(stdin, "{line}").unwrap();
     stdin.flush().unwrap();
+}
+
+/// Closes a child's stdin, so a tool that reads until EOF (and only then flushes a piped
+/// stdout, as `yarp rpc` does) finishes.
+pub fn close_stdin(child: &mut Child) {
+    drop(child.stdin.take());
 }

@@ -79,6 +79,7 @@ async fn replay_into_readers(
     session: &Path,
     pace: Pace,
     spin: Duration,
+    lookahead: usize,
     tag: &str,
 ) -> ReplayReport {
     let streams = StreamSource::discover(session).unwrap();
@@ -121,6 +122,7 @@ async fn replay_into_readers(
     let opts = ReplayOptions {
         pace,
         spin,
+        lookahead,
         keep_lateness: true,
         ..ReplayOptions::default()
     };
@@ -208,12 +210,15 @@ fn main() {
         println!("| replay                     | messages | wall s | lateness p50 | p99      | max      |");
         println!("|----------------------------|---------:|-------:|-------------:|---------:|---------:|");
         let runs = [
-            ("1x, sleep + 1.5 ms spin", Pace::Clock { speed: 1.0 }, Duration::from_micros(1500)),
-            ("1x, sleep only", Pace::Clock { speed: 1.0 }, Duration::ZERO),
-            ("10x, sleep + 1.5 ms spin", Pace::Clock { speed: 10.0 }, Duration::from_micros(1500)),
+            ("1x, sleep + 1.5 ms spin", 1.0, 1500, 8),
+            ("1x, sleep only", 1.0, 0, 8),
+            ("10x, spin, lookahead 8", 10.0, 1500, 8),
+            ("10x, spin, lookahead 64", 10.0, 1500, 64),
         ];
-        for (k, (label, pace, spin)) in runs.into_iter().enumerate() {
-            let r = replay_into_readers(&client, timed.path(), pace, spin, &format!("t{k}")).await;
+        for (k, (label, speed, spin_us, lookahead)) in runs.into_iter().enumerate() {
+            let pace = Pace::Clock { speed };
+            let spin = Duration::from_micros(spin_us);
+            let r = replay_into_readers(&client, timed.path(), pace, spin, lookahead, &format!("t{k}")).await;
             let mut l = r.lateness.clone();
             l.sort();
             println!(
@@ -236,7 +241,7 @@ fn main() {
             .into_iter()
             .enumerate()
         {
-            let r = replay_into_readers(&client, dir, Pace::Readers, Duration::ZERO, &format!("f{k}")).await;
+            let r = replay_into_readers(&client, dir, Pace::Readers, Duration::ZERO, 8, &format!("f{k}")).await;
             let s = r.elapsed.as_secs_f64();
             println!(
                 "| {label:<26} | {:>8} | {s:>6.2} | {:>10.0} |",

@@ -833,3 +833,43 @@ async fn real_yarpdatadumper_records_our_replay_as_the_original() {
         }
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recorder_counts_messages_that_do_not_fit_the_stream_type() {
+    // The first message makes the folder an image folder; a Bottle after it is not written but
+    // counted and reported, never dropped silently.
+    let (ns, client) = names().await;
+    let out = tempfile::tempdir().unwrap();
+    let sender = careful::yarp::net::OutputPort::open("/mixed:o", &client, PortOptions::default())
+        .await
+        .unwrap();
+    let recorder = Recorder::start(
+        &client,
+        RecordOptions::new(out.path(), vec!["/mixed:o".into()]),
+    )
+    .await
+    .unwrap();
+    let deadline = Instant::now() + WAIT;
+    while sender.outputs().is_empty() {
+        assert!(Instant::now() < deadline, "recorder connected");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    sender.write(&image(PixelCode::RGB, 1), Some(Stamp::new(0, T0)));
+    assert!(sender.flush(WAIT).await);
+    sender.write(
+        &Bottle::parse_text("not an image"),
+        Some(Stamp::new(1, T0 + 1.0)),
+    );
+    sender.write(&image(PixelCode::RGB, 2), Some(Stamp::new(2, T0 + 2.0)));
+    assert!(sender.flush(WAIT).await);
+    assert!(recorder.wait_written(2, WAIT).await);
+    sender.close().await.unwrap();
+    let rec = recorder.stop().await.unwrap();
+    let s = &rec.streams[0];
+    assert_eq!((s.written, s.undecodable, s.lost), (2, 1, 0));
+    assert_eq!(s.kind, careful::session::dumper::DumpType::Image);
+    let folder = DumpFolder::read(&s.dir).unwrap();
+    let seqs: Vec<i32> = folder.entries.iter().map(|e| e.seq).collect();
+    assert_eq!(seqs, vec![0, 2]);
+    ns.shutdown().await;
+}

@@ -854,13 +854,13 @@ async fn recorder_counts_messages_that_do_not_fit_the_stream_type() {
         assert!(Instant::now() < deadline, "recorder connected");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    sender.write(&image(PixelCode::RGB, 1), Some(Stamp::new(0, T0)));
+    sender.write(image(PixelCode::RGB, 1), Some(Stamp::new(0, T0)));
     assert!(sender.flush(WAIT).await);
     sender.write(
-        &Bottle::parse_text("not an image"),
+        Bottle::parse_text("not an image"),
         Some(Stamp::new(1, T0 + 1.0)),
     );
-    sender.write(&image(PixelCode::RGB, 2), Some(Stamp::new(2, T0 + 2.0)));
+    sender.write(image(PixelCode::RGB, 2), Some(Stamp::new(2, T0 + 2.0)));
     assert!(sender.flush(WAIT).await);
     assert!(recorder.wait_written(2, WAIT).await);
     sender.close().await.unwrap();

@@ -1,6 +1,7 @@
 //! Replay and record speed over real loopback ports (embedded name server):
 //! - replay timing error: p50/p99/max of each message's actual send instant against its schedule
-//!   (start + offset / speed) at 1× (with and without the final yield-spin) and 10×;
+//!   (start + offset / speed) at 1× (with and without the final yield-spin) and 10× (with the
+//!   default lookahead of 32 prepared messages and with 8);
 //! - as fast as possible: messages/s when pacing follows the readers' back-pressure;
 //! - record throughput: messages/s written to disk by `Recorder` for 100 Hz-style Bottles
 //!   (60 floats) and for 320×240 RGB frames, fed by an as-fast-as-possible replay.
@@ -210,10 +211,10 @@ fn main() {
         println!("| replay                     | messages | wall s | lateness p50 | p99      | max      |");
         println!("|----------------------------|---------:|-------:|-------------:|---------:|---------:|");
         let runs = [
-            ("1x, sleep + 1.5 ms spin", 1.0, 1500, 8),
-            ("1x, sleep only", 1.0, 0, 8),
+            ("1x, sleep + 1.5 ms spin", 1.0, 1500, 32),
+            ("1x, sleep only", 1.0, 0, 32),
             ("10x, spin, lookahead 8", 10.0, 1500, 8),
-            ("10x, spin, lookahead 64", 10.0, 1500, 64),
+            ("10x, spin, lookahead 32", 10.0, 1500, 32),
         ];
         for (k, (label, speed, spin_us, lookahead)) in runs.into_iter().enumerate() {
             let pace = Pace::Clock { speed };

@@ -583,7 +583,8 @@ pub struct ReplayOptions {
     /// How the replay is paced.
     pub pace: Pace,
     /// Messages prepared (loaded, encoded) ahead of their send time; bounds the memory used by
-    /// images waiting to be sent.
+    /// images waiting to be sent (32 frames of 320×240 RGB ≈ 7 MB). At 10× a lookahead of 8
+    /// let the image loading show in the p99 lateness (3 ms against 0.14 ms with 64).
     pub lookahead: usize,
     /// The last stretch before a send instant is spent yielding instead of sleeping, because the
     /// timer is only millisecond-accurate (zero: sleep only).
@@ -598,7 +599,7 @@ impl Default for ReplayOptions {
     fn default() -> Self {
         ReplayOptions {
             pace: Pace::Clock { speed: 1.0 },
-            lookahead: 8,
+            lookahead: 32,
             spin: Duration::from_micros(1500),
             keep_lateness: false,
             progress: indicatif::ProgressBar::hidden(),

@@ -3,6 +3,8 @@
 pub mod demo;
 pub mod import;
 pub mod plot;
+pub mod record;
+pub mod replay;
 pub mod synth;
 pub mod yarp_io;
 pub mod yarp_name;
@@ -31,6 +33,10 @@ pub enum Command {
     /// YARP tools: a name server and name-server queries (`careful yarp server`, `careful yarp name …`).
     #[command(subcommand)]
     Yarp(yarp_name::YarpCommand),
+    /// Plays a recorded session onto YARP ports with its original envelopes and timing.
+    Replay(replay::ReplayArgs),
+    /// Records YARP ports into a session folder (yarpdatadumper's layout).
+    Record(record::RecordArgs),
     /// Draws a trial (speed profiles, phases, transport bounds) to SVG or PNG.
     Plot(plot::PlotArgs),
     /// Writes synthetic sessions that follow the real protocol.
@@ -46,6 +52,8 @@ pub fn main() -> ExitCode {
     let (what, result) = match cli.command {
         Command::Demo(args) => ("demo", done(demo::run(&args))),
         Command::Yarp(cmd) => ("yarp", yarp_name::run(cmd)),
+        Command::Replay(args) => ("replay", replay::run(args)),
+        Command::Record(args) => ("record", record::run(args)),
         Command::Plot(args) => ("plot", done(plot::run(&args))),
         Command::Synth(args) => ("synth", done(synth::run(&args))),
         Command::Import(args) => ("import", done(import::run(&args))),

@@ -23,7 +23,16 @@ fn demo(args: &[&str]) -> (bool, String, String) {
 #[test]
 fn demo_exchanges_bottles_and_images_over_every_carrier() {
     for carrier in ["tcp", "fast_tcp", "text_ack"] {
-        let (ok, out, err) = demo(&["--bottles", "300", "--images", "5", "--carrier", carrier]);
+        let (ok, out, err) = demo(&[
+            "--bottles",
+            "300",
+            "--images",
+            "5",
+            "--carrier",
+            carrier,
+            "--trials",
+            "none",
+        ]);
         assert!(ok, "{carrier}: demo failed:\n{out}\n{err}");
         assert!(out.contains("name server: embedded"), "{out}");
         assert!(out.contains(&format!("over {carrier}")), "{out}");
@@ -42,6 +51,38 @@ fn demo_exchanges_bottles_and_images_over_every_carrier() {
         assert!(out.contains("first Bottle: envelope 0 "), "{out}");
         assert!(out.contains("dropped: 0"), "{out}");
     }
+}
+
+#[test]
+fn demo_segments_a_replayed_synthetic_session_live() {
+    let (ok, out, err) = demo(&[
+        "--bottles",
+        "100",
+        "--images",
+        "2",
+        "--trials",
+        "17-19",
+        "--speed",
+        "8",
+    ]);
+    assert!(ok, "demo failed:\n{out}\n{err}");
+    assert!(
+        out.contains("session: 3 trials of subject 1 synthesised"),
+        "{out}"
+    );
+    // One row per trial, each with live bounds (not "missed").
+    for trial in ["17", "18", "19"] {
+        let row = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("{trial} ")))
+            .unwrap_or_else(|| panic!("no row for trial {trial}:\n{out}"));
+        assert!(!row.contains("missed"), "trial {trial}: {row}");
+    }
+    assert!(
+        out.contains("live segmentation: 3 of 3 trials found"),
+        "{out}"
+    );
+    assert!(out.contains("dropped 0; undecodable frames 0"), "{out}");
 }
 
 #[test]

@@ -1,10 +1,20 @@
 //! `careful demo`: the product on its embedded defaults, no robot and no outside server needed.
 //!
-//! It finds a YARP name server (the conf file's, if one answers) or starts the embedded one on
-//! loopback, opens a writer and a reader port, connects them with the same admin dialogue
-//! `yarp connect` uses, and sends Bottles with envelopes and 320×240 images across, printing what
-//! crossed and how fast.
+//! 1. It finds a YARP name server (the conf file's, if one answers) or starts the embedded one on
+//!    loopback, opens a writer and a reader port, connects them with the same admin dialogue
+//!    `yarp connect` uses, and sends Bottles with envelopes and 320×240 images across, printing
+//!    what crossed and how fast.
+//! 2. It synthesises a short experiment (one subject, a few trials of the real protocol), replays
+//!    it through real ports onto `/careful/mocap:i` and `/careful/keys:i` with its original
+//!    envelopes, and segments every trial live, frame by frame, printing the online transport
+//!    bounds against the synthetic truth.
 
+use crate::mocap::MarkerFrame;
+use crate::segment::live::{LiveMocap, LiveMocapParams};
+use crate::segment::OnlineEvent;
+use crate::session::format::SessionFile;
+use crate::session::replay::{play, Pace, PortSink, ReplayOptions, Schedule, StreamSource};
+use crate::synth::{self, protocol::Protocol, SynthConfig};
 use crate::yarp::bottle::{Bottle, Value};
 use crate::yarp::carrier::Carrier;
 use crate::yarp::image::{Image, PixelCode};
@@ -32,6 +42,12 @@ pub struct DemoArgs {
     /// Always start the embedded name server, even if the YARP conf file names a live one.
     #[arg(long)]
     pub embedded: bool,
+    /// Trials of the protocol to synthesise and segment live (e.g. `17-22`; none: skip).
+    #[arg(long, default_value = "17-22")]
+    pub trials: String,
+    /// Replay speed of the synthetic session (1 = real time).
+    #[arg(long, default_value_t = 4.0)]
+    pub speed: f64,
 }
 
 /// Runs the demo.
@@ -247,8 +263,235 @@ async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
 
     out.close().await?;
     inp.close().await?;
+
+    if !args.trials.trim().is_empty() && args.trials != "none" {
+        live_session(args, &names).await?;
+    }
     if let Some(s) = server {
         s.shutdown().await;
     }
+    Ok(())
+}
+
+/// A removable scratch folder for the synthetic session.
+struct Scratch(std::path::PathBuf);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// One trial as the live path saw it.
+#[derive(Default)]
+struct LiveTrial {
+    start: Option<(f64, f64)>,
+    end: Option<(f64, f64, f64)>,
+}
+
+/// Part 2: synthesise, replay through ports, segment live, compare with the truth.
+async fn live_session(args: &DemoArgs, names: &NameClient) -> anyhow::Result<()> {
+    let numbers = synth::protocol::parse_selection(&args.trials)
+        .map_err(|e| anyhow::anyhow!("--trials {:?}: {e}", args.trials))?;
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        bail!("--speed {}: expected a positive number", args.speed);
+    }
+    let scratch =
+        Scratch(std::env::temp_dir().join(format!("careful-demo-{}", std::process::id())));
+    let _ = std::fs::remove_dir_all(&scratch.0);
+    let cfg = SynthConfig {
+        subjects: 1,
+        protocol: Protocol::standard().select(&numbers),
+        ..SynthConfig::standard(7)
+    };
+    let t0 = Instant::now();
+    synth::synthesize(&cfg, &scratch.0).context("synthesising the demo session")?;
+    let subject = synth::subject_dir(&scratch.0, 1);
+    let truth = SessionFile::read(&subject)?;
+    println!(
+        "\nsession: {} trials of subject 1 synthesised in {:.2} s; replaying at {}× onto /careful/mocap:i and /careful/keys:i",
+        truth.trials.len(),
+        t0.elapsed().as_secs_f64(),
+        args.speed
+    );
+
+    let streams = StreamSource::discover(&subject)?;
+    let port_names: Vec<String> = streams
+        .iter()
+        .map(|s| s.info.source_port().unwrap_or("/demo/stream").to_string())
+        .collect();
+    let schedule = Schedule::new(&streams, args.speed)?;
+    let opts = PortOptions {
+        reader_queue: 4096,
+        input_policy: InputPolicy::Fifo { bound: 4096 },
+        ..PortOptions::default()
+    };
+    let sink = PortSink::open(&port_names, names, opts.clone()).await?;
+    let mocap_in = InputPort::open("/careful/mocap:i", names, opts.clone()).await?;
+    let keys_in = InputPort::open("/careful/keys:i", names, opts).await?;
+    for (port, name) in sink.ports().iter().zip(&port_names) {
+        let to = if name == synth::KEYS_PORT {
+            keys_in.name()
+        } else if name == synth::MOCAP_PORT {
+            mocap_in.name()
+        } else {
+            continue;
+        };
+        rpc::connect(names, port.name(), to, Some(Carrier::Tcp)).await?;
+    }
+    sink.wait_for_readers(Duration::from_secs(5)).await;
+
+    let bar = if std::io::IsTerminal::is_terminal(&std::io::stdout()) {
+        let pb = indicatif::ProgressBar::new(truth.trials.len() as u64);
+        pb.set_style(indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] trial {pos}/{len} {msg}",
+        )?);
+        pb
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let ropts = ReplayOptions {
+        pace: Pace::Clock { speed: args.speed },
+        ..ReplayOptions::default()
+    };
+    let (done_tx, mut done_rx) = tokio::sync::watch::channel(false);
+    let player = async {
+        let r = play(schedule, &streams, &sink, &ropts).await;
+        // Let the last frames cross before telling the consumer the stream is over.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let _ = done_tx.send(true);
+        r
+    };
+    let consumer = async {
+        let mut live = LiveMocap::new(LiveMocapParams::default())?;
+        let mut trials: Vec<LiveTrial> = Vec::new();
+        let mut pending_keys: std::collections::VecDeque<f64> = Default::default();
+        let mut bad = 0usize;
+        loop {
+            tokio::select! {
+                k = keys_in.read() => {
+                    let Some(k) = k else { break };
+                    pending_keys.push_back(k.time());
+                }
+                m = mocap_in.read() => {
+                    let Some(m) = m else { break };
+                    let t = m.time();
+                    // Align by stamp: a key press belongs before every frame stamped after it.
+                    while pending_keys.front().is_some_and(|&k| k <= t) {
+                        pending_keys.pop_front();
+                        live.key_press()?;
+                        trials.push(LiveTrial::default());
+                        bar.set_position(trials.len() as u64);
+                    }
+                    let frame = match m.bottle().map_err(|e| e.to_string()).and_then(|b| MarkerFrame::from_bottle(&b).map_err(|e| e.to_string())) {
+                        Ok(f) => f,
+                        Err(e) => {
+                            if bad == 0 { tracing::warn!("undecodable MoCap frame dropped: {e}"); }
+                            bad += 1;
+                            continue;
+                        }
+                    };
+                    for d in live.push(t, &frame)? {
+                        let Some(cur) = trials.last_mut() else { continue };
+                        match d.event {
+                            OnlineEvent::TransportStart { t } => {
+                                cur.start = Some((t, d.at));
+                                bar.set_message("transport under way");
+                            }
+                            OnlineEvent::TransportEnd { t, start, .. } => {
+                                cur.end = Some((t, start, d.at));
+                                bar.set_message("transport over");
+                            }
+                            OnlineEvent::Reach { .. } => bar.set_message("reaching"),
+                        }
+                    }
+                }
+                _ = done_rx.changed() => break,
+            }
+        }
+        Ok::<_, anyhow::Error>((trials, bad))
+    };
+    let (played, consumed) = tokio::join!(player, consumer);
+    bar.finish_and_clear();
+    let report = played?;
+    let (trials, bad) = consumed?;
+    let dropped: u64 = sink.dropped().iter().sum::<u64>() + mocap_in.dropped() + keys_in.dropped();
+    sink.close(Duration::from_secs(5)).await?;
+    mocap_in.close().await?;
+    keys_in.close().await?;
+
+    println!(
+        "{:>5}  {:>10} {:>10}  {:>10} {:>10}  {:>9} {:>9}  {:>9} {:>9}",
+        "trial",
+        "truth on",
+        "truth off",
+        "live on",
+        "live off",
+        "err on",
+        "err off",
+        "delay on",
+        "delay off"
+    );
+    let mut errors = Vec::new();
+    for (k, entry) in truth.trials.iter().enumerate() {
+        let Some(tr) = entry.truth else { continue };
+        let origin = tr.key_press;
+        let rel = |t: f64| t - origin;
+        let live = trials.get(k);
+        let (on, on_at) = live
+            .and_then(|l| l.start)
+            .map_or((f64::NAN, f64::NAN), |s| s);
+        let (off, start_redated, off_at) = live
+            .and_then(|l| l.end)
+            .map_or((f64::NAN, f64::NAN, f64::NAN), |e| e);
+        let start = if start_redated.is_finite() {
+            start_redated
+        } else {
+            on
+        };
+        let (e_on, e_off) = (start - tr.transport_start_5pc, off - tr.transport_end_5pc);
+        if e_on.is_finite() && e_off.is_finite() {
+            errors.push(e_on.abs().max(e_off.abs()));
+        }
+        let ms = |x: f64| {
+            if x.is_finite() {
+                format!("{:+.0} ms", x * 1e3)
+            } else {
+                "missed".into()
+            }
+        };
+        let s = |x: f64| {
+            if x.is_finite() {
+                format!("{:.3} s", rel(x))
+            } else {
+                "—".into()
+            }
+        };
+        println!(
+            "{:>5}  {:>10} {:>10}  {:>10} {:>10}  {:>9} {:>9}  {:>9} {:>9}",
+            entry.trial,
+            s(tr.transport_start_5pc),
+            s(tr.transport_end_5pc),
+            s(start),
+            s(off),
+            ms(e_on),
+            ms(e_off),
+            ms(on_at - tr.transport_start_5pc),
+            ms(off_at - tr.transport_end_5pc),
+        );
+    }
+    println!(
+        "live segmentation: {} of {} trials found, worst bound error {}; times from each key press; \
+         'delay' = when the bound was announced after it happened (stamp time)",
+        errors.len(),
+        truth.trials.len(),
+        errors.iter().cloned().fold(None, |m: Option<f64>, e| Some(m.map_or(e, |m| m.max(e)))).map_or("—".into(), |e| format!("{:.0} ms", e * 1e3)),
+    );
+    println!(
+        "replay: {} messages in {:.2} s, lateness max {:.1} ms; dropped {dropped}; undecodable frames {bad}",
+        report.total(),
+        report.elapsed.as_secs_f64(),
+        report.max_late.as_secs_f64() * 1e3
+    );
     Ok(())
 }

@@ -779,4 +779,14 @@ mod tests {
         assert_eq!(decode_sender_name(&huge), Progress::Need(1004 - 7));
         assert_eq!(sender_port_name("/w (recv pm)"), "/w");
     }
+
+    #[test]
+    fn yarp_numbers() {
+        assert_eq!(
+            yarp_number(10002),
+            [b'Y', b'A', 0x12, 0x27, 0, 0, b'R', b'P']
+        );
+        assert_eq!(parse_yarp_number(&yarp_number(-5)), Some(-5));
+        assert_eq!(parse_yarp_number(b"NAME_SER"), None);
+    }
 }

@@ -314,4 +314,28 @@ mod tests {
             Err(CommandError::Truncated { .. })
         ));
     }
+
+    #[test]
+    fn body_follows_either_form() {
+        // Key-byte form: the body starts right after the 8 bytes.
+        let key = [0, 0, 0, 0, b'~', b'd', 0, 1, 9];
+        let (c, used) = PortCommand::decode_binary(&key).unwrap();
+        assert_eq!((c.key(), &key[used..]), ('d', &[9u8][..]));
+        // String form: the body starts after the NUL.
+        let s = [2, 0, 0, 0, b'~', 0, 0, 1, b'd', 0, 7];
+        let (c, used) = PortCommand::decode_binary(&s).unwrap();
+        assert_eq!((c.key(), &s[used..]), ('d', &[7u8][..]));
+        assert!(PortCommand::decode_binary(&[0, 0, 0, 0, b'x', b'd', 0, 1]).is_err());
+        assert!(PortCommand::decode_binary(&[2, 0, 0, 0, b'~', 0, 0, 1, b'd']).is_err());
+        assert!(PortCommand::decode_binary(&[1, 2, 3]).is_err());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn decode_binary_never_panics(payload in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64)) {
+            if let Ok((_, used)) = PortCommand::decode_binary(&payload) {
+                proptest::prop_assert!(used >= BINARY_HEADER_LEN && used <= payload.len());
+            }
+        }
+    }
 }

@@ -4,17 +4,25 @@
 //! (A)/(B) the `NAME_SER` carrier (raw `NAME_SERVER …` lines and YARP's `name_ser` Bottles are
 //! the same bytes on the server side), and (C) the ordinary port protocol: the `CONNACK`/`CONNECT`
 //! text carriers and the `tcp`/`fast_tcp` binary carriers carrying a `d` data message. All
-//! decisions live in the sans-IO [`NameDb`]; this module only moves bytes and bounds them.
+//! decisions live in the sans-IO [`NameDb`], the framing in the shared sans-IO codecs
+//! ([`crate::yarp::carrier`], [`crate::yarp::command`], the text [`LineReader`]); this module
+//! only moves bytes and bounds them.
 //!
 //! Every read is bounded (line length, message size), a peer that sends something malformed
 //! loses only its own connection (with one `tracing` warning), and the number of concurrent
 //! connections is capped.
 
 use crate::yarp::bottle::{Bottle, DecodeError, Vocab};
+use crate::yarp::carrier::{
+    decode_message, decode_sender_name, encode_header_reply, sender_port_name, Carrier, FrameError,
+    Limits, Progress, TCP_ACK, TEXT_ACK,
+};
+use crate::yarp::command::{CommandError, PortCommand};
 use crate::yarp::names::{
     FramingError, LineReader, NameDb, NameDbError, NameSerFilter, Registration, Reply,
-    DEFAULT_NAMESPACE, NAME_SER_MAGIC,
+    DEFAULT_NAMESPACE,
 };
+use bytes::{Bytes, BytesMut};
 use std::io;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,6 +33,9 @@ use tokio::net::{TcpListener, TcpStream, ToSocketAddrs};
 use tokio::sync::{watch, Semaphore};
 use tokio::task::JoinSet;
 use tracing::{debug, warn};
+
+/// Largest read-buffer growth per read call on the tcp carriers.
+const READ_CHUNK: usize = 64 * 1024;
 
 /// Settings of an embedded name server.
 #[derive(Clone, Debug)]
@@ -236,20 +247,12 @@ pub enum ConnectionError {
     /// A text line or text message over its limit.
     #[error("{0}")]
     Framing(#[from] FramingError),
-    /// A tcp message index that is not `YA 0A 00 00 00 RP` + lengths.
-    #[error("bad message index: {0}")]
-    BadIndex(String),
-    /// A tcp message longer than allowed.
-    #[error("message of {len} bytes exceeds the limit of {limit}")]
-    TooLarge {
-        /// Declared length.
-        len: u64,
-        /// Limit.
-        limit: usize,
-    },
+    /// tcp framing that breaks the rules: a bad index, a message over the limit, an empty one.
+    #[error("bad tcp framing: {0}")]
+    TcpFraming(#[from] FrameError),
     /// A payload that does not start with a port command.
     #[error("bad port command: {0}")]
-    BadPortCommand(String),
+    BadPortCommand(#[from] CommandError),
     /// A message body that is not a binary Bottle.
     #[error("bad Bottle: {0}")]
     BadBottle(#[from] DecodeError),
@@ -299,19 +302,6 @@ async fn read_upto<R: AsyncRead + Unpin>(r: &mut R, buf: &mut [u8]) -> io::Resul
     Ok(got)
 }
 
-/// Reads exactly `buf.len()` bytes; EOF is [`ConnectionError::Truncated`].
-async fn read_full<R: AsyncRead + Unpin>(
-    r: &mut R,
-    buf: &mut [u8],
-    idle: Option<Duration>,
-) -> Result<()> {
-    let n = within(idle, read_upto(r, buf)).await?;
-    if n < buf.len() {
-        return Err(ConnectionError::Truncated);
-    }
-    Ok(())
-}
-
 /// Writes all of `data` within the configured write timeout.
 async fn send(stream: &mut TcpStream, data: &[u8], ctx: &Context) -> Result<()> {
     within(Some(ctx.config.write_timeout), stream.write_all(data)).await
@@ -341,18 +331,11 @@ async fn serve(mut stream: TcpStream, peer: SocketAddr, ctx: &Context) -> Result
         return Ok(());
     }
     let host = peer_host(peer);
-    match &header {
-        h if h == NAME_SER_MAGIC => serve_name_ser(stream, &host, ctx).await,
-        b"CONNACK " => serve_text(stream, &host, ctx, true).await,
-        b"CONNECT " => serve_text(stream, &host, ctx, false).await,
-        h if h[0] == b'Y' && h[1] == b'A' && h[6] == b'R' && h[7] == b'P' => {
-            let spec = i32::from_le_bytes([h[2], h[3], h[4], h[5]]) - 7777;
-            if spec.rem_euclid(16) == 3 {
-                serve_tcp(stream, &host, ctx, spec & 128 != 0).await
-            } else {
-                refuse(stream, header).await
-            }
-        }
+    match Carrier::identify(&header) {
+        Some(Carrier::NameSer) => serve_name_ser(stream, &host, ctx).await,
+        Some(Carrier::TextAck) => serve_text(stream, &host, ctx, true).await,
+        Some(Carrier::Text) => serve_text(stream, &host, ctx, false).await,
+        Some(c @ (Carrier::Tcp | Carrier::FastTcp)) => serve_tcp(stream, &host, ctx, c).await,
         _ => refuse(stream, header).await,
     }
 }
@@ -468,37 +451,43 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
     let Some(sender) = input.line(&mut stream).await? else {
         return Ok(());
     };
-    let sender = sender.split_whitespace().next().unwrap_or("").to_string();
-    send(&mut stream, format!("Welcome {sender}\r\n").as_bytes(), ctx).await?;
-    while let Some(command) = input.line(&mut stream).await? {
-        let Some(key) = command.chars().next() else {
+    let sender = sender_port_name(&sender).to_string();
+    let carrier = if ack { Carrier::TextAck } else { Carrier::Text };
+    send(
+        &mut stream,
+        &encode_header_reply(carrier, ctx.local_port, &sender),
+        ctx,
+    )
+    .await?;
+    while let Some(line) = input.line(&mut stream).await? {
+        // Only an empty line fails to be a command; a human at a telnet prompt pressed RETURN.
+        let Ok(command) = PortCommand::from_text_line(&line) else {
             continue;
         };
         let mut out = Vec::new();
-        match key {
-            'd' | 'D' => {
+        match command {
+            PortCommand::Data { reply, .. } => {
                 let text = input.bottle(&mut stream).await?;
-                let reply = run_request(ctx, &text, host)?;
-                if ack && key == 'd' {
-                    out.extend(reply.render(true));
+                let answer = run_request(ctx, &text, host)?;
+                if ack && reply {
+                    out.extend(answer.render(true));
                 }
             }
-            'a' => {
+            PortCommand::Admin => {
                 let cmd = Bottle::parse_text(&input.bottle(&mut stream).await?);
                 if ack {
                     out.extend(admin_reply(&cmd).to_text().as_bytes());
                     out.extend(b"\r\n");
                 }
             }
-            'q' => {
+            PortCommand::Quit => {
                 if ack {
-                    send(&mut stream, b"<ACK>\r\n", ctx).await?;
+                    send(&mut stream, TEXT_ACK, ctx).await?;
                 }
                 return Ok(());
             }
-            '*' => {
+            PortCommand::Describe => {
                 // What any YARP port answers to `*` on a text connection (`yarp ping`).
-                let carrier = if ack { "text_ack" } else { "text" };
                 let ns = &ctx.config.namespace;
                 out.extend(
                     format!(
@@ -509,10 +498,10 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
                     .as_bytes(),
                 );
             }
-            _ => debug!(command, "name server: port command ignored"),
+            _ => debug!(command = line, "name server: port command ignored"),
         }
         if ack {
-            out.extend(b"<ACK>\r\n");
+            out.extend(TEXT_ACK);
         }
         if !out.is_empty() {
             send(&mut stream, &out, ctx).await?;
@@ -521,165 +510,105 @@ async fn serve_text(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool)
     Ok(())
 }
 
-// ---------------------------------------------------------------------------------------------
-// Minimal tcp-carrier framing, private to the name server.
-// TEMPORARY: the shared codecs (src/yarp/carrier.rs, src/yarp/command.rs) are being written
-// concurrently; this block decodes only what a name server needs and will be replaced by them.
-// ---------------------------------------------------------------------------------------------
-
-/// The YARP number `YA <v> RP`.
-fn yarp_number(v: i32) -> [u8; 8] {
-    let b = v.to_le_bytes();
-    [b'Y', b'A', b[0], b[1], b[2], b[3], b'R', b'P']
+/// Buffered binary input for the tcp carriers: bytes are read until a sans-IO decoder of
+/// [`crate::yarp::carrier`] completes a frame (the decoders check every length field against
+/// the limits before the bytes it announces are awaited).
+struct FrameInput {
+    buf: BytesMut,
+    idle: Option<Duration>,
 }
 
-fn read_yarp_number(h: &[u8; 8]) -> Option<i32> {
-    (h[0] == b'Y' && h[1] == b'A' && h[6] == b'R' && h[7] == b'P')
-        .then(|| i32::from_le_bytes([h[2], h[3], h[4], h[5]]))
-}
-
-/// Splits a payload into its port-command key and the body after the command.
-fn split_port_command(payload: &[u8]) -> Result<(u8, &[u8])> {
-    if payload.len() < 8 {
-        return Err(ConnectionError::BadPortCommand(format!(
-            "{} bytes, need 8",
-            payload.len()
-        )));
+impl FrameInput {
+    /// Reads until `decode` completes a frame; returns its value and bytes, removed from the
+    /// buffer. `None` when the peer closed before the frame's first byte.
+    async fn frame<T>(
+        &mut self,
+        stream: &mut TcpStream,
+        decode: impl Fn(&[u8]) -> std::result::Result<Progress<T>, FrameError>,
+    ) -> Result<Option<(T, Bytes)>> {
+        loop {
+            match decode(&self.buf)? {
+                Progress::Done(v, used) => return Ok(Some((v, self.buf.split_to(used).freeze()))),
+                Progress::Need(n) => {
+                    // Memory follows the bytes that really arrive, never a length field.
+                    self.buf.reserve(n.clamp(1, READ_CHUNK));
+                    let got = within(self.idle, stream.read_buf(&mut self.buf)).await?;
+                    if got == 0 {
+                        if self.buf.is_empty() {
+                            return Ok(None);
+                        }
+                        return Err(ConnectionError::Truncated);
+                    }
+                }
+            }
+        }
     }
-    if payload[4] != b'~' {
-        return Err(ConnectionError::BadPortCommand(format!(
-            "byte 4 is {:#04x}, not '~'",
-            payload[4]
-        )));
-    }
-    if payload[5] != 0 {
-        return Ok((payload[5], &payload[8..]));
-    }
-    let rest = &payload[8..];
-    let end = rest
-        .iter()
-        .position(|&b| b == 0)
-        .ok_or_else(|| ConnectionError::BadPortCommand("string command without NUL".into()))?;
-    let key = rest.first().copied().filter(|_| end > 0).unwrap_or(0);
-    Ok((key, &rest[end + 1..]))
 }
 
 /// Transport (C) over `tcp` (acks) or `fast_tcp` (none): index-framed messages.
-async fn serve_tcp(mut stream: TcpStream, host: &str, ctx: &Context, ack: bool) -> Result<()> {
-    let idle = ctx.config.idle_timeout;
-    let mut len = [0u8; 4];
-    read_full(&mut stream, &mut len, idle).await?;
-    // YARP clamps the sender-name length the same way.
-    let name_len = i32::from_le_bytes(len).clamp(1, 1000) as usize;
-    let mut name = vec![0u8; name_len];
-    read_full(&mut stream, &mut name, idle).await?;
-    let sender: String =
-        String::from_utf8_lossy(name.split(|&b| b == 0).next().unwrap_or(&[])).into_owned();
+async fn serve_tcp(
+    mut stream: TcpStream,
+    host: &str,
+    ctx: &Context,
+    carrier: Carrier,
+) -> Result<()> {
+    let limits = Limits {
+        max_message: ctx.config.max_message,
+    };
+    let ack = carrier.requires_ack();
+    let mut input = FrameInput {
+        buf: BytesMut::with_capacity(4096),
+        idle: ctx.config.idle_timeout,
+    };
+    let Some((sender, _)) = input
+        .frame(&mut stream, |b| Ok(decode_sender_name(b)))
+        .await?
+    else {
+        return Err(ConnectionError::Truncated);
+    };
     debug!(sender, "name server: tcp input");
-    send(&mut stream, &yarp_number(i32::from(ctx.local_port)), ctx).await?;
+    send(
+        &mut stream,
+        &encode_header_reply(carrier, ctx.local_port, &sender),
+        ctx,
+    )
+    .await?;
     loop {
-        let mut prefix = [0u8; 8];
-        let n = within(idle, read_upto(&mut stream, &mut prefix)).await?;
-        if n == 0 {
+        let Some((range, frame)) = input
+            .frame(&mut stream, |b| decode_message(b, limits))
+            .await?
+        else {
             return Ok(());
-        }
-        if n < 8 {
-            return Err(ConnectionError::Truncated);
-        }
-        if read_yarp_number(&prefix) != Some(10) {
-            return Err(ConnectionError::BadIndex(format!("prefix {prefix:02x?}")));
-        }
-        let mut secondary = [0u8; 10];
-        read_full(&mut stream, &mut secondary, idle).await?;
-        let count = usize::from(secondary[0]) + usize::from(secondary[1]);
-        let mut lens = vec![0u8; count * 4];
-        read_full(&mut stream, &mut lens, idle).await?;
-        let mut total: u64 = 0;
-        for c in lens.chunks_exact(4) {
-            let l = i32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            if l < 0 {
-                return Err(ConnectionError::BadIndex(format!(
-                    "negative block length {l}"
-                )));
-            }
-            total += l as u64;
-        }
-        if total > ctx.config.max_message as u64 {
-            return Err(ConnectionError::TooLarge {
-                len: total,
-                limit: ctx.config.max_message,
-            });
-        }
-        if total == 0 {
-            return Err(ConnectionError::BadIndex("empty message".into()));
-        }
-        let mut payload = vec![0u8; total as usize];
-        read_full(&mut stream, &mut payload, idle).await?;
-        let (key, body) = split_port_command(&payload)?;
+        };
+        let (command, n) = PortCommand::decode_binary(&frame[range.clone()])?;
+        let body = &frame[range.start + n..range.end];
         let mut out = Vec::new();
-        match key {
-            b'd' | b'D' => {
+        match command {
+            PortCommand::Data { reply, .. } => {
                 let (cmd, _) = Bottle::decode_prefix(body)?;
                 debug!(request = %cmd, "name server");
-                let reply = lock(&ctx.db).apply(&cmd, Some(host))?;
-                if key == b'd' {
-                    out.extend(reply.render(false));
+                let answer = lock(&ctx.db).apply(&cmd, Some(host))?;
+                if reply {
+                    out.extend(answer.render(false));
                 }
             }
-            b'a' => {
+            PortCommand::Admin => {
                 let (cmd, _) = Bottle::decode_prefix(body)?;
                 admin_reply(&cmd).encode(&mut out);
             }
-            b'q' => {
+            PortCommand::Quit => {
                 if ack {
-                    send(&mut stream, &yarp_number(0), ctx).await?;
+                    send(&mut stream, &TCP_ACK, ctx).await?;
                 }
                 return Ok(());
             }
-            other => debug!(key = other, "name server: port command ignored"),
+            other => debug!(command = %other, "name server: port command ignored"),
         }
         if ack {
-            out.extend(yarp_number(0));
+            out.extend(TCP_ACK);
         }
         if !out.is_empty() {
             send(&mut stream, &out, ctx).await?;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn port_command_forms() {
-        assert_eq!(
-            split_port_command(&[0, 0, 0, 0, b'~', b'd', 0, 1, 9]).unwrap(),
-            (b'd', &[9u8][..])
-        );
-        let s = [2, 0, 0, 0, b'~', 0, 0, 1, b'd', 0, 7];
-        assert_eq!(split_port_command(&s).unwrap(), (b'd', &[7u8][..]));
-        assert!(split_port_command(&[0, 0, 0, 0, b'x', b'd', 0, 1]).is_err());
-        assert!(split_port_command(&[2, 0, 0, 0, b'~', 0, 0, 1, b'd']).is_err());
-        assert!(split_port_command(&[1, 2, 3]).is_err());
-    }
-
-    proptest::proptest! {
-        #[test]
-        fn port_command_split_never_panics(payload in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64)) {
-            if let Ok((_, body)) = split_port_command(&payload) {
-                proptest::prop_assert!(body.len() + 8 <= payload.len());
-            }
-        }
-    }
-
-    #[test]
-    fn yarp_numbers() {
-        assert_eq!(
-            yarp_number(10002),
-            [b'Y', b'A', 0x12, 0x27, 0, 0, b'R', b'P']
-        );
-        assert_eq!(read_yarp_number(&yarp_number(-5)), Some(-5));
-        assert_eq!(read_yarp_number(b"NAME_SER"), None);
     }
 }

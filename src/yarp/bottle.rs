@@ -125,6 +125,17 @@ impl Value {
         }
     }
 
+    /// The value as YARP's `asInt32()` reads any element: integers wrap, floats truncate,
+    /// vocabs give their code, everything else is 0.
+    pub fn as_i32_like_yarp(&self) -> i32 {
+        match *self {
+            Value::Float64(f) => f as i32,
+            Value::Float32(f) => f as i32,
+            Value::Vocab(x) => x.0,
+            _ => self.as_i64().map(|x| x as i32).unwrap_or(0),
+        }
+    }
+
     /// The value as a float, converting any numeric kind (as YARP's `asFloat64`).
     pub fn as_f64(&self) -> Option<f64> {
         match *self {

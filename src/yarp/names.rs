@@ -239,16 +239,6 @@ fn value_text(v: &Value) -> String {
     }
 }
 
-/// YARP's `asInt32()` on a request element.
-fn as_i32(v: &Value) -> i32 {
-    match v {
-        Value::Float64(f) => *f as i32,
-        Value::Float32(f) => *f as i32,
-        Value::Vocab(x) => x.0,
-        other => other.as_i64().map(|x| x as i32).unwrap_or(0),
-    }
-}
-
 /// Drops a leading `NAME_SERVER` word and then a leading `bot` word.
 fn strip_prefix_words(cmd: &Bottle) -> (bool, &[Value]) {
     let mut words: &[Value] = &cmd.0;
@@ -277,7 +267,10 @@ impl Command {
                     name: s(1),
                     carrier: auto(2),
                     host: auto(3),
-                    port: w.get(4).map(as_i32).filter(|&p| p != 0 && p != -1),
+                    port: w
+                        .get(4)
+                        .map(Value::as_i32_like_yarp)
+                        .filter(|&p| p != 0 && p != -1),
                     wire_type: w.get(5).map(|v| as_string(Some(v))),
                 }
             }

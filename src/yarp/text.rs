@@ -205,7 +205,7 @@ fn smart_value(tok: &str) -> Value {
         b'{' => {
             let inner = Bottle::parse_text(strip_ends(tok));
             // YARP keeps the low byte of each element's int32 value.
-            Value::Blob(inner.iter().map(|v| as_i32_like_yarp(v) as u8).collect())
+            Value::Blob(inner.iter().map(|v| v.as_i32_like_yarp() as u8).collect())
         }
         _ => {
             let s = unquote(tok);
@@ -219,16 +219,6 @@ fn smart_value(tok: &str) -> Value {
             }
             Value::String(s)
         }
-    }
-}
-
-/// YARP's `asInt32()` on any element: numbers convert, everything else is 0.
-fn as_i32_like_yarp(v: &Value) -> i32 {
-    match v {
-        Value::Float64(f) => *f as i32,
-        Value::Float32(f) => *f as i32,
-        Value::Vocab(x) => x.0,
-        other => other.as_i64().map(|x| x as i32).unwrap_or(0),
     }
 }
 

@@ -43,94 +43,96 @@ impl fmt::Display for Value {
     }
 }
 
+/// What YARP's text scanner makes of one character (see [`Scanner::step`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Step {
+    /// Part of the current token (escaped characters and backslashes included).
+    Keep,
+    /// Ends the current token (a separator at top level).
+    Split,
+    /// Whitespace before a token begins.
+    Skip,
+}
+
+/// YARP's text scanner (`BottleImpl::fromString`): tracks quotes, `(…)`/`{…}` nesting and
+/// backslash escapes. Tokenizing and the completeness check of the text carriers run it alike.
+#[derive(Default)]
+struct Scanner {
+    quoted: bool,
+    back: bool,
+    begun: bool,
+    nested: i64,
+    nested_alt: i64,
+}
+
+impl Scanner {
+    /// Feeds one character: separators are space, tab, CR, LF and comma outside quotes and
+    /// outside `(…)`/`{…}`; a backslash keeps the next character (and itself) in the token.
+    fn step(&mut self, ch: char) -> Step {
+        if self.back {
+            self.back = false;
+            return Step::Keep;
+        }
+        if !self.begun && !matches!(ch, ' ' | '\t' | '\n' | '\r') {
+            self.begun = true;
+        }
+        if !self.begun {
+            return Step::Skip;
+        }
+        if ch == '"' {
+            self.quoted = !self.quoted;
+        }
+        if !self.quoted {
+            match ch {
+                '(' => self.nested += 1,
+                ')' => self.nested -= 1,
+                '{' => self.nested_alt += 1,
+                '}' => self.nested_alt -= 1,
+                _ => {}
+            }
+        }
+        if ch == '\\' {
+            self.back = true;
+            Step::Keep
+        } else if !self.quoted
+            && matches!(ch, ',' | ' ' | '\t' | '\n' | '\r')
+            && self.nested_alt == 0
+            && self.nested == 0
+        {
+            self.begun = false;
+            Step::Split
+        } else {
+            Step::Keep
+        }
+    }
+
+    /// Whether quotes, parentheses and braces are all closed.
+    fn is_balanced(&self) -> bool {
+        self.nested == 0 && self.nested_alt == 0 && !self.quoted
+    }
+}
+
 /// Whether `text` is a complete Bottle: quotes, parentheses and braces all closed.
 ///
 /// A text carrier keeps reading lines (joined with LF) until this holds.
 pub fn is_complete(text: &str) -> bool {
-    let (mut quoted, mut back, mut begun) = (false, false, false);
-    let (mut nested, mut nested_alt) = (0i64, 0i64);
+    let mut scanner = Scanner::default();
     for ch in text.chars().chain(std::iter::once(' ')) {
-        if back {
-            back = false;
-            continue;
-        }
-        if !begun && !matches!(ch, ' ' | '\t' | '\n' | '\r') {
-            begun = true;
-        }
-        if !begun {
-            continue;
-        }
-        if ch == '"' {
-            quoted = !quoted;
-        }
-        if !quoted {
-            match ch {
-                '(' => nested += 1,
-                ')' => nested -= 1,
-                '{' => nested_alt += 1,
-                '}' => nested_alt -= 1,
-                _ => {}
-            }
-        }
-        if ch == '\\' {
-            back = true;
-        } else if !quoted
-            && matches!(ch, ' ' | '\t' | '\n' | '\r')
-            && nested == 0
-            && nested_alt == 0
-        {
-            begun = false;
-        }
+        scanner.step(ch);
     }
-    nested == 0 && nested_alt == 0 && !quoted
+    scanner.is_balanced()
 }
 
-/// Splits a line into top-level tokens (YARP `BottleImpl::fromString`): separators are space,
-/// tab, CR, LF and comma outside quotes and outside `(…)`/`{…}`; a backslash keeps the next
-/// character (and itself) in the token.
+/// Splits a line into top-level tokens (YARP `BottleImpl::fromString`), as [`Scanner`] says.
 fn tokenize(line: &str) -> Vec<String> {
     let mut toks = Vec::new();
     let mut arg = String::new();
-    let (mut quoted, mut back, mut begun) = (false, false, false);
-    let (mut nested, mut nested_alt) = (0i64, 0i64);
+    let mut scanner = Scanner::default();
     for ch in line.chars().chain(std::iter::once(' ')) {
-        if back {
-            arg.push(ch);
-            back = false;
-            continue;
-        }
-        if !begun && !matches!(ch, ' ' | '\t' | '\n' | '\r') {
-            begun = true;
-        }
-        if !begun {
-            continue;
-        }
-        if ch == '"' {
-            quoted = !quoted;
-        }
-        if !quoted {
-            match ch {
-                '(' => nested += 1,
-                ')' => nested -= 1,
-                '{' => nested_alt += 1,
-                '}' => nested_alt -= 1,
-                _ => {}
-            }
-        }
-        if ch == '\\' {
-            back = true;
-            arg.push(ch);
-        } else if !quoted
-            && matches!(ch, ',' | ' ' | '\t' | '\n' | '\r')
-            && nested_alt == 0
-            && nested == 0
-        {
-            if !arg.is_empty() {
-                toks.push(std::mem::take(&mut arg));
-            }
-            begun = false;
-        } else {
-            arg.push(ch);
+        match scanner.step(ch) {
+            Step::Keep => arg.push(ch),
+            Step::Split if !arg.is_empty() => toks.push(std::mem::take(&mut arg)),
+            Step::Split | Step::Skip => {}
         }
     }
     toks

@@ -217,33 +217,12 @@ impl Protocol {
                 )
             };
             let trial: u32 = cell(0).parse().map_err(|_| bad(0, "a trial number"))?;
-            let weight = match cell(2) {
-                "W1" => Weight::W1,
-                "W2" => Weight::W2,
-                _ => return Err(bad(2, "W1 or W2")),
-            };
-            let carefulness = match cell(3) {
-                "NC" => Carefulness::NC,
-                "C" => Carefulness::C,
-                _ => return Err(bad(3, "NC or C")),
-            };
-            let start = match cell(4) {
-                "shelf" => Start::Shelf,
-                "scale" => Start::Scale,
-                _ => return Err(bad(4, "shelf or scale")),
-            };
-            let shelf_level = match cell(5) {
-                "low" => ShelfLevel::Low,
-                "high" => ShelfLevel::High,
-                _ => return Err(bad(5, "low or high")),
-            };
-            let shelf_position = match cell(6) {
-                "far_left" => ShelfPosition::FarLeft,
-                "left" => ShelfPosition::Left,
-                "right" => ShelfPosition::Right,
-                "far_right" => ShelfPosition::FarRight,
-                _ => return Err(bad(6, "far_left, left, right or far_right")),
-            };
+            let weight = label(cell(2)).ok_or_else(|| bad(2, "W1 or W2"))?;
+            let carefulness = label(cell(3)).ok_or_else(|| bad(3, "NC or C"))?;
+            let start = label(cell(4)).ok_or_else(|| bad(4, "shelf or scale"))?;
+            let shelf_level = label(cell(5)).ok_or_else(|| bad(5, "low or high"))?;
+            let shelf_position =
+                label(cell(6)).ok_or_else(|| bad(6, "far_left, left, right or far_right"))?;
             let position_number: u32 = cell(8)
                 .parse()
                 .ok()
@@ -283,6 +262,15 @@ impl Protocol {
                 .collect(),
         }
     }
+}
+
+/// A label cell (`W1`, `NC`, `shelf`, `far_left`, …) read through the label's serde name, so
+/// that the trial table and `session.toml` spell every label the same way.
+fn label<T: serde::de::DeserializeOwned>(cell: &str) -> Option<T> {
+    use serde::de::IntoDeserializer;
+    let cell: serde::de::value::StrDeserializer<'_, serde::de::value::Error> =
+        cell.into_deserializer();
+    T::deserialize(cell).ok()
 }
 
 /// Parses a trial selection such as `17-24,40,77-80`.

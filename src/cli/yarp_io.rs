@@ -12,8 +12,9 @@ use clap::Args;
 use std::process::ExitCode;
 use std::time::{Duration, SystemTime};
 
-/// Where the name server is: `--server HOST:PORT`, else the YARP conf file.
-#[derive(Args, Debug, Clone)]
+/// Where the name server is: `--server HOST:PORT`, else the YARP conf file (shared by every
+/// `careful yarp` command that asks a name server).
+#[derive(Args, Debug, Clone, Default)]
 pub struct NameServerArg {
     /// `HOST:PORT` of the name server (default: from the YARP conf file).
     #[arg(long, value_name = "HOST:PORT")]

@@ -2,9 +2,9 @@
 //! (other tools add their variants to [`YarpCommand`]) and the name-server commands:
 //! `careful yarp server` (an embedded `yarpserver`) and `careful yarp name …` (like `yarp name`).
 
+use super::yarp_io::NameServerArg;
 use crate::yarp::conf::{self, ConfEnv, ServerAddress};
 use crate::yarp::names::{Registration, END_OF_MESSAGE};
-use crate::yarp::net::nameclient::NameClient;
 use crate::yarp::net::nameserver::{NameServer, NameServerConfig};
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
@@ -51,14 +51,14 @@ pub struct ServerArgs {
 #[derive(Subcommand, Debug)]
 pub enum NameCommand {
     /// Lists every registration.
-    List(ServerChoice),
+    List(NameServerArg),
     /// Shows where a port is.
     Query {
         /// Port name.
         name: String,
         /// Which name server to ask.
         #[command(flatten)]
-        server: ServerChoice,
+        server: NameServerArg,
     },
     /// Registers a port name (server-chosen address, or HOST and PORT).
     Register {
@@ -70,7 +70,7 @@ pub enum NameCommand {
         port: Option<u16>,
         /// Which name server to ask.
         #[command(flatten)]
-        server: ServerChoice,
+        server: NameServerArg,
     },
     /// Removes a registration.
     Unregister {
@@ -78,33 +78,8 @@ pub enum NameCommand {
         name: String,
         /// Which name server to ask.
         #[command(flatten)]
-        server: ServerChoice,
+        server: NameServerArg,
     },
-}
-
-/// Which name server to ask.
-#[derive(Args, Debug, Clone, Default)]
-pub struct ServerChoice {
-    /// `HOST:PORT` of the name server (default: from the YARP conf file).
-    #[arg(long, value_name = "HOST:PORT")]
-    pub server: Option<String>,
-}
-
-impl ServerChoice {
-    fn client(&self) -> anyhow::Result<NameClient> {
-        match &self.server {
-            Some(s) => {
-                let (host, port) = s
-                    .rsplit_once(':')
-                    .with_context(|| format!("--server {s:?}: expected HOST:PORT"))?;
-                let port: u16 = port
-                    .parse()
-                    .with_context(|| format!("--server {s:?}: port {port:?} is not a number"))?;
-                Ok(NameClient::new(host, port))
-            }
-            None => Ok(NameClient::locate()?),
-        }
-    }
 }
 
 /// Runs one `careful yarp …` command.

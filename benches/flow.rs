@@ -109,19 +109,7 @@ fn bench_farneback(frames: &[Image], repeats: usize) -> (f64, Option<f64>) {
         .expect("mat");
     measure(repeats, greys.len() - 1, || {
         for w in greys.windows(2) {
-            opencv::video::calc_optical_flow_farneback(
-                &w[0],
-                &w[1],
-                &mut flow,
-                p.pyr_scale,
-                p.levels,
-                p.winsize,
-                p.iterations,
-                p.poly_n,
-                p.poly_sigma,
-                p.flags(),
-            )
-            .expect("farneback");
+            p.calc(&w[0], &w[1], &mut flow).expect("farneback");
         }
     })
 }

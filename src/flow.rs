@@ -76,6 +76,23 @@ impl FarnebackParams {
         }
     }
 
+    /// Runs OpenCV's Farneback with these parameters: the dense flow from `prev` to `next`
+    /// (8-bit grey) into `flow` (CV_32FC2, reused between calls).
+    pub fn calc(&self, prev: &Mat, next: &Mat, flow: &mut Mat) -> opencv::Result<()> {
+        opencv::video::calc_optical_flow_farneback(
+            prev,
+            next,
+            flow,
+            self.pyr_scale,
+            self.levels,
+            self.winsize,
+            self.iterations,
+            self.poly_n,
+            self.poly_sigma,
+            self.flags(),
+        )
+    }
+
     fn check(&self) -> Result<(), FlowError> {
         let bad = |field: &'static str, value: String| Err(FlowError::BadParam { field, value });
         if !(self.pyr_scale > 0.0 && self.pyr_scale < 1.0) {
@@ -325,19 +342,8 @@ impl FlowEstimator {
             self.have_prev = true;
             return Ok(None);
         }
-        let p = &self.farneback;
-        opencv::video::calc_optical_flow_farneback(
-            &self.prev,
-            &self.next,
-            &mut self.flow,
-            p.pyr_scale,
-            p.levels,
-            p.winsize,
-            p.iterations,
-            p.poly_n,
-            p.poly_sigma,
-            p.flags(),
-        )?;
+        self.farneback
+            .calc(&self.prev, &self.next, &mut self.flow)?;
         std::mem::swap(&mut self.prev, &mut self.next);
         let field = self.flow.data_typed::<Vec2f>()?;
         Ok(Some(moving_mean(field, self.threshold)))

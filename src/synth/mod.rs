@@ -208,10 +208,18 @@ pub fn synthesize_subject(
     let timeline = Timeline::plan(p, traits, &cfg.protocol.trials, start + 1.0, &mut plan_rng);
     let end = timeline.end + 1.0;
 
-    let mocap_frames = write_mocap(cfg, subject, &timeline, start, end, &dir)?;
-    let key_presses = write_keys(cfg, subject, &timeline, start, end, &dir)?;
+    let window = Window {
+        cfg,
+        subject,
+        tl: &timeline,
+        start,
+        end,
+        dir: &dir,
+    };
+    let mocap_frames = write_mocap(&window)?;
+    let key_presses = write_keys(&window)?;
     let camera_frames = match cfg.camera {
-        Some(kind) => write_camera(cfg, subject, kind, &timeline, start, end, &dir)?,
+        Some(kind) => write_camera(&window, kind)?,
         None => 0,
     };
 
@@ -289,25 +297,49 @@ pub fn synthesize_subject(
     })
 }
 
-fn write_mocap(
-    cfg: &SynthConfig,
+/// One subject's recording window: what every stream writer needs.
+struct Window<'a> {
+    cfg: &'a SynthConfig,
     subject: u32,
-    tl: &Timeline,
+    tl: &'a Timeline,
     start: f64,
     end: f64,
-    dir: &Path,
-) -> Result<u64, SynthError> {
-    let p = &cfg.params;
-    let mut w = DumpWriter::create_at(&dir.join("mocap"), DumpOptions::bottles())?;
-    w.connection(start - 0.5, MOCAP_PORT, true)?;
-    let mut tick_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 2));
-    let mut marker_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 3));
+    dir: &'a Path,
+}
+
+impl Window<'_> {
+    /// The subject's random stream for one purpose (see [`sub_seed`]).
+    fn rng(&self, purpose: u64) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(sub_seed(self.cfg.seed, self.subject, purpose))
+    }
+
+    /// Opens the dumper folder `folder`, logging the connection from `port` half a second
+    /// before the window starts.
+    fn open(&self, folder: &str, port: &str, opts: DumpOptions) -> Result<DumpWriter, SynthError> {
+        let mut w = DumpWriter::create_at(&self.dir.join(folder), opts)?;
+        w.connection(self.start - 0.5, port, true)?;
+        Ok(w)
+    }
+
+    /// Logs the disconnection from `port` half a second after the window and closes the folder.
+    fn close(&self, mut w: DumpWriter, port: &str) -> Result<(), SynthError> {
+        w.connection(self.end + 0.5, port, false)?;
+        w.finish()?;
+        Ok(())
+    }
+}
+
+fn write_mocap(win: &Window) -> Result<u64, SynthError> {
+    let (p, tl) = (&win.cfg.params, win.tl);
+    let mut w = win.open("mocap", MOCAP_PORT, DumpOptions::bottles())?;
+    let mut tick_rng = win.rng(2);
+    let mut marker_rng = win.rng(3);
     let mut sampler = MarkerSampler::new(p);
     let dt = 1.0 / p.mocap.rate_hz;
     let mut hint = 0usize;
     let mut stored = 0u64;
     let mut values = Vec::with_capacity(60);
-    for tick in timing::TickSource::new(p.mocap, start, end, &mut tick_rng) {
+    for tick in timing::TickSource::new(p.mocap, win.start, win.end, &mut tick_rng) {
         let (pos, att) = tl.hand(tick.acquired, &mut hint);
         let rows = sampler.sample(p, pos, &att, dt, &mut marker_rng);
         if tick.dropped {
@@ -345,23 +377,14 @@ fn write_mocap(
         )?;
         stored += 1;
     }
-    w.connection(end + 0.5, MOCAP_PORT, false)?;
-    w.finish()?;
+    win.close(w, MOCAP_PORT)?;
     Ok(stored)
 }
 
-fn write_keys(
-    cfg: &SynthConfig,
-    subject: u32,
-    tl: &Timeline,
-    start: f64,
-    end: f64,
-    dir: &Path,
-) -> Result<u64, SynthError> {
-    let p = &cfg.params;
-    let mut w = DumpWriter::create_at(&dir.join("keys"), DumpOptions::bottles())?;
-    w.connection(start - 0.5, KEYS_PORT, true)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 4));
+fn write_keys(win: &Window) -> Result<u64, SynthError> {
+    let (p, tl) = (&win.cfg.params, win.tl);
+    let mut w = win.open("keys", KEYS_PORT, DumpOptions::bottles())?;
+    let mut rng = win.rng(4);
     let mut presses: Vec<f64> = tl.truth.iter().map(|g| g.key_press).collect();
     if let Some(last) = tl.truth.last() {
         presses.push(last.next_key_press);
@@ -380,33 +403,23 @@ fn write_keys(
         ]);
         w.write_bottle(Some(Stamp::new(n as i32, stamp)), received, &b)?;
     }
-    w.connection(end + 0.5, KEYS_PORT, false)?;
-    w.finish()?;
+    win.close(w, KEYS_PORT)?;
     Ok(presses.len() as u64)
 }
 
-fn write_camera(
-    cfg: &SynthConfig,
-    subject: u32,
-    kind: DumpType,
-    tl: &Timeline,
-    start: f64,
-    end: f64,
-    dir: &Path,
-) -> Result<u64, SynthError> {
-    let p = &cfg.params;
+fn write_camera(win: &Window, kind: DumpType) -> Result<u64, SynthError> {
+    let (p, tl) = (&win.cfg.params, win.tl);
     let opts = DumpOptions {
         kind,
         ..DumpOptions::images()
     };
-    let mut w = DumpWriter::create_at(&dir.join("camera"), opts)?;
-    w.connection(start - 0.5, CAMERA_PORT, true)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 5));
-    let renderer = camera::CameraRenderer::new(sub_seed(cfg.seed, subject, 6));
+    let mut w = win.open("camera", CAMERA_PORT, opts)?;
+    let mut rng = win.rng(5);
+    let renderer = camera::CameraRenderer::new(sub_seed(win.cfg.seed, win.subject, 6));
     let mut frame = camera::CameraRenderer::new_frame();
     let (mut hint, mut glass_hint, mut trial_hint) = (0usize, 0usize, 0usize);
     let mut stored = 0u64;
-    for tick in timing::TickSource::new(p.camera, start, end, &mut rng) {
+    for tick in timing::TickSource::new(p.camera, win.start, win.end, &mut rng) {
         if tick.dropped {
             continue;
         }
@@ -427,7 +440,6 @@ fn write_camera(
         )?;
         stored += 1;
     }
-    w.connection(end + 0.5, CAMERA_PORT, false)?;
-    w.finish()?;
+    win.close(w, CAMERA_PORT)?;
     Ok(stored)
 }

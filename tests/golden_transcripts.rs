@@ -11,6 +11,8 @@
 //! three (command, 60-byte header, pixels); our encoder uses the same split, so whole messages
 //! (index included) are compared byte for byte rather than only the concatenated payloads.
 
+mod common;
+
 use careful::yarp::bottle::{Bottle, Value};
 use careful::yarp::carrier::{
     self, decode_connection_header, decode_header_reply, decode_index, decode_tcp_ack,
@@ -565,9 +567,8 @@ fn transcript_parser_sees_every_connection() {
 
 mod replay {
     use super::*;
-    use careful::yarp::net::nameclient::NameClient;
-    use careful::yarp::net::nameserver::NameServer;
-    use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
+    use crate::common::wire::{fifo_reader, loopback_names};
+    use careful::yarp::net::{OutputPort, PortOptions};
     use std::time::Duration;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio::net::TcpStream;
@@ -589,36 +590,17 @@ mod replay {
     async fn replay_scenario(name: &str, label: &str) {
         let (conns, log) = load(name);
         let names_map = port_names(&conns);
-        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
-        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+        let (ns, names) = loopback_names().await;
         let w_name = format!("/cap/{label}/w");
         let r_name = format!("/cap/{label}/r");
         let w = OutputPort::open(&w_name, &names, PortOptions::default())
             .await
             .unwrap();
-        let r = InputPort::open(
-            &r_name,
-            &names,
-            PortOptions {
-                input_policy: InputPolicy::Fifo { bound: 8 },
-                ..PortOptions::default()
-            },
-        )
-        .await
-        .unwrap();
+        let r = fifo_reader(&r_name, &names, 8).await;
         // The replayed writer goes to a second reader: on `r` it would replace (as a duplicate
         // source) the real connection that our writer opened on [add], and the later
         // `[list] [out]` would differ from the capture.
-        let replay_r = InputPort::open(
-            &format!("/replay/{label}/r"),
-            &names,
-            PortOptions {
-                input_policy: InputPolicy::Fifo { bound: 8 },
-                ..PortOptions::default()
-            },
-        )
-        .await
-        .unwrap();
+        let replay_r = fifo_reader(&format!("/replay/{label}/r"), &names, 8).await;
         for c in port_to_port(&conns) {
             let to_acceptor = c.stream(Dir::Out);
             let mut expected = c.stream(Dir::In);
@@ -687,8 +669,7 @@ mod replay {
     async fn replay_rpc_into_our_server() {
         let (conns, _) = load("rpc");
         let names_map = port_names(&conns);
-        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
-        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+        let (ns, names) = loopback_names().await;
         // The server of the scenario: replies `ack <first word>`, as the capture's RpcServer.
         let srv = careful::yarp::net::RpcServer::open(
             "/cap/rpc/srv",

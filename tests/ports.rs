@@ -3,14 +3,17 @@
 //! bad input (oversize lengths, truncation, unknown carriers, garbage, floods, slow readers).
 //! Every wait is bounded; nothing here measures time.
 
+mod common;
+
 use careful::yarp::bottle::{Bottle, Value};
 use careful::yarp::carrier::{yarp_number, Carrier, Limits, TCP_ACK};
 use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
+use careful::yarp::net::nameserver::NameServerHandle;
 use careful::yarp::net::port::NameClient;
 use careful::yarp::net::rpc::{self, admin_call, RpcClient};
 use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions, RpcServer};
 use careful::yarp::stamp::Stamp;
+use common::wire::{fifo_reader, loopback_names};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
@@ -19,8 +22,7 @@ const WAIT: Duration = Duration::from_secs(10);
 
 /// The embedded name server on loopback port 0, and a client for it.
 async fn setup() -> (Names, NameClient) {
-    let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
-    let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+    let (ns, names) = loopback_names().await;
     (
         Names {
             server: ns,
@@ -160,16 +162,7 @@ async fn images_over_tcp_fast_tcp_and_text() {
     let w = OutputPort::open("/i/w", &names, PortOptions::default())
         .await
         .unwrap();
-    let r = InputPort::open(
-        "/i/r",
-        &names,
-        PortOptions {
-            input_policy: InputPolicy::Fifo { bound: 4 },
-            ..PortOptions::default()
-        },
-    )
-    .await
-    .unwrap();
+    let r = fifo_reader("/i/r", &names, 4).await;
     let packed: Vec<u8> = (0..321 * 240 * 3).map(|i| (i % 251) as u8).collect();
     let img = Image::from_packed(PixelCode::RGB, 321, 240, &packed).unwrap();
     for carrier in [Carrier::Tcp, Carrier::FastTcp, Carrier::Text] {
@@ -229,16 +222,7 @@ async fn mock_yarp_writer_tcp_with_d_gets_empty_reply_and_ack() {
 #[tokio::test]
 async fn mock_yarp_writer_text_and_text_ack() {
     let (_ns, names) = setup().await;
-    let r = InputPort::open(
-        "/mt/r",
-        &names,
-        PortOptions {
-            input_policy: InputPolicy::Fifo { bound: 8 },
-            ..PortOptions::default()
-        },
-    )
-    .await
-    .unwrap();
+    let r = fifo_reader("/mt/r", &names, 8).await;
     let port = r.addr().port();
     // text: Welcome is sent (a YARP text writer never reads it); a multi-line Bottle.
     let mut s = TcpStream::connect(("127.0.0.1", port)).await.unwrap();
@@ -666,16 +650,7 @@ async fn slow_reader_loses_oldest_and_never_holds_up_the_others() {
     )
     .await
     .unwrap();
-    let fast = InputPort::open(
-        "/q/fast",
-        &names,
-        PortOptions {
-            input_policy: InputPolicy::Fifo { bound: 64 },
-            ..PortOptions::default()
-        },
-    )
-    .await
-    .unwrap();
+    let fast = fifo_reader("/q/fast", &names, 64).await;
     // The slow reader: accepts, answers the header, then never acks.
     let slow = TcpListener::bind("127.0.0.1:0").await.unwrap();
     ns.insert("/q/slow", slow.local_addr().unwrap().port())
@@ -779,16 +754,7 @@ async fn a_reader_that_vanishes_is_dropped_and_the_others_keep_receiving() {
     let w = OutputPort::open("/v/w", &names, PortOptions::default())
         .await
         .unwrap();
-    let good = InputPort::open(
-        "/v/good",
-        &names,
-        PortOptions {
-            input_policy: InputPolicy::Fifo { bound: 16 },
-            ..PortOptions::default()
-        },
-    )
-    .await
-    .unwrap();
+    let good = fifo_reader("/v/good", &names, 16).await;
     // A mock text reader: reads the header, answers Welcome, reads one message, then vanishes.
     let gone = TcpListener::bind("127.0.0.1:0").await.unwrap();
     ns.insert("/v/gone", gone.local_addr().unwrap().port())

@@ -9,7 +9,7 @@ use careful::dsp::{butter_lowpass, sosfiltfilt, CausalFilter};
 use careful::segment::offline::peaks_with_prominence;
 use careful::segment::{
     compare_online_offline, segment_offline, Distribution, OfflineParams, OnlineDetector,
-    OnlineEvent, OnlineParams, TrialSpeed, Unsegmentable,
+    OnlineEvent, OnlineParams, OnlineVsOffline, TrialSpeed, Unsegmentable,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -303,6 +303,22 @@ fn flow_trials(n: usize, seed: u64) -> Vec<(Trial, Vec<f64>)> {
         .collect()
 }
 
+/// Compares the online detector with the offline rule over `speeds` (default offline
+/// parameters) and prints the error and delay distributions.
+fn compare_and_show(speeds: &[TrialSpeed], online: &OnlineParams) -> OnlineVsOffline {
+    let r = compare_online_offline(speeds, &OfflineParams::default(), online).unwrap();
+    for (name, d) in [
+        ("start error", &r.start_error),
+        ("re-dated start error", &r.redated_start_error),
+        ("end error", &r.end_error),
+        ("start delay", &r.start_delay),
+        ("end delay", &r.end_delay),
+    ] {
+        show(name, d);
+    }
+    r
+}
+
 fn show(name: &str, d: &Distribution) {
     eprintln!(
         "{name:>20}: n {:3}  median {:6.1} ms  p90 {:6.1} ms  max {:6.1} ms",
@@ -324,17 +340,7 @@ fn online_mocap_detector_tracks_offline_bounds() {
             online: None,
         })
         .collect();
-    let r =
-        compare_online_offline(&speeds, &OfflineParams::default(), &OnlineParams::mocap()).unwrap();
-    for (name, d) in [
-        ("start error", &r.start_error),
-        ("re-dated start error", &r.redated_start_error),
-        ("end error", &r.end_error),
-        ("start delay", &r.start_delay),
-        ("end delay", &r.end_delay),
-    ] {
-        show(name, d);
-    }
+    let r = compare_and_show(&speeds, &OnlineParams::mocap());
     assert!(r.offline_refused.is_empty(), "{:?}", r.offline_refused);
     assert!(r.online_missed_start.is_empty() && r.online_missed_end.is_empty());
     assert_eq!(r.start_error.n, 60);
@@ -359,17 +365,7 @@ fn online_flow_detector_tracks_offline_bounds() {
             online: Some(online),
         })
         .collect();
-    let r =
-        compare_online_offline(&speeds, &OfflineParams::default(), &OnlineParams::flow()).unwrap();
-    for (name, d) in [
-        ("start error", &r.start_error),
-        ("re-dated start error", &r.redated_start_error),
-        ("end error", &r.end_error),
-        ("start delay", &r.start_delay),
-        ("end delay", &r.end_delay),
-    ] {
-        show(name, d);
-    }
+    let r = compare_and_show(&speeds, &OnlineParams::flow());
     assert!(r.offline_refused.is_empty(), "{:?}", r.offline_refused);
     assert!(r.online_missed_start.is_empty() && r.online_missed_end.is_empty());
     // At 22 Hz one sample is 45 ms. Stated bounds (measured: start error p90 24 ms, max 45;

@@ -2,6 +2,7 @@
 
 pub mod import;
 pub mod plot;
+pub mod segment_report;
 pub mod synth;
 pub mod yarp_name;
 
@@ -35,6 +36,8 @@ pub enum Command {
     Synth(synth::SynthArgs),
     /// Turns the published dataset (MoCap CSV, camera dumps, trial table) into sessions.
     Import(import::ImportArgs),
+    /// Segments every trial of a session offline and online and prints the error distributions.
+    SegmentReport(segment_report::SegmentReportArgs),
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
@@ -47,6 +50,7 @@ pub fn main() -> ExitCode {
         Command::Plot(args) => ("plot", done(plot::run(&args))),
         Command::Synth(args) => ("synth", done(synth::run(&args))),
         Command::Import(args) => ("import", done(import::run(&args))),
+        Command::SegmentReport(args) => ("segment-report", done(segment_report::run(&args))),
     };
     result.unwrap_or_else(|e| {
         eprintln!("careful {what}: {e:#}");

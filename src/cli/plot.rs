@@ -1,7 +1,10 @@
 //! `careful plot`: draws recordings. `careful plot trial <file.csv> --out trial.svg` draws one
-//! trial as the paper's Fig. 3 (format of the CSV in [`crate::plot`]).
+//! trial as the paper's Fig. 3 (format of the CSV in [`crate::plot`]);
+//! `careful plot trial --session DIR --trial N [--subject K] --out x.svg` draws a trial of a
+//! session folder (MoCap, and flow when it has a camera; [`crate::segment::evaluate::trial_series`]).
 
-use crate::plot::{read_trial_csv, TrialPlot};
+use crate::plot::{read_trial_csv, TrialPlot, TrialSeries};
+use crate::segment::evaluate::{trial_series, EvalParams};
 use crate::segment::OfflineParams;
 use anyhow::Context as _;
 use clap::{Args, Subcommand};
@@ -26,7 +29,17 @@ pub enum PlotWhat {
 #[derive(Args, Debug)]
 pub struct TrialArgs {
     /// CSV with header `t,mocap_speed,flow_speed` (seconds; empty cell = no sample).
-    pub input: PathBuf,
+    #[arg(required_unless_present = "session", conflicts_with = "session")]
+    pub input: Option<PathBuf>,
+    /// A session folder (or a folder of `subject_*` sessions) to take the trial from.
+    #[arg(long, requires = "trial")]
+    pub session: Option<PathBuf>,
+    /// Trial number in the session.
+    #[arg(long, requires = "session")]
+    pub trial: Option<u32>,
+    /// Subject number, when the session folder holds several.
+    #[arg(long, requires = "session")]
+    pub subject: Option<u32>,
     /// Output file, `.svg` or `.png`.
     #[arg(long, short)]
     pub out: PathBuf,
@@ -39,15 +52,8 @@ pub struct TrialArgs {
 pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
     match &args.what {
         PlotWhat::Trial(a) => {
-            let name = a.input.display().to_string();
-            let text =
-                std::fs::read_to_string(&a.input).with_context(|| format!("reading {name}"))?;
-            let trial = read_trial_csv(&text, &name)?;
-            let title = a.title.clone().unwrap_or_else(|| {
-                a.input
-                    .file_name()
-                    .map_or(name.clone(), |f| f.to_string_lossy().into_owned())
-            });
+            let (trial, title) = load_trial(a)?;
+            let title = a.title.clone().unwrap_or(title);
             let plot = TrialPlot::new(&title, &trial, &OfflineParams::default());
             plot.save(&a.out)?;
             for (source, s) in [("mocap", &plot.mocap), ("flow", &plot.flow)] {
@@ -66,6 +72,28 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
     }
 }
 
+/// The trial's speeds and a default title, from the CSV or the session.
+fn load_trial(a: &TrialArgs) -> anyhow::Result<(TrialSeries, String)> {
+    if let (Some(dir), Some(n)) = (&a.session, a.trial) {
+        let (series, info) = trial_series(dir, a.subject, n, &EvalParams::default())?;
+        let who = info
+            .subject
+            .map_or(String::new(), |s| format!("subject {s} "));
+        return Ok((series, format!("{who}trial {n} (marker {})", info.marker)));
+    }
+    let input = a
+        .input
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("give a CSV file or --session and --trial"))?;
+    let name = input.display().to_string();
+    let text = std::fs::read_to_string(input).with_context(|| format!("reading {name}"))?;
+    let trial = read_trial_csv(&text, &name)?;
+    let title = input
+        .file_name()
+        .map_or(name.clone(), |f| f.to_string_lossy().into_owned());
+    Ok((trial, title))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -73,7 +101,10 @@ mod tests {
     fn args(input: PathBuf, out: PathBuf) -> PlotArgs {
         PlotArgs {
             what: PlotWhat::Trial(TrialArgs {
-                input,
+                input: Some(input),
+                session: None,
+                trial: None,
+                subject: None,
                 out,
                 title: None,
             }),

@@ -10,6 +10,7 @@
 //! ones over a set of trials.
 
 pub mod compare;
+pub mod evaluate;
 pub mod offline;
 pub mod online;
 

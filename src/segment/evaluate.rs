@@ -43,8 +43,10 @@ use std::path::{Path, PathBuf};
 /// Everything the evaluation runs with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EvalParams {
-    /// The offline rule (both sources).
+    /// The offline rule for MoCap speed.
     pub offline: OfflineParams,
+    /// The offline rule for flow speed (see [`EvalParams::default`] for its prominence).
+    pub offline_flow: OfflineParams,
     /// Order of the low-pass on marker positions.
     pub position_order: usize,
     /// Its cut-off, Hz (the method's 10 Hz).
@@ -67,6 +69,7 @@ impl Default for EvalParams {
     fn default() -> Self {
         EvalParams {
             offline: OfflineParams::default(),
+            offline_flow: OfflineParams::default(),
             position_order: 2,
             position_cutoff_hz: 10.0,
             online_max_gap_s: DEFAULT_MAX_GAP_S,
@@ -172,7 +175,8 @@ pub struct OnlineBounds {
 pub struct SourceResult {
     /// Offline transport bounds (session clock), or why there are none.
     pub offline: Result<Phase, Refusal>,
-    /// Online announcements (empty when the trial was refused before the detector ran).
+    /// Online announcements (also when the offline rule refused the trial; empty when the data
+    /// did not cover the trial and the detector did not run).
     pub online: OnlineBounds,
 }
 
@@ -265,6 +269,13 @@ pub struct SourceSummary {
     pub offline_start_bias: Stats,
     /// Signed offline end − true end.
     pub offline_end_bias: Stats,
+    /// |re-dated online start − true start|, over every trial with truth and an online end
+    /// (also those the offline rule refused).
+    pub online_start_vs_truth: Stats,
+    /// |online end − true end|, the same trials.
+    pub online_end_vs_truth: Stats,
+    /// Announcement of the end − true end (signed), the same trials.
+    pub end_delay_vs_truth: Stats,
 }
 
 /// The evaluation of a whole session folder.
@@ -373,8 +384,11 @@ fn summarise_source(trials: &[TrialResult], kind: SourceKind) -> SourceSummary {
         offline_end_vs_truth: stats(&[]),
         offline_start_bias: stats(&[]),
         offline_end_bias: stats(&[]),
+        online_start_vs_truth: stats(&[]),
+        online_end_vs_truth: stats(&[]),
+        end_delay_vs_truth: stats(&[]),
     };
-    let mut v: [Vec<f64>; 9] = Default::default();
+    let mut v: [Vec<f64>; 12] = Default::default();
     for t in trials {
         let r = match kind {
             SourceKind::Mocap => &t.mocap,
@@ -389,6 +403,11 @@ fn summarise_source(trials: &[TrialResult], kind: SourceKind) -> SourceSummary {
             trial: t.trial,
             reason,
         };
+        if let (Some(g), Some((te, redated, at))) = (&t.truth, r.online.end) {
+            v[9].push((redated - g.transport_start_5pc).abs());
+            v[10].push((te - g.transport_end_5pc).abs());
+            v[11].push(at - g.transport_end_5pc);
+        }
         let off = match &r.offline {
             Ok(p) => *p,
             Err(why) => {
@@ -428,6 +447,9 @@ fn summarise_source(trials: &[TrialResult], kind: SourceKind) -> SourceSummary {
     s.offline_end_vs_truth = stats(&v[6]);
     s.offline_start_bias = stats(&v[7]);
     s.offline_end_bias = stats(&v[8]);
+    s.online_start_vs_truth = stats(&v[9]);
+    s.online_end_vs_truth = stats(&v[10]);
+    s.end_delay_vs_truth = stats(&v[11]);
     s
 }
 
@@ -733,22 +755,21 @@ fn record(bounds: &mut OnlineBounds, event: OnlineEvent, at: f64) {
 }
 
 fn mocap_trial(data: &SubjectData, from: f64, to: f64, params: &EvalParams) -> SourceResult {
-    let run = || -> Result<(Phase, OnlineBounds), Refusal> {
+    let run = || -> Result<SourceResult, Refusal> {
         let (t, frames) = mocap_frames(data, from, to, params)?;
         let marker = choose_hand_marker(&frames).ok_or(Refusal::NoHandMarker)?;
         let sos = position_lowpass(params, data.mocap_rate_hz)?;
         let speed = offline_mocap_speed(&t, &frames, marker, &sos, data.mocap_rate_hz)?;
-        let seg = segment_offline(&speed.t, &speed.speed, &params.offline)?;
+        // The online path runs even when the offline rule refuses: it cannot know.
         let online = online_mocap(&t, &frames, marker, &sos, data.mocap_rate_hz, params)?;
-        Ok((seg.transport, online))
-    };
-    match run() {
-        Ok((phase, online)) => SourceResult {
-            offline: Ok(phase),
+        Ok(SourceResult {
+            offline: segment_offline(&speed.t, &speed.speed, &params.offline)
+                .map(|seg| seg.transport)
+                .map_err(Refusal::from),
             online,
-        },
-        Err(why) => refused(why),
-    }
+        })
+    };
+    run().unwrap_or_else(refused)
 }
 
 /// Camera frames of one trial, loaded, with their times.
@@ -770,12 +791,14 @@ fn camera_frames(
 }
 
 fn flow_trial(cam: &DumpFolder, from: f64, to: f64, params: &EvalParams) -> SourceResult {
-    let run = || -> Result<(Phase, OnlineBounds), Refusal> {
+    let run = || -> Result<SourceResult, Refusal> {
         let (t, images) = camera_frames(cam, from, to, params)?;
         let flow = |e: crate::flow::FlowError| Refusal::Flow(e.to_string());
         let track =
             flow_offline(images.iter().zip(t.iter().copied()), &params.flow).map_err(flow)?;
-        let seg = segment_offline(&track.t, &track.speed(), &params.offline)?;
+        let offline = segment_offline(&track.t, &track.speed(), &params.offline_flow)
+            .map(|seg| seg.transport)
+            .map_err(Refusal::from);
         let mut stage = FlowStage::new(params.flow).map_err(flow)?;
         let mut detector = OnlineDetector::new(params.online_flow)
             .map_err(|e| Refusal::Flow(format!("online detector: {e}")))?;
@@ -794,15 +817,12 @@ fn flow_trial(cam: &DumpFolder, from: f64, to: f64, params: &EvalParams) -> Sour
                 break;
             }
         }
-        Ok((seg.transport, bounds))
+        Ok(SourceResult {
+            offline,
+            online: bounds,
+        })
     };
-    match run() {
-        Ok((phase, online)) => SourceResult {
-            offline: Ok(phase),
-            online,
-        },
-        Err(why) => refused(why),
-    }
+    run().unwrap_or_else(refused)
 }
 
 /// The speed profiles of one trial for drawing: MoCap speed (mm/s, after the 10 Hz position

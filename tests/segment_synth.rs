@@ -4,6 +4,7 @@
 //! Damaged sessions (a key press in the middle of a movement, a recording cut short) must be
 //! reported trial by trial with a reason, never segmented by guess.
 
+use careful::cli::plot::{PlotArgs, PlotWhat, TrialArgs};
 use careful::segment::evaluate::{evaluate_session, EvalParams, Refusal, SessionEvaluation};
 use careful::segment::Unsegmentable;
 use careful::session::dumper::DumpType;
@@ -100,6 +101,28 @@ fn synthetic_sessions_segment_offline_and_online() {
     let eval = evaluate_session(&mocap_dir, &EvalParams::default()).unwrap();
     check_clean(&eval, 8);
     assert!(eval.flow.is_none(), "no camera, no flow summary");
+
+    // `careful plot trial --session … --subject 2 --trial 18` draws that trial from the session.
+    let svg = out.path().join("trial.svg");
+    let plot = |subject: Option<u32>| {
+        careful::cli::plot::run(&PlotArgs {
+            what: PlotWhat::Trial(TrialArgs {
+                input: None,
+                session: Some(mocap_dir.clone()),
+                trial: Some(18),
+                subject,
+                out: svg.clone(),
+                title: None,
+            }),
+        })
+    };
+    plot(Some(2)).unwrap();
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.contains("subject 2 trial 18"), "title names the trial");
+    let e = plot(None).unwrap_err();
+    assert!(format!("{e:#}").contains("--subject"), "{e:#}");
+    let e = plot(Some(9)).unwrap_err();
+    assert!(format!("{e:#}").contains("no subject 9"), "{e:#}");
     assert_eq!(
         eval.trials.iter().map(|t| t.subject).collect::<Vec<_>>(),
         [1, 1, 1, 1, 2, 2, 2, 2]

@@ -177,25 +177,33 @@ pub fn per_trial(trials: &[TrialResult]) -> String {
             let _ = write!(out, "{:4} {:5} {:6} {truth}  ", t.subject, t.trial, name);
             match &r.offline {
                 Err(why) => {
-                    let _ = writeln!(out, "refused: {why}");
+                    let _ = write!(out, "offline refused  ");
+                    online_cols(&mut out, r, &f);
+                    let _ = writeln!(out, "  ({why})");
                 }
                 Ok(p) => {
                     let _ = write!(out, "{} {}  ", f(p.start), f(p.end));
-                    match r.online.start {
-                        Some((s, at)) => {
-                            let _ = write!(out, "{}({}) ", f(s), f(at));
-                        }
-                        None => out.push_str("   -             "),
-                    }
-                    match r.online.end {
-                        Some((e, rs, at)) => {
-                            let _ = writeln!(out, "{}({}) {}", f(e), f(at), f(rs));
-                        }
-                        None => out.push_str("   -\n"),
-                    }
+                    online_cols(&mut out, r, &f);
+                    out.push('\n');
                 }
             }
         }
     }
     out
+}
+
+/// The online columns of a per-trial line.
+fn online_cols(out: &mut String, r: &SourceResult, f: &dyn Fn(f64) -> String) {
+    match r.online.start {
+        Some((s, at)) => {
+            let _ = write!(out, "{}({}) ", f(s), f(at));
+        }
+        None => out.push_str("   -             "),
+    }
+    match r.online.end {
+        Some((e, rs, at)) => {
+            let _ = write!(out, "{}({}) {}", f(e), f(at), f(rs));
+        }
+        None => out.push_str("   -"),
+    }
 }

@@ -265,4 +265,14 @@ fn damaged_trials_are_refused_with_a_reason() {
         m.refused.iter().map(|e| e.trial).collect::<Vec<_>>(),
         [18, 19, 20]
     );
+    // The report's table lists them with their reasons.
+    let table = careful::cli::segment_report::table(m);
+    assert!(
+        table.contains("refused: subject 1 trial 20: mocap data cut"),
+        "{table}"
+    );
+    assert!(
+        table.contains("refused: subject 1 trial 18: offline:"),
+        "{table}"
+    );
 }

@@ -5,6 +5,7 @@
 //! Data flows one way: [`yarp`] ports → `align` → [`segment`] → [`kinematics`] → `infer` → ports.
 //! The protocol layer ([`yarp`]) is sans-IO codecs with a tokio layer on top.
 #![forbid(unsafe_code)]
+#![warn(missing_docs)]
 
 pub mod cli;
 pub mod dsp;

@@ -562,7 +562,7 @@ pub fn decode_tcp_ack(buf: &[u8], limits: Limits) -> Result<Progress<()>, FrameE
 /// `max_len` bounds the bytes scanned for one line; past it the line is [`FrameError::TooLarge`].
 pub fn decode_line(buf: &[u8], max_len: usize) -> Result<Progress<String>, FrameError> {
     let mut out = Vec::new();
-    let mut esc = 0usize;
+    let mut line = LineRules::default();
     for (i, &b) in buf.iter().enumerate() {
         if i >= max_len {
             return Err(FrameError::TooLarge {
@@ -571,24 +571,9 @@ pub fn decode_line(buf: &[u8], max_len: usize) -> Result<Progress<String>, Frame
                 max: max_len,
             });
         }
-        if b == b'\\' {
-            esc += 1;
-        }
-        if b != 0 && b != b'\r' && b != b'\n' {
-            if b != b'\\' || esc >= 2 {
-                out.extend(std::iter::repeat_n(b'\\', esc));
-                esc = 0;
-            }
-            if b != b'\\' {
-                out.push(b);
-            }
-        }
-        if b == b'\n' {
-            if esc == 0 {
-                let s = String::from_utf8(out).map_err(|_| FrameError::NotUtf8)?;
-                return Ok(Progress::Done(s, i + 1));
-            }
-            esc = 0;
+        if line.feed(b, &mut out) {
+            let s = String::from_utf8(out).map_err(|_| FrameError::NotUtf8)?;
+            return Ok(Progress::Done(s, i + 1));
         }
     }
     if buf.len() >= max_len {
@@ -599,6 +584,39 @@ pub fn decode_line(buf: &[u8], max_len: usize) -> Result<Progress<String>, Frame
         });
     }
     Ok(Progress::Need(1))
+}
+
+/// YARP's `InputStream::readLine`, one byte at a time: CR and NUL dropped, a backslash run
+/// before LF continues the line when it is odd (its last backslash is dropped), pairs of
+/// backslashes are kept.
+#[derive(Debug, Default, Clone)]
+pub struct LineRules {
+    esc: usize,
+}
+
+impl LineRules {
+    /// Takes one byte, appending what it contributes to `out`; true when it ended the line.
+    pub fn feed(&mut self, b: u8, out: &mut Vec<u8>) -> bool {
+        if b == b'\\' {
+            self.esc += 1;
+        }
+        if b != 0 && b != b'\r' && b != b'\n' {
+            if b != b'\\' || self.esc >= 2 {
+                out.extend(std::iter::repeat_n(b'\\', self.esc));
+                self.esc = 0;
+            }
+            if b != b'\\' {
+                out.push(b);
+            }
+        }
+        if b == b'\n' {
+            if self.esc == 0 {
+                return true;
+            }
+            self.esc = 0;
+        }
+        false
+    }
 }
 
 /// Reads one text Bottle: lines joined with LF until quotes, parentheses and braces balance

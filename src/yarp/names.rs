@@ -527,6 +527,7 @@ pub enum FramingError {
 #[derive(Clone, Debug)]
 pub struct LineReader {
     current: Vec<u8>,
+    rules: crate::yarp::carrier::LineRules,
     ready: std::collections::VecDeque<String>,
     partial_message: Option<String>,
     max_line: usize,
@@ -538,6 +539,7 @@ impl LineReader {
     pub fn new(max_line: usize, max_message: usize) -> LineReader {
         LineReader {
             current: Vec::new(),
+            rules: Default::default(),
             ready: Default::default(),
             partial_message: None,
             max_line: max_line.max(1),
@@ -548,29 +550,15 @@ impl LineReader {
     /// Feeds bytes; complete lines become available to [`LineReader::pop_line`].
     pub fn push(&mut self, data: &[u8]) -> Result<(), FramingError> {
         for &b in data {
-            match b {
-                b'\r' | 0 => {}
-                b'\n' => {
-                    let n = self.current.len();
-                    let escaped = n >= 1
-                        && self.current[n - 1] == b'\\'
-                        && !(n >= 2 && self.current[n - 2] == b'\\');
-                    if escaped {
-                        self.current.pop();
-                    } else {
-                        let line = String::from_utf8_lossy(&self.current).into_owned();
-                        self.current.clear();
-                        self.ready.push_back(line);
-                    }
-                }
-                _ => {
-                    if self.current.len() >= self.max_line {
-                        return Err(FramingError::LineTooLong {
-                            limit: self.max_line,
-                        });
-                    }
-                    self.current.push(b);
-                }
+            if b != b'\n' && b != b'\r' && b != 0 && self.current.len() >= self.max_line {
+                return Err(FramingError::LineTooLong {
+                    limit: self.max_line,
+                });
+            }
+            if self.rules.feed(b, &mut self.current) {
+                let line = String::from_utf8_lossy(&self.current).into_owned();
+                self.current.clear();
+                self.ready.push_back(line);
             }
         }
         Ok(())
@@ -1428,6 +1416,11 @@ mod tests {
         assert_eq!(r.pop_line().as_deref(), Some("a"));
         assert_eq!(r.pop_line().as_deref(), Some("bc"));
         assert_eq!(r.pop_text_bottle().unwrap().as_deref(), Some("(1\n2)"));
+        // YARP's readLine: an even backslash run before LF ends the line and is kept; an odd
+        // one continues it, keeping the pairs and dropping the last backslash.
+        r.push(b"d\\\\\ne\\\\\\\nf\n").unwrap();
+        assert_eq!(r.pop_line().as_deref(), Some("d\\\\"));
+        assert_eq!(r.pop_line().as_deref(), Some("e\\\\f"));
         assert_eq!(
             r.push(&[b'x'; 17]),
             Err(FramingError::LineTooLong { limit: 16 })

@@ -48,9 +48,21 @@ pub enum Command {
     SegmentReport(segment_report::SegmentReportArgs),
 }
 
+/// Logs to stderr, filtered by `RUST_LOG` (default: info).
+fn init_tracing() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    init_tracing();
     let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let (what, result) = match cli.command {
         Command::Demo(args) => ("demo", done(demo::run(&args))),

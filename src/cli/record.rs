@@ -46,20 +46,8 @@ pub struct RecordArgs {
     pub names: NameServerArg,
 }
 
-/// Logs to stderr, `RUST_LOG` or info.
-pub(crate) fn init_tracing() {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .try_init();
-}
-
 /// Runs `careful record`.
 pub fn run(args: RecordArgs) -> anyhow::Result<ExitCode> {
-    init_tracing();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -53,7 +53,6 @@ pub struct ReplayArgs {
 
 /// Runs `careful replay`.
 pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
-    super::record::init_tracing();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

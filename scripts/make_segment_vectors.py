@@ -7,9 +7,12 @@ the paper's rule with SciPy, written independently of the Rust code:
 
   speed -> butter(4, 5 Hz, fs, output='sos') -> sosfiltfilt
   peaks = find_peaks(filtered, prominence=0.1 * max(filtered))
-  exactly 3 peaks; transport bounds where the filtered speed crosses 5 % of peak 2, searching
-  outwards from peak 2 (linear interpolation between the samples around the crossing);
-  reach start / depart end: 5 % of peak 1 before it / of peak 3 after it.
+  bouts: consecutive peaks stay in one bout while the lowest filtered speed between them is at
+  least 7 % of max(filtered) (the pause level); exactly 3 bouts (reach, transport, depart), each
+  phase's peak the highest of its bout; transport bounds where the filtered speed crosses 5 % of
+  the transport peak, searching outwards from it to the neighbouring bouts (linear interpolation
+  between the samples around the crossing); reach start / depart end: 5 % of the reach peak
+  before it / of the depart peak after it.
 
 Writes tests/data/segment/offline_cases.json, and tests/data/plot/synthetic_trial.csv (a
 trial in the `careful plot trial` CSV format: MoCap speed at 100 Hz, flow speed at 22 Hz).
@@ -54,17 +57,27 @@ def segment(t, s):
     sos = butter(4, 5.0, btype="low", fs=fs, output="sos")
     y = sosfiltfilt(sos, s)
     peaks, _ = find_peaks(y, prominence=0.1 * y.max())
-    out = {"filtered": y.tolist(), "peaks": peaks.tolist()}
-    if len(peaks) < 3:
-        out["reason"] = "TooFewPeaks"
+    pause = 0.07 * y.max()
+    bouts = []
+    for k, p in enumerate(peaks):
+        if k > 0 and y[peaks[k - 1] : p + 1].min() >= pause:
+            bouts[-1].append(int(p))
+        else:
+            bouts.append([int(p)])
+    out = {"filtered": y.tolist(), "peaks": peaks.tolist(), "bouts": bouts}
+    if len(bouts) < 3:
+        out["reason"] = "TooFewBouts"
         return out
-    if len(peaks) > 3:
-        out["reason"] = "TooManyPeaks"
+    if len(bouts) > 3:
+        out["reason"] = "TooManyBouts"
         return out
-    p1, p2, p3 = peaks
+    # np.argmax: the first of equal maxima.
+    p1, p2, p3 = (b[int(np.argmax(y[b]))] for b in bouts)
+    out["bout_peaks"] = [p1, p2, p3]
+    reach_last, depart_first = bouts[0][-1], bouts[2][0]
     lvl = 0.05 * y[p2]
-    before = [k for k in range(p1, p2) if y[k] < lvl]
-    after = [k for k in range(p2 + 1, p3 + 1) if y[k] < lvl]
+    before = [k for k in range(reach_last, p2) if y[k] < lvl]
+    after = [k for k in range(p2 + 1, depart_first + 1) if y[k] < lvl]
     if not before:
         out["reason"] = "NoPauseBeforeTransport"
         return out
@@ -102,6 +115,18 @@ CASES = [
     ("reach_merges_into_transport", 100.0, 5.0, [(0.5, 1.0, 0.8), (1.2, 1.2, 0.7), (3.0, 1.0, 0.9)], 0.0),
     ("moving_at_start", 100.0, 4.5, [(-0.3, 1.0, 0.8), (1.1, 1.2, 0.7), (2.6, 1.0, 0.9)], 0.0),
     ("cut_before_rest", 100.0, 4.15, [(0.5, 1.0, 0.8), (1.9, 1.2, 0.7), (3.4, 1.0, 0.9)], 0.0),
+    # Optical-flow-like: the transport is a lift-off then the carry (dip to ~20 % between them),
+    # the depart two bumps; pauses between the phases.
+    ("flow_double_transport", 22.0, 6.0,
+     [(0.5, 1.0, 3.0), (1.9, 0.5, 2.0), (2.25, 1.1, 4.0), (3.85, 0.6, 2.0), (4.25, 0.6, 1.5)], 0.05),
+    ("mocap_double_transport", 100.0, 6.0,
+     [(0.5, 1.0, 0.6), (1.9, 0.5, 0.4), (2.25, 1.1, 0.8), (3.9, 1.0, 0.7)], 0.01),
+    # The grasp pause is only a dip to ~6 % of the top speed: under the pause level (two
+    # bouts), but not under 5 % of the transport peak, where the transport would start.
+    ("shallow_grasp_pause", 100.0, 5.0, [(0.5, 1.0, 0.8), (1.4, 1.2, 0.9), (3.2, 1.0, 0.7)], 0.0),
+    # The lift-off comes to rest before the carry: four bouts.
+    ("transport_pauses_midway", 100.0, 6.5,
+     [(0.5, 1.0, 0.6), (1.9, 0.5, 0.4), (2.6, 1.1, 0.8), (4.2, 1.0, 0.7)], 0.0),
 ]
 
 
@@ -116,7 +141,8 @@ def main():
         json.dump({"generator": "scripts/make_segment_vectors.py", "cases": cases}, f)
     write_plot_csv()
     for c in cases:
-        print(c["name"], c.get("reason", "ok"), c.get("transport_start"), c.get("transport_end"), len(c["peaks"]))
+        print(c["name"], c.get("reason", "ok"), c.get("transport_start"), c.get("transport_end"),
+              len(c["peaks"]), "peaks in", len(c["bouts"]), "bouts")
 
 
 def write_plot_csv():

@@ -105,7 +105,13 @@ fn floats(v: &Value) -> Vec<f64> {
 #[test]
 fn offline_matches_scipy_reference() {
     let cases = load_cases();
-    assert!(cases.len() >= 10);
+    assert!(cases.len() >= 14);
+    // The reference holds transports of two peaks in one bout, at both rates.
+    let double = cases
+        .iter()
+        .filter(|c| c.get("reason").is_none() && c["bouts"][1].as_array().unwrap().len() > 1)
+        .count();
+    assert!(double >= 2, "{double} double-peaked transports");
     for c in &cases {
         let name = c["name"].as_str().unwrap();
         let (t, s) = (floats(&c["t"]), floats(&c["speed"]));
@@ -130,6 +136,14 @@ fn offline_matches_scipy_reference() {
             .map(|v| v.as_u64().unwrap() as usize)
             .collect();
         assert_eq!(ours, scipy, "{name}: peaks");
+        let idx = |v: &Value| -> Vec<usize> {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_u64().unwrap() as usize)
+                .collect()
+        };
+        let scipy_bouts: Vec<Vec<usize>> = c["bouts"].as_array().unwrap().iter().map(idx).collect();
         match c.get("reason").and_then(Value::as_str) {
             None => {
                 let seg = got.unwrap_or_else(|e| panic!("{name}: refused: {e}"));
@@ -141,6 +155,14 @@ fn offline_matches_scipy_reference() {
                 close(seg.transport.end, "transport_end");
                 close(seg.reach.start, "reach_start");
                 close(seg.depart.end, "depart_end");
+                let bouts: Vec<Vec<usize>> = seg
+                    .bouts
+                    .iter()
+                    .map(|b| b.iter().map(|p| p.index).collect())
+                    .collect();
+                assert_eq!(bouts, scipy_bouts, "{name}: bouts");
+                let peaks: Vec<usize> = seg.peaks.iter().map(|p| p.index).collect();
+                assert_eq!(peaks, idx(&c["bout_peaks"]), "{name}: bout peaks");
                 assert_eq!(seg.reach.end, seg.transport.start);
                 assert_eq!(seg.depart.start, seg.transport.end);
                 let idx = seg.transport_samples.clone();
@@ -152,8 +174,14 @@ fn offline_matches_scipy_reference() {
             Some(reason) => {
                 let err = got.expect_err(name);
                 let ours = match err {
-                    Unsegmentable::TooFewPeaks { .. } => "TooFewPeaks",
-                    Unsegmentable::TooManyPeaks { .. } => "TooManyPeaks",
+                    Unsegmentable::TooFewBouts { bouts, peaks, .. } => {
+                        assert_eq!((bouts, peaks), (scipy_bouts.len(), scipy.len()), "{name}");
+                        "TooFewBouts"
+                    }
+                    Unsegmentable::TooManyBouts { bouts, peaks, .. } => {
+                        assert_eq!((bouts, peaks), (scipy_bouts.len(), scipy.len()), "{name}");
+                        "TooManyBouts"
+                    }
                     Unsegmentable::NoPauseBeforeTransport { .. } => "NoPauseBeforeTransport",
                     Unsegmentable::NoPauseAfterTransport { .. } => "NoPauseAfterTransport",
                     Unsegmentable::MovingAtStart => "MovingAtStart",
@@ -209,11 +237,15 @@ fn broken_trials_get_a_reason() {
     assert!(segment_offline(&ok.t, &ok.speed, &p).is_ok());
 
     let one = trial(100.0, 2.5, &three[..1], 0.0, 1);
-    assert_eq!(
+    assert!(matches!(
         segment_offline(&one.t, &one.speed, &p),
-        Err(Unsegmentable::TooFewPeaks { found: 1 })
-    );
-    // Release pause missing: transport runs into the depart, dipping only to ~40 %.
+        Err(Unsegmentable::TooFewBouts {
+            bouts: 1,
+            peaks: 1,
+            ..
+        })
+    ));
+    // Release pause missing: transport runs into the depart, dipping only to ~40 %: one bout.
     let merged = trial(
         100.0,
         5.0,
@@ -222,10 +254,30 @@ fn broken_trials_get_a_reason() {
         1,
     );
     match segment_offline(&merged.t, &merged.speed, &p) {
-        Err(Unsegmentable::NoPauseAfterTransport { min_fraction }) => {
-            assert!(min_fraction > 0.05 && min_fraction < 1.0, "{min_fraction}")
-        }
+        Err(Unsegmentable::TooFewBouts {
+            bouts: 2,
+            peaks: 3,
+            pause_level,
+        }) => assert!(pause_level > 0.0 && pause_level < 0.07, "{pause_level}"),
         other => panic!("merged transport/depart: {other:?}"),
+    }
+    // A release pause that dips under the pause level (two bouts) but not under 5 % of the
+    // transport peak (0.7; the top speed is the depart's 0.9): the transport has no end.
+    let shallow = trial(
+        100.0,
+        5.0,
+        &[(0.5, 1.0, 0.8), (1.9, 1.2, 0.7), (3.01, 1.0, 0.9)],
+        0.0,
+        1,
+    );
+    match segment_offline(&shallow.t, &shallow.speed, &p) {
+        Err(Unsegmentable::NoPauseAfterTransport { min_fraction }) => {
+            assert!(
+                min_fraction > 0.05 && min_fraction < 0.07 * 0.9 / 0.7,
+                "{min_fraction}"
+            )
+        }
+        other => panic!("shallow release pause: {other:?}"),
     }
     let still = trial(100.0, 5.0, &[], 0.0, 1);
     assert!(matches!(

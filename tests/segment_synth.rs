@@ -231,7 +231,7 @@ fn damaged_trials_are_refused_with_a_reason() {
         matches!(
             reasons[1].1,
             Some(Refusal::Offline(
-                Unsegmentable::TooFewPeaks { .. } | Unsegmentable::NoReturnToRest
+                Unsegmentable::TooFewBouts { .. } | Unsegmentable::NoReturnToRest
             ))
         ),
         "trial cut mid-transport by the next key press: {reasons:?}"
@@ -241,8 +241,8 @@ fn damaged_trials_are_refused_with_a_reason() {
             reasons[2].1,
             Some(Refusal::Offline(
                 Unsegmentable::MovingAtStart
-                    | Unsegmentable::TooFewPeaks { .. }
-                    | Unsegmentable::TooManyPeaks { .. }
+                    | Unsegmentable::TooFewBouts { .. }
+                    | Unsegmentable::TooManyBouts { .. }
             ))
         ),
         "trial starting mid-movement: {reasons:?}"

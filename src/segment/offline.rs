@@ -1,17 +1,28 @@
-//! Offline segmentation of a whole trial (the paper's rule): the speed norm through a zero-phase
-//! 4th-order 5 Hz Butterworth low-pass, its three significant peaks (reach, transport, depart),
-//! the transport bounded where the filtered speed crosses 5 % of the second peak on each side.
+//! Offline segmentation of a whole trial (the paper's rule, generalised to movement bouts): the
+//! speed norm through a zero-phase 4th-order 5 Hz Butterworth low-pass, its three movement bouts
+//! (reach, transport, depart), the transport bounded where the filtered speed crosses 5 % of the
+//! transport bout's peak on each side.
 //!
 //! Peaks are local maxima whose *prominence* (height above the higher of the two lowest points
 //! separating it from any higher sample, as `scipy.signal.find_peaks` defines it) is at least
 //! [`OfflineParams::min_prominence`] of the trial's highest filtered speed: sensor noise and
 //! small corrections during a pause make maxima, but not prominent ones.
 //!
+//! A *bout* is a run of consecutive significant peaks whose separating valleys all stay at or
+//! above the pause level, [`OfflineParams::pause_fraction`] of the trial's highest filtered speed
+//! (the online detector's pause rule); a valley below it is a pause and starts a new bout. A
+//! MoCap hand speed has one peak per phase, so there a bout is a peak and this is the paper's
+//! three-peak rule unchanged. The optical-flow speed of a camera has more: the lift-off and the
+//! carry of a transport, or the two bumps of a depart, show as separate peaks with a dip between
+//! them that never comes near rest. Exactly three bouts are required; each phase's peak is its
+//! bout's highest peak (the "second peak" of the paper is the transport bout's maximum).
+//!
 //! The phases partition the movement: reach from where the speed first rises above 5 % of the
-//! first peak to the transport start (so the grasp pause belongs to the reach), transport, then
-//! depart from the transport end to where the speed falls below 5 % of the third peak (the
+//! reach peak to the transport start (so the grasp pause belongs to the reach), transport, then
+//! depart from the transport end to where the speed falls below 5 % of the depart peak (the
 //! release pause belongs to the depart). Every crossing time is linearly interpolated between
-//! the two samples around it.
+//! the two samples around it. Inside a bout the speed stays above the pause level, which is
+//! above 5 % of any of its peaks, so these crossings always lie in the pauses between bouts.
 
 use super::crossing_time;
 use crate::dsp::{butter_lowpass, sosfiltfilt, DspError};
@@ -30,6 +41,11 @@ pub struct OfflineParams {
     /// highest filtered speed. 0.1: a pause-time correction of the grip is well under it, a
     /// slow reach (typically ≥ 30 % of the transport peak) well over.
     pub min_prominence: f64,
+    /// Between two significant peaks, a valley below this fraction of the trial's highest filtered
+    /// speed is a pause separating two movement bouts; a higher one keeps them in one bout. 0.07,
+    /// as the online detector's pause: above the 5 % bound level, well under the 15–25 % dip
+    /// between the lift-off and the carry of a transport in the optical-flow speed.
+    pub pause_fraction: f64,
     /// A peak must also reach this speed, in the input's units (0 = no absolute floor).
     pub min_peak_speed: f64,
     /// A time step larger than this many times the median step is a gap: the trial is refused.
@@ -43,6 +59,7 @@ impl Default for OfflineParams {
             lowpass_cutoff_hz: 5.0,
             bound_fraction: 0.05,
             min_prominence: 0.1,
+            pause_fraction: 0.07,
             min_peak_speed: 0.0,
             max_gap_steps: 5.0,
         }
@@ -99,34 +116,51 @@ pub enum Unsegmentable {
         /// The highest filtered speed.
         max: f64,
     },
-    /// Fewer than three significant peaks: a phase is missing or two merged.
-    #[error("{found} significant speed peaks, 3 needed (reach, transport, depart)")]
-    TooFewPeaks {
-        /// Peaks found.
-        found: usize,
+    /// Fewer than three movement bouts: a phase is missing or two ran together without a pause.
+    #[error(
+        "{peaks} significant speed peaks in {bouts} movement bouts (split where the speed pauses \
+         under {pause_level:.3}), 3 bouts needed (reach, transport, depart): a phase is missing \
+         or two run together without a pause"
+    )]
+    TooFewBouts {
+        /// Bouts found.
+        bouts: usize,
+        /// Significant peaks found in them.
+        peaks: usize,
+        /// The speed under which the hand is pausing.
+        pause_level: f64,
     },
-    /// More than three significant peaks: which is the transport would be a guess.
-    #[error("{found} significant speed peaks, 3 expected (reach, transport, depart)")]
-    TooManyPeaks {
-        /// Peaks found.
-        found: usize,
+    /// More than three movement bouts: which is the transport would be a guess.
+    #[error(
+        "{peaks} significant speed peaks in {bouts} movement bouts (split where the speed pauses \
+         under {pause_level:.3}), 3 bouts expected (reach, transport, depart)"
+    )]
+    TooManyBouts {
+        /// Bouts found.
+        bouts: usize,
+        /// Significant peaks found in them.
+        peaks: usize,
+        /// The speed under which the hand is pausing.
+        pause_level: f64,
     },
-    /// The speed already exceeds 5 % of the first peak when the trial starts.
+    /// The speed already exceeds 5 % of the reach peak when the trial starts.
     #[error("already moving at the start of the trial")]
     MovingAtStart,
-    /// Between reach and transport the speed never drops under 5 % of the transport peak.
+    /// Between the reach and transport bouts the speed never drops under 5 % of the transport
+    /// peak (it paused under the pause level, but not that far).
     #[error("no pause before the transport: the speed stays above {min_fraction:.3} of its peak")]
     NoPauseBeforeTransport {
-        /// Lowest speed between the two peaks as a fraction of the transport peak.
+        /// Lowest speed between the two bouts as a fraction of the transport peak.
         min_fraction: f64,
     },
-    /// Between transport and depart the speed never drops under 5 % of the transport peak.
+    /// Between the transport and depart bouts the speed never drops under 5 % of the transport
+    /// peak (it paused under the pause level, but not that far).
     #[error("no pause after the transport: the speed stays above {min_fraction:.3} of its peak")]
     NoPauseAfterTransport {
-        /// Lowest speed between the two peaks as a fraction of the transport peak.
+        /// Lowest speed between the two bouts as a fraction of the transport peak.
         min_fraction: f64,
     },
-    /// The trial ends before the hand is back at rest (speed above 5 % of the last peak).
+    /// The trial ends before the hand is back at rest (speed above 5 % of the depart peak).
     #[error("no return to rest: the trial ends while the hand still moves")]
     NoReturnToRest,
 }
@@ -169,8 +203,10 @@ pub struct Segmentation {
     pub transport: Phase,
     /// Depart (including the release pause).
     pub depart: Phase,
-    /// The reach, transport and depart peaks.
+    /// The reach, transport and depart peaks: the highest peak of each bout.
     pub peaks: [Peak; 3],
+    /// Every significant peak of the reach, transport and depart bouts, in time order.
+    pub bouts: [Vec<Peak>; 3],
     /// The speed level bounding the transport (5 % of its peak).
     pub transport_threshold: f64,
     /// Indices of the samples inside the transport.
@@ -317,19 +353,38 @@ pub fn segment_filtered(
             prominence,
         })
         .collect();
-    match peaks.len() {
-        3 => {}
-        n if n < 3 => return Err(Unsegmentable::TooFewPeaks { found: n }),
-        n => return Err(Unsegmentable::TooManyPeaks { found: n }),
-    }
-    let [p1, p2, p3] = [peaks[0], peaks[1], peaks[2]];
+    let pause_level = params.pause_fraction * max;
+    let bouts = group_into_bouts(s, &peaks, pause_level);
+    let bouts: [Vec<Peak>; 3] = match bouts.try_into() {
+        Ok(three) => three,
+        Err(other) => {
+            let (bouts, peaks) = (other.len(), peaks.len());
+            return Err(if bouts < 3 {
+                Unsegmentable::TooFewBouts {
+                    bouts,
+                    peaks,
+                    pause_level,
+                }
+            } else {
+                Unsegmentable::TooManyBouts {
+                    bouts,
+                    peaks,
+                    pause_level,
+                }
+            });
+        }
+    };
+    let [p1, p2, p3] = [0, 1, 2].map(|k| highest(&bouts[k]));
+    // The searches for the bounds run from a bout's peak across the pause to the neighbouring
+    // bout; inside the bout the speed stays above the pause level, so they cross nothing there.
+    let (reach_last, depart_first) = (bouts[0][bouts[0].len() - 1], bouts[2][0]);
     let bf = params.bound_fraction;
 
     let level2 = bf * p2.speed;
-    let (ts, first_in) = match (p1.index..p2.index).rev().find(|&k| s[k] < level2) {
+    let (ts, first_in) = match (reach_last.index..p2.index).rev().find(|&k| s[k] < level2) {
         Some(k) => (crossing_time(t[k], s[k], t[k + 1], s[k + 1], level2), k + 1),
         None => {
-            let min = s[p1.index..p2.index]
+            let min = s[reach_last.index..p2.index]
                 .iter()
                 .copied()
                 .fold(f64::INFINITY, f64::min);
@@ -338,10 +393,10 @@ pub fn segment_filtered(
             });
         }
     };
-    let (te, end_out) = match (p2.index + 1..=p3.index).find(|&k| s[k] < level2) {
+    let (te, end_out) = match (p2.index + 1..=depart_first.index).find(|&k| s[k] < level2) {
         Some(k) => (crossing_time(t[k - 1], s[k - 1], t[k], s[k], level2), k),
         None => {
-            let min = s[p2.index..=p3.index]
+            let min = s[p2.index..=depart_first.index]
                 .iter()
                 .copied()
                 .fold(f64::INFINITY, f64::min);
@@ -371,8 +426,39 @@ pub fn segment_filtered(
             end: depart_end,
         },
         peaks: [p1, p2, p3],
+        bouts,
         transport_threshold: level2,
         transport_samples: first_in..end_out,
         sample_rate_hz: fs,
     })
+}
+
+/// Groups time-ordered peaks into movement bouts: a new bout starts after a valley (the lowest
+/// speed between two consecutive peaks) below `pause_level`.
+fn group_into_bouts(s: &[f64], peaks: &[Peak], pause_level: f64) -> Vec<Vec<Peak>> {
+    let mut bouts: Vec<Vec<Peak>> = Vec::new();
+    for (k, &p) in peaks.iter().enumerate() {
+        let paused = k == 0 || {
+            let prev = peaks[k - 1].index;
+            let valley = s[prev..=p.index]
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+            valley < pause_level
+        };
+        match bouts.last_mut() {
+            Some(bout) if !paused => bout.push(p),
+            _ => bouts.push(vec![p]),
+        }
+    }
+    bouts
+}
+
+/// The highest peak of a bout (the first of equals); a bout starts with one peak, so is never
+/// empty.
+fn highest(bout: &[Peak]) -> Peak {
+    bout[1..].iter().fold(
+        bout[0],
+        |best, &p| if p.speed > best.speed { p } else { best },
+    )
 }

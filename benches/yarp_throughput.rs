@@ -182,7 +182,7 @@ async fn rpc_case(
     pings: usize,
     tag: &str,
 ) -> (Duration, Duration) {
-    let server = RpcServer::open(
+    let server = RpcServer::open_inline(
         &format!("/bench/{tag}/rpc"),
         names,
         PortOptions::default(),
@@ -451,7 +451,7 @@ fn main() {
                 );
                 println!(
                     "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8.2}",
-                    format!("{} {carrier} rpc", case.label),
+                    format!("{} {carrier} rpc inline", case.label),
                     "",
                     "",
                     "",

@@ -795,3 +795,36 @@ async fn a_reader_that_vanishes_is_dropped_and_the_others_keep_receiving() {
     w.close().await.unwrap();
     good.close().await.unwrap();
 }
+
+#[tokio::test]
+async fn inline_rpc_handler_answers_and_survives_a_panic() {
+    let (_ns, names) = setup().await;
+    let srv = RpcServer::open_inline(
+        "/s/inline",
+        &names,
+        PortOptions::default(),
+        |req: Bottle| {
+            if req.get(0).and_then(Value::as_str) == Some("boom") {
+                panic!("handler bug");
+            }
+            Bottle::new().with("ok").with(Value::List(req))
+        },
+    )
+    .await
+    .unwrap();
+    let mut c = RpcClient::connect(&names, "/s/inline", "/s/icli", WAIT)
+        .await
+        .unwrap();
+    assert_eq!(
+        c.call(&Bottle::new().with(1)).await.unwrap().to_text(),
+        "ok (1)"
+    );
+    let err = c.call(&Bottle::new().with("boom")).await.unwrap();
+    assert_eq!(err.to_text(), "error \"rpc handler panicked\"");
+    assert_eq!(
+        c.call(&Bottle::new().with(2)).await.unwrap().to_text(),
+        "ok (2)"
+    );
+    c.close().await.unwrap();
+    srv.close().await.unwrap();
+}

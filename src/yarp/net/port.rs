@@ -407,7 +407,17 @@ pub(crate) enum Role {
     /// Input port: data goes to the inbox.
     Input(Arc<Inbox>),
     /// RPC server: data goes to the handler, its result is the reply.
-    Rpc(RpcHandler),
+    Rpc(RpcHandler, HandlerThread),
+}
+
+/// Where an RPC handler runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum HandlerThread {
+    /// On a blocking-pool thread: safe for handlers that block, one thread hop per call.
+    Blocking,
+    /// On the connection's task, as YARP calls a reader on the connection's thread: for quick
+    /// handlers; about halves the round trip.
+    Inline,
 }
 
 /// A connection from another port into this one.
@@ -990,15 +1000,23 @@ async fn handle(
                         .await;
                     Bottle::new()
                 }
-                Role::Rpc(handler) => {
+                Role::Rpc(handler, thread) => {
                     let request = Bottle::decode(&msg.body)?;
-                    let h = handler.clone();
-                    // The handler is user code: run it off the I/O task.
-                    tokio::task::spawn_blocking(move || h(request))
-                        .await
-                        .unwrap_or_else(|_| {
-                            Bottle::new().with("error").with("rpc handler panicked")
-                        })
+                    let panicked = || Bottle::new().with("error").with("rpc handler panicked");
+                    match thread {
+                        HandlerThread::Inline => {
+                            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                handler(request)
+                            }))
+                            .unwrap_or_else(|_| panicked())
+                        }
+                        HandlerThread::Blocking => {
+                            let h = handler.clone();
+                            tokio::task::spawn_blocking(move || h(request))
+                                .await
+                                .unwrap_or_else(|_| panicked())
+                        }
+                    }
                 }
                 Role::Output => Bottle::new(),
             };

@@ -5,8 +5,8 @@
 use super::admin::{self, AdminRequest, Direction};
 use super::connection::Connection;
 use super::port::{
-    registration_addr, validate_name, NameClient, PortError, PortHandle, PortOptions, Role,
-    RpcHandler,
+    registration_addr, validate_name, HandlerThread, NameClient, PortError, PortHandle,
+    PortOptions, Role, RpcHandler,
 };
 use crate::yarp::bottle::Bottle;
 use crate::yarp::carrier::{Carrier, Limits};
@@ -117,16 +117,43 @@ pub struct RpcServer {
 
 impl RpcServer {
     /// Opens (registers, listens, announces) an RPC server called `name`; `handler` runs on a
-    /// blocking thread for each request.
+    /// blocking thread for each request, so it may take its time.
     pub async fn open(
         name: &str,
         names: &NameClient,
         opts: PortOptions,
         handler: impl Fn(Bottle) -> Bottle + Send + Sync + 'static,
     ) -> Result<RpcServer, PortError> {
-        let handler: RpcHandler = Arc::new(handler);
+        Self::open_on(
+            name,
+            names,
+            opts,
+            Arc::new(handler),
+            HandlerThread::Blocking,
+        )
+        .await
+    }
+
+    /// As [`RpcServer::open`] for a quick handler that never blocks: it runs on the connection's
+    /// task, without a thread hop per call (about half the round trip).
+    pub async fn open_inline(
+        name: &str,
+        names: &NameClient,
+        opts: PortOptions,
+        handler: impl Fn(Bottle) -> Bottle + Send + Sync + 'static,
+    ) -> Result<RpcServer, PortError> {
+        Self::open_on(name, names, opts, Arc::new(handler), HandlerThread::Inline).await
+    }
+
+    async fn open_on(
+        name: &str,
+        names: &NameClient,
+        opts: PortOptions,
+        handler: RpcHandler,
+        thread: HandlerThread,
+    ) -> Result<RpcServer, PortError> {
         Ok(RpcServer {
-            handle: PortHandle::open(name, names, opts, Role::Rpc(handler)).await?,
+            handle: PortHandle::open(name, names, opts, Role::Rpc(handler, thread)).await?,
         })
     }
 

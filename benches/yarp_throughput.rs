@@ -475,4 +475,56 @@ fn main() {
         }
         ns.shutdown().await;
     });
+
+    // The same Bottle round trips on a current-thread runtime: no cross-thread wake-ups, which
+    // on this 2-core VM cost tens of µs per hop and move the multi-thread floor from run to
+    // run (raw TCP itself measured 18–79 µs there). Ours and raw side by side, same runtime.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
+        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+        let floats = Bottle((0..60).map(|i| Value::Float64(i as f64 * 0.25)).collect());
+        let scale = if quick { 10 } else { 1 };
+        let case = Case {
+            label: "bottle 60×f64",
+            payload: Payload::from(&floats),
+            messages: 2_000 / scale,
+            pings: 2_000 / scale,
+        };
+        let wire = case.payload.len() + 8 + 18 + 4 * 4;
+        let raw = raw_case(case.label, wire, case.messages, case.pings).await;
+        println!("\nround trips on a current-thread runtime (Bottle 60×f64):");
+        println!(
+            "{:<30} {:>11} {:>11} {:>8}",
+            "case", "rtt p50 µs", "rtt p99 µs", "vs raw"
+        );
+        println!(
+            "{:<30} {:>11} {:>11} {:>8}",
+            "raw tcp",
+            us(raw.p50),
+            us(raw.p99),
+            "1.00"
+        );
+        for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
+            let tag = format!("st{j}");
+            let ports = ports_case(&names, &case, carrier, &tag).await;
+            let (p50, p99) = rpc_case(&names, &floats, carrier, case.pings, &tag).await;
+            for (label, a, b) in [
+                ("ports ping-pong", ports.p50, ports.p99),
+                ("rpc inline", p50, p99),
+            ] {
+                println!(
+                    "{:<30} {:>11} {:>11} {:>8.2}",
+                    format!("{carrier} {label}"),
+                    us(a),
+                    us(b),
+                    a.as_secs_f64() / raw.p50.as_secs_f64()
+                );
+            }
+        }
+        ns.shutdown().await;
+    });
 }

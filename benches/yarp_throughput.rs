@@ -21,8 +21,10 @@ use careful::yarp::net::nameclient::NameClient;
 use careful::yarp::net::nameserver::NameServer;
 use careful::yarp::net::rpc::{RpcClient, RpcServer};
 use careful::yarp::net::{InputPolicy, InputPort, OutputPort, Payload, PortOptions};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
+
+#[path = "../tests/common/real_yarp.rs"]
+mod real_yarp;
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
@@ -211,62 +213,30 @@ async fn rpc_case(
     (percentile(&rtts, 0.5), percentile(&rtts, 0.99))
 }
 
-/// Real YARP 3.5 run through `scripts/bench_yarp.py`, or why not.
+/// Real YARP 3.5 run through `scripts/bench_yarp.py`: an isolated world from the interop tests'
+/// harness (its own conf dir, a real `yarpserver` on loopback, process groups stopped on drop).
 struct RealYarp {
-    bin: PathBuf,
-    conf: tempfile::TempDir,
-    server: Child,
+    world: real_yarp::YarpWorld,
 }
 
 impl RealYarp {
     fn start() -> Result<RealYarp, String> {
-        let bin = PathBuf::from(
-            std::env::var_os("CAREFUL_YARP_BIN")
-                .ok_or("CAREFUL_YARP_BIN not set (scripts/setup.sh --yarp)")?,
-        );
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
-        let port = listener.local_addr().unwrap().port();
-        drop(listener);
-        let conf = tempfile::tempdir().map_err(|e| e.to_string())?;
-        std::fs::write(
-            conf.path().join("yarp.conf"),
-            format!("127.0.0.1 {port} yarp\n"),
-        )
-        .map_err(|e| e.to_string())?;
-        let server = Self::command(&bin, conf.path(), "yarpserver")
-            .args(["--read", "--socket", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .map_err(|e| format!("yarpserver: {e}"))?;
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-            if Instant::now() > deadline {
-                return Err("yarpserver did not start".into());
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        std::thread::sleep(Duration::from_millis(300));
-        Ok(RealYarp { bin, conf, server })
-    }
-
-    fn command(bin: &Path, conf: &Path, name: &str) -> Command {
-        use std::os::unix::process::CommandExt;
-        let mut c = Command::new(bin.join(name));
-        c.env("YARP_CONFIG_HOME", conf)
-            .env("YARP_QUIET", "1")
-            .process_group(0);
-        c
+        let bin = real_yarp::yarp_bin()?;
+        let mut world = real_yarp::YarpWorld::new(bin, real_yarp::free_port_block());
+        world.start_real_server();
+        Ok(RealYarp { world })
     }
 
     fn script(&self, args: &[&str]) -> Command {
-        let mut c = Self::command(&self.bin, self.conf.path(), "python");
-        c.arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/scripts/bench_yarp.py"
-        ))
-        .args(args)
-        .stderr(Stdio::null());
+        let mut c = self.world.command("python");
+        // Quiet, so the script's stdout is only its "ready" and JSON lines.
+        c.env("YARP_QUIET", "1")
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/scripts/bench_yarp.py"
+            ))
+            .args(args)
+            .stderr(Stdio::null());
         c
     }
 
@@ -291,7 +261,7 @@ impl RealYarp {
             let _ = out.read_line(&mut all);
             all
         };
-        kill_group(&mut srv);
+        real_yarp::kill_group(&mut srv);
         text.lines().find_map(|l| serde_json::from_str(l).ok())
     }
 
@@ -351,19 +321,6 @@ impl RealYarp {
             lat["p50_us"].as_f64()?,
             lat["p99_us"].as_f64()?,
         ))
-    }
-}
-
-fn kill_group(child: &mut Child) {
-    let _ = Command::new("kill")
-        .args(["-TERM", "--", &format!("-{}", child.id())])
-        .status();
-    let _ = child.wait();
-}
-
-impl Drop for RealYarp {
-    fn drop(&mut self) {
-        kill_group(&mut self.server);
     }
 }
 

@@ -10,6 +10,7 @@
 //!    bounds against the synthetic truth.
 
 use crate::mocap::MarkerFrame;
+use crate::segment::compare::quantile;
 use crate::segment::live::{LiveMocap, LiveMocapParams};
 use crate::segment::OnlineEvent;
 use crate::session::format::SessionFile;
@@ -98,14 +99,10 @@ fn now() -> f64 {
         .unwrap_or(0.0)
 }
 
-/// Latency percentiles in microseconds from one-way delays in seconds.
+/// Latency p50 and p99 in microseconds from one-way delays in seconds.
 fn percentiles_us(mut d: Vec<f64>) -> (f64, f64) {
-    if d.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
     d.sort_by(f64::total_cmp);
-    let at = |q: f64| d[((d.len() - 1) as f64 * q).round() as usize] * 1e6;
-    (at(0.5), at(0.99))
+    (quantile(&d, 0.5) * 1e6, quantile(&d, 0.99) * 1e6)
 }
 
 async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
@@ -485,7 +482,7 @@ async fn live_session(args: &DemoArgs, names: &NameClient) -> anyhow::Result<()>
          'delay' = when the bound was announced after it happened (stamp time)",
         errors.len(),
         truth.trials.len(),
-        errors.iter().cloned().fold(None, |m: Option<f64>, e| Some(m.map_or(e, |m| m.max(e)))).map_or("—".into(), |e| format!("{:.0} ms", e * 1e3)),
+        errors.iter().copied().reduce(f64::max).map_or("—".into(), |e| format!("{:.0} ms", e * 1e3)),
     );
     println!(
         "replay: {} messages in {:.2} s, lateness max {:.1} ms; dropped {dropped}; undecodable frames {bad}",

@@ -17,6 +17,17 @@ pub struct TrialSpeed<'a> {
     pub online: Option<&'a [f64]>,
 }
 
+/// The `p` quantile (0–1) of ascending `sorted` values, interpolating linearly between order
+/// statistics as NumPy's default does; NaN when empty.
+pub fn quantile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let x = p.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, hi) = (x.floor() as usize, x.ceil() as usize);
+    sorted[lo] + (x - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
 /// Summary of a set of values: count, median, 90th percentile, maximum.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Distribution {
@@ -35,14 +46,7 @@ impl Distribution {
     pub fn of(values: &[f64]) -> Distribution {
         let mut v: Vec<f64> = values.to_vec();
         v.sort_by(f64::total_cmp);
-        let q = |p: f64| -> f64 {
-            if v.is_empty() {
-                return f64::NAN;
-            }
-            let x = p * (v.len() - 1) as f64;
-            let (lo, hi) = (x.floor() as usize, x.ceil() as usize);
-            v[lo] + (x - lo as f64) * (v[hi] - v[lo])
-        };
+        let q = |p: f64| quantile(&v, p);
         Distribution {
             n: v.len(),
             median: q(0.5),

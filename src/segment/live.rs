@@ -8,6 +8,7 @@
 
 use super::online::{dc_group_delay_samples, Detection, OnlineDetector, OnlineError, OnlineParams};
 use crate::dsp::{butter_lowpass, CausalFilter, DspError, Sos};
+use crate::kinematics::VelocityStream;
 use crate::mocap::{GapSample, MarkerFrame, OnlineGapFiller, TimedSample};
 use std::collections::VecDeque;
 
@@ -66,7 +67,8 @@ struct Trial {
     marker: usize,
     gap: OnlineGapFiller,
     filters: Option<[CausalFilter; 3]>,
-    previous: Option<(f64, [f64; 3])>,
+    velocity: VelocityStream,
+    previous_t: Option<f64>,
     detector: OnlineDetector,
 }
 
@@ -121,7 +123,8 @@ impl LiveMocap {
             marker,
             gap: OnlineGapFiller::new(self.params.max_gap_s),
             filters: None,
-            previous: None,
+            velocity: VelocityStream::new(),
+            previous_t: None,
             detector: OnlineDetector::new(self.params.detector)?,
         });
         Ok(marker)
@@ -168,7 +171,8 @@ impl LiveMocap {
                 GapSample::Seen(p) | GapSample::Filled(p) => p,
                 GapSample::Missing => {
                     // Nothing invented: the speed chain restarts when the marker is back.
-                    trial.previous = None;
+                    trial.velocity.reset();
+                    trial.previous_t = None;
                     trial.filters = None;
                     continue;
                 }
@@ -177,17 +181,14 @@ impl LiveMocap {
                 .filters
                 .get_or_insert_with(|| p.map(|x| CausalFilter::with_steady_state(&self.sos, x)));
             let q: [f64; 3] = std::array::from_fn(|d| filters[d].step(p[d]));
-            if let Some((t0, q0)) = trial.previous {
-                let dt = s.t - t0;
-                let speed =
-                    ((q[0] - q0[0]).powi(2) + (q[1] - q0[1]).powi(2) + (q[2] - q0[2]).powi(2))
-                        .sqrt()
-                        / dt;
+            let dt = trial.previous_t.map_or(1.0, |t0| s.t - t0);
+            trial.previous_t = Some(s.t);
+            if let Some(v) = trial.velocity.push(q, dt) {
+                let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
                 if let Some(d) = trial.detector.push(s.t, speed)? {
                     events.push(d);
                 }
             }
-            trial.previous = Some((s.t, q));
         }
         Ok(events)
     }

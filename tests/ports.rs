@@ -165,7 +165,7 @@ async fn images_over_tcp_fast_tcp_and_text() {
     let r = fifo_reader("/i/r", &names, 4).await;
     let packed: Vec<u8> = (0..321 * 240 * 3).map(|i| (i % 251) as u8).collect();
     let img = Image::from_packed(PixelCode::RGB, 321, 240, &packed).unwrap();
-    for carrier in [Carrier::Tcp, Carrier::FastTcp, Carrier::Text] {
+    for carrier in [Carrier::Tcp, Carrier::FastTcp, Carrier::TextAck] {
         w.connect("/i/r", carrier).await.unwrap();
         w.write(&img, Some(Stamp::new(3, 1600000001.5)));
         let d = r.read_timeout(WAIT).await.expect("image");
@@ -242,6 +242,66 @@ async fn image_frames_are_read_without_copying_their_pixels() {
             );
         }
         eprintln!("{carrier}: bytes moved by the read buffer after each frame: {moved:?}");
+    }
+}
+
+/// A large reply (an image-sized string, as an RPC answer may carry) is read in a handful of
+/// socket reads, not one per byte (it took 230 000 system calls and ~230 ms over fast_tcp when
+/// the reply scanner could not say how much it lacked); so is a long line on a text carrier.
+#[tokio::test]
+async fn large_replies_and_text_lines_are_read_in_few_socket_reads() {
+    use careful::yarp::command::PortCommand;
+    use careful::yarp::net::connection::Connection;
+    let blob = Bottle::new()
+        .with("a".repeat(320 * 240 * 3))
+        .with(Bottle::new().with("b".repeat(100_000)).with(7));
+    for carrier in [Carrier::Tcp, Carrier::FastTcp, Carrier::TextAck] {
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let accept = async {
+            let (s, _) = listener.accept().await.unwrap();
+            Connection::accept(s, addr.port(), Limits::default(), WAIT)
+                .await
+                .unwrap()
+        };
+        let connect = Connection::connect(addr, carrier, "/few/c", Limits::default(), WAIT);
+        let (mut server, client) = tokio::join!(accept, connect);
+        let mut client = client.unwrap();
+        let request = blob.to_bytes();
+        let before = server.reads();
+        let ask = async {
+            client
+                .write_message(&PortCommand::data_with(true, None), &[&request])
+                .await
+                .unwrap();
+        };
+        let (m, ()) = tokio::join!(server.read_message(), ask);
+        let m = m.unwrap();
+        let server_reads = server.reads() - before;
+        assert_eq!(Bottle::decode(&m.body).unwrap(), blob, "{carrier}");
+        let before = client.reads();
+        let answer = async {
+            server.write_reply_and_ack(&blob).await.unwrap();
+        };
+        let (reply, ()) = tokio::join!(client.read_reply(), answer);
+        assert_eq!(reply.unwrap(), blob, "{carrier}");
+        client.read_ack().await.unwrap();
+        let client_reads = client.reads() - before;
+        eprintln!("{carrier}: request {server_reads} reads, reply and ack {client_reads} reads");
+        // Binary frames: loopback hands over 64 KiB or more per read (~6 for these 330 KB;
+        // the readiness waits that found nothing count too). Text comes in 4 KiB reads, so an
+        // idle text connection stays small: ~80 here. One a byte would be 330 000.
+        let most = if carrier.is_text() {
+            request.len() / 4096 + 64
+        } else {
+            64
+        };
+        for (what, reads) in [("request", server_reads), ("reply", client_reads)] {
+            assert!(
+                reads as usize <= most,
+                "{carrier}: the {what} took {reads} socket reads"
+            );
+        }
     }
 }
 

@@ -532,19 +532,40 @@ pub struct BottleExtent {
     /// Open lists, innermost last: elements left and their shared tag (0: each is tagged).
     open: Vec<(u64, i32)>,
     started: bool,
+    /// After a `None`: how many more bytes the element it stopped at needs at least.
+    need: usize,
 }
 
 impl BottleExtent {
+    /// How many more bytes the last [`BottleExtent::scan`] that gave `None` needs at least: the
+    /// rest of the element it stopped in (a string's whole body once its length is there), so
+    /// a reader can ask the socket for that much at once rather than a byte at a time.
+    pub fn need(&self) -> usize {
+        self.need.max(1)
+    }
+
     /// Scans `buf`, the stream from the Bottle's first byte (bytes already accounted for are
-    /// not looked at again): its length once complete, `None` while more bytes are needed.
+    /// not looked at again): its length once complete, `None` while more bytes are needed
+    /// (at least [`BottleExtent::need`]).
     pub fn scan(&mut self, buf: &[u8]) -> Result<Option<usize>, DecodeError> {
+        match self.scan_to(buf)? {
+            Ok(len) => Ok(Some(len)),
+            Err(end) => {
+                self.need = end.saturating_sub(buf.len());
+                Ok(None)
+            }
+        }
+    }
+
+    /// As [`BottleExtent::scan`]; `Err(end)`: the stream must reach `end` bytes to go on.
+    fn scan_to(&mut self, buf: &[u8]) -> Result<Result<usize, usize>, DecodeError> {
         let i32_at = |at: usize| -> Option<i32> {
             buf.get(at..at + 4)
                 .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         };
         if !self.started {
             let (Some(tag), Some(count)) = (i32_at(0), i32_at(4)) else {
-                return Ok(None);
+                return Ok(Err(8));
             };
             if tag & (TAG_LIST | TAG_DICT) == 0 {
                 return Err(DecodeError::BadTag { at: 0, tag });
@@ -557,7 +578,7 @@ impl BottleExtent {
         }
         loop {
             let Some(&(left, sub)) = self.open.last() else {
-                return Ok(Some(self.pos));
+                return Ok(Ok(self.pos));
             };
             if left == 0 {
                 self.open.pop();
@@ -569,7 +590,7 @@ impl BottleExtent {
             } else {
                 match i32_at(at) {
                     Some(t) => (t, 4),
-                    None => return Ok(None),
+                    None => return Ok(Err(at + 4)),
                 }
             };
             let body = at + head;
@@ -584,7 +605,7 @@ impl BottleExtent {
             // What this element needs: its total length, or a list to open.
             let (size, opens): (u64, Option<(u64, i32)>) = if tag & TAG_DICT != 0 {
                 let (Some(inner), Some(count)) = (i32_at(body), i32_at(body + 4)) else {
-                    return Ok(None);
+                    return Ok(Err(body + 8));
                 };
                 if inner & (TAG_LIST | TAG_DICT) == 0 {
                     return Err(DecodeError::BadTag {
@@ -602,7 +623,7 @@ impl BottleExtent {
                     return Err(DecodeError::BadTag { at, tag });
                 }
                 let Some(count) = len_at(body)? else {
-                    return Ok(None);
+                    return Ok(Err(body + 4));
                 };
                 (head as u64 + 4, Some((count, tag & 0xFF)))
             } else {
@@ -613,14 +634,15 @@ impl BottleExtent {
                     TAG_INT64 | TAG_FLOAT64 => 8,
                     TAG_STRING | TAG_BLOB => match len_at(body)? {
                         Some(n) => 4 + n,
-                        None => return Ok(None),
+                        None => return Ok(Err(body + 4)),
                     },
                     _ => return Err(DecodeError::BadTag { at, tag }),
                 };
                 (head as u64 + n, None)
             };
             if (buf.len() as u64) < at as u64 + size {
-                return Ok(None);
+                // A length field may claim more than memory holds: the need saturates.
+                return Ok(Err(usize::try_from(at as u64 + size).unwrap_or(usize::MAX)));
             }
             self.pos = at + size as usize;
             if let Some(top) = self.open.last_mut() {
@@ -899,6 +921,41 @@ mod tests {
             deep.extend_from_slice(&256i32.to_le_bytes());
         }
         assert_eq!(Bottle::decode(&deep), Err(DecodeError::TooDeep));
+    }
+
+    #[test]
+    fn extent_says_how_much_it_lacks_and_never_overshoots() {
+        let b = Bottle::new()
+            .with(1)
+            .with("x".repeat(1000))
+            .with(Bottle::new().with(2.5).with(Value::Blob(vec![9; 300])))
+            .with(Bottle::new());
+        let bytes = b.to_bytes();
+        // Reading exactly what it asks for each time: few steps, each within the Bottle.
+        let (mut extent, mut have, mut steps) = (BottleExtent::default(), 0, 0);
+        let end = loop {
+            match extent.scan(&bytes[..have]).unwrap() {
+                Some(end) => break end,
+                None => {
+                    have += extent.need();
+                    steps += 1;
+                    assert!(have <= bytes.len(), "asked past the end: {have}");
+                }
+            }
+        };
+        assert_eq!(end, bytes.len());
+        // Two asks an element at most (its tag and length, then the rest), not one a byte.
+        assert!(steps <= 2 * 8, "{steps} steps for {} bytes", bytes.len());
+        // Once a string's length is in, the need is the rest of the string.
+        let at_string = 8 + 4 + 4 + 4 + 4; // header, tagged int, the string's tag and length
+        let mut extent = BottleExtent::default();
+        assert_eq!(extent.scan(&bytes[..at_string + 10]), Ok(None));
+        assert_eq!(extent.need(), 990);
+        // A length beyond memory is a need that saturates, never a panic.
+        let huge = hex("00 01 00 00 01 00 00 00 04 00 00 00 FF FF FF 7F");
+        let mut extent = BottleExtent::default();
+        assert_eq!(extent.scan(&huge), Ok(None));
+        assert!(extent.need() >= 0x7FFF_FFFF);
     }
 
     #[test]

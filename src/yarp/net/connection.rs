@@ -152,6 +152,8 @@ pub struct Connection {
     last_frame: usize,
     /// Bytes the read buffer copied while growing (reallocation or compaction).
     moved: u64,
+    /// Reads from the socket (system calls, counting those that found nothing yet).
+    reads: u64,
 }
 
 impl Connection {
@@ -176,6 +178,7 @@ impl Connection {
             text: None,
             last_frame: 0,
             moved: 0,
+            reads: 0,
         };
         let header =
             tokio::time::timeout(timeout, c.read_frame("header", decode_connection_header))
@@ -234,6 +237,7 @@ impl Connection {
             text: None,
             last_frame: 0,
             moved: 0,
+            reads: 0,
         };
         let header = encode_connection_header(carrier, sender).expect("supported carrier");
         c.stream.write_all(&header).await?;
@@ -272,6 +276,11 @@ impl Connection {
         self.moved
     }
 
+    /// Reads from the socket since the connection opened: what a frame costs in system calls.
+    pub fn reads(&self) -> u64 {
+        self.reads
+    }
+
     /// Reads bytes until `decode` completes a frame, leaving the frame in the buffer; returns
     /// the value and the frame length. EOF mid-frame is [`ConnectionError::Truncated`].
     ///
@@ -298,21 +307,29 @@ impl Connection {
                     return Ok((v, used));
                 }
                 Progress::Need(n) => {
-                    let n = n.max(1);
+                    // `Need(1)` is a scanner that cannot tell yet (a text line, looking for its
+                    // end): any amount helps, and a read limited to it would cost a system
+                    // call per byte. A larger need is what the frame lacks at least.
+                    let exact = n > 1;
                     let have = self.buf.len();
                     let was = self.buf.as_ptr();
-                    let to_end = self.last_frame >= LARGE_FRAME && have + n <= self.last_frame;
+                    let to_end = exact
+                        && self.last_frame >= LARGE_FRAME
+                        && have.saturating_add(n) <= self.last_frame;
                     self.buf.reserve(if to_end {
                         n
-                    } else {
+                    } else if exact {
                         n.min(have.max(READ_CHUNK))
+                    } else {
+                        READ_CHUNK
                     });
                     if have > 0 && self.buf.as_ptr() != was {
                         self.moved += have as u64;
                     }
+                    self.reads += 1;
                     // A large frame's reads stop at its end, so the next frame starts in a
                     // buffer of its own (no bytes of it to move when that buffer is sized).
-                    let got = if to_end || have + n >= LARGE_FRAME {
+                    let got = if to_end || (exact && have.saturating_add(n) >= LARGE_FRAME) {
                         let mut limited = (&mut self.buf).limit(n);
                         self.stream.read_buf(&mut limited).await?
                     } else {
@@ -388,6 +405,7 @@ impl Connection {
             }
             // Text arrives in lines: a small read buffer, so an idle connection stays small.
             self.buf.reserve(4096);
+            self.reads += 1;
             if self.stream.read_buf(&mut self.buf).await? == 0 {
                 return Err(if reader.is_mid_message() {
                     ConnectionError::Truncated(what)
@@ -576,10 +594,18 @@ impl Connection {
         let ((), used) = self
             .fill("reply", |buf| match extent.scan(buf) {
                 Ok(Some(n)) if n <= limits.max_message => Ok(Progress::Done((), n)),
-                Ok(None) if buf.len() < limits.max_message => Ok(Progress::Need(1)),
-                Ok(_) => Err(FrameError::TooLarge {
+                // What the reply already says it needs is refused before it arrives.
+                Ok(None) if buf.len().saturating_add(extent.need()) <= limits.max_message => {
+                    Ok(Progress::Need(extent.need()))
+                }
+                Ok(None) => Err(FrameError::TooLarge {
                     what: "reply",
-                    len: buf.len() as u64,
+                    len: buf.len().saturating_add(extent.need()) as u64,
+                    max: limits.max_message,
+                }),
+                Ok(Some(n)) => Err(FrameError::TooLarge {
+                    what: "reply",
+                    len: n as u64,
                     max: limits.max_message,
                 }),
                 Err(e) => Err(FrameError::Bottle(e)),

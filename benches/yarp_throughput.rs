@@ -12,6 +12,9 @@
 //! write-with-reply against an isolated `yarpserver` on loopback, and the table shows our rate
 //! as a multiple of YARP's.
 //!
+//! The Bottle round trips are timed again from a spawned task (the port's own tasks then wake
+//! within the runtime) and on a current-thread runtime (no cross-thread wake-ups at all).
+//!
 //! Run: `cargo bench --bench yarp_throughput` (set `BENCH_QUICK=1` for a short run).
 
 use careful::yarp::bottle::{Bottle, Value};
@@ -29,6 +32,7 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 
+#[derive(Clone)]
 struct Case {
     label: &'static str,
     payload: Payload,
@@ -438,6 +442,45 @@ fn main() {
                     );
                 }
             }
+        }
+
+        // The same Bottle round trips run from a spawned task instead of `block_on`'s thread:
+        // the port's own tasks (the writer of each output, the reader of each connection) are
+        // then woken from a worker, into its LIFO slot, rather than from a thread outside the
+        // runtime, which costs a cross-thread unpark (futex) per hop.
+        println!("\nround trips from a spawned task, multi-thread runtime (Bottle 60×f64):");
+        println!(
+            "{:<30} {:>11} {:>11} {:>8}",
+            "case", "rtt p50 µs", "rtt p99 µs", "vs raw"
+        );
+        let case = cases[0].clone();
+        let wire = case.payload.len() + 8 + 18 + 4 * 4;
+        let (label, messages, pings) = (case.label, case.messages, case.pings);
+        let raw = tokio::spawn(async move { raw_case(label, wire, messages, pings).await })
+            .await
+            .unwrap();
+        println!(
+            "{:<30} {:>11} {:>11} {:>8}",
+            "raw tcp",
+            us(raw.p50),
+            us(raw.p99),
+            "1.00"
+        );
+        for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
+            let (names, case) = (names.clone(), case.clone());
+            let row =
+                tokio::spawn(
+                    async move { ports_case(&names, &case, carrier, &format!("sp{j}")).await },
+                )
+                .await
+                .unwrap();
+            println!(
+                "{:<30} {:>11} {:>11} {:>8.2}",
+                format!("{carrier} ports ping-pong"),
+                us(row.p50),
+                us(row.p99),
+                row.p50.as_secs_f64() / raw.p50.as_secs_f64()
+            );
         }
         ns.shutdown().await;
     });

@@ -418,7 +418,6 @@ impl Service {
             let camera_in = camera_in.clone();
             let status = status.clone();
             let events = events_tx.clone();
-            let rt = tokio::runtime::Handle::current();
             let path = AlignedPath::new(
                 CameraPath::new(config.camera)?,
                 &pname(ServicePort::Keys),
@@ -437,7 +436,7 @@ impl Service {
                             );
                         }
                     }
-                    camera_loop(rt, path, camera_in, ckey_rx, events, status, stop)
+                    camera_loop(path, camera_in, ckey_rx, events, status, stop)
                 })
                 .map_err(|e| ServeError::Thread("camera", e))?
         };
@@ -575,7 +574,6 @@ fn run_at_idle_priority() -> Result<(), String> {
 }
 
 fn camera_loop(
-    rt: tokio::runtime::Handle,
     mut path: AlignedPath<CameraPath>,
     camera_in: Arc<InputPort>,
     mut keys: mpsc::UnboundedReceiver<(Option<f64>, f64)>,
@@ -593,6 +591,19 @@ fn camera_loop(
     let mut warned = OncePerPeer::default();
     let mut undecodable = 0u64;
     let mut keys_open = true;
+    // The thread's own timer, so its waits never depend on the service's runtime still being
+    // there (a timer of a runtime that is shutting down panics); the port and the channel it
+    // waits on work from any thread.
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            tracing::error!("the camera path cannot start its timer ({e}); no flow answers");
+            return;
+        }
+    };
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let wait = path.next_deadline().map_or(Duration::from_secs(1), |d| {
             Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))

@@ -35,6 +35,10 @@ pub trait Path {
     /// Forgets the last sample's time, so samples from an earlier time are taken again (a key
     /// press that came late is applied at its stamp).
     fn rewind(&mut self);
+    /// After [`Path::rewind`], a sample from before the late key press, fed again to the
+    /// path's own state (its filters, the camera's previous image) and to no trial, so the
+    /// samples after the press are processed as they were the first time.
+    fn prime(&mut self, _t: f64, _s: &Self::Sample) {}
 }
 
 impl Path for MocapPath {
@@ -72,6 +76,9 @@ impl Path for CameraPath {
     }
     fn rewind(&mut self) {
         CameraPath::rewind(self)
+    }
+    fn prime(&mut self, t: f64, s: &Image) {
+        CameraPath::prime(self, t, s)
     }
 }
 
@@ -325,6 +332,9 @@ where
             self.too_late_keys += 1;
         }
         self.path.rewind();
+        for (ts, s) in self.recent.iter().filter(|(ts, _)| *ts < t) {
+            self.path.prime(*ts, s);
+        }
         let _ = self.path.key_press(t, &mut self.scratch);
         for (ts, s) in self.recent.iter().filter(|(ts, _)| *ts >= t) {
             if self.path.sample(*ts, s, &mut self.scratch).is_err() {
@@ -407,6 +417,70 @@ mod tests {
         assert_eq!(a.path().current_trial(), Some((0, 10.02)));
         let mut ev = Vec::new();
         path_frames_after_rewind_are_in_the_trial(&mut a, &mut ev);
+    }
+
+    /// The online flow speed a camera path records for the trial a key press at 10.2 s starts,
+    /// fed 22 Hz images of a patch moving right ever faster, the press arriving on time or
+    /// after the images up to 10.65 s.
+    fn camera_speeds(late: bool) -> Vec<(f64, f64)> {
+        use crate::flow::texture::{render, Patch, Texture};
+        use crate::yarp::image::PixelCode;
+        let params = crate::pipeline::CameraParams {
+            record: true,
+            ..crate::pipeline::CameraParams::default()
+        };
+        let path = CameraPath::new(params).unwrap();
+        let mut a = AlignedPath::new(path, "/keys", "/cam", AlignParams::default()).unwrap();
+        let (background, patch) = (Texture::random(1), Texture::random(2));
+        let mut ev = Vec::new();
+        let key = 10.2;
+        for k in 0..22 {
+            let t = 9.8 + k as f64 / 22.0;
+            if !late && t >= key && t - 1.0 / 22.0 < key {
+                a.key(Some(key), key, &mut ev);
+            }
+            let p = Patch {
+                texture: patch.clone(),
+                x: 20.0 + 0.2 * (k * k) as f64,
+                y: 40.0,
+                width: 50.0,
+                height: 40.0,
+            };
+            let img = render(160, 120, PixelCode::RGB, &background, (0.0, 0.0), Some(&p)).unwrap();
+            a.sample(Some(t), t + 0.001, img, &mut ev);
+        }
+        if late {
+            a.key(Some(key), 10.7, &mut ev);
+            assert_eq!(a.refed_keys(), 1);
+        }
+        a.finish(&mut ev);
+        ev.iter()
+            .rev()
+            .find_map(|e| match &e.event {
+                Event::TrialEnded {
+                    recording: Some(r), ..
+                } => Some(r.online_speed.clone()),
+                _ => None,
+            })
+            .expect("the trial's recording")
+    }
+
+    #[test]
+    fn a_late_key_press_gives_the_camera_path_the_flow_it_would_have_had_on_time() {
+        let (on_time, late) = (camera_speeds(false), camera_speeds(true));
+        assert!(on_time.len() >= 8, "{on_time:?}");
+        assert_eq!(
+            on_time.iter().map(|s| s.0).collect::<Vec<_>>(),
+            late.iter().map(|s| s.0).collect::<Vec<_>>(),
+            "the same flow samples, from the first image after the press"
+        );
+        let scale = on_time.iter().fold(0.0f64, |m, s| m.max(s.1.abs()));
+        assert!(scale > 0.5, "the patch moves: {on_time:?}");
+        for ((t, a), (_, b)) in on_time.iter().zip(&late) {
+            // The filter is primed with the second of images before the press, not their
+            // whole history: equal to well within a part in a thousand.
+            assert!((a - b).abs() <= 1e-3 * scale, "t {t}: {a} vs {b}");
+        }
     }
 
     #[test]

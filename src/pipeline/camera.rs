@@ -106,6 +106,14 @@ impl CameraPath {
         self.stage.reset();
     }
 
+    /// After [`CameraPath::rewind`], an image from before a late key press again: the flow
+    /// stage takes it (previous image, low-pass state) and no trial sees it, so the first
+    /// image after the press gets its flow and the filter is where it was the first time.
+    pub fn prime(&mut self, t: f64, image: &Image) {
+        // An image the stage refused the first time is refused again; nothing else to do.
+        let _ = self.stage.push(image, t);
+    }
+
     /// The stream went silent during the current trial (told by the aligner).
     pub fn mark_absent(&mut self) {
         if let Some(t) = self.trial.as_mut() {

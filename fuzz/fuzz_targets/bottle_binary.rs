@@ -1,6 +1,7 @@
 //! Binary Bottles (`Bottle::decode`): never panics, never costs more than its limits, what
 //! decodes re-encodes to bytes that decode to the same Bottle, and the incremental extent
-//! scanner (`BottleExtent`, fed the bytes in two pieces) finds the same end as the decoder.
+//! scanner (`BottleExtent`, fed the bytes in two pieces) finds the same end as the decoder and
+//! never asks for bytes past it.
 #![no_main]
 use careful::yarp::bottle::{Bottle, BottleExtent, BottleLimits};
 use libfuzzer_sys::fuzz_target;
@@ -22,6 +23,14 @@ fuzz_target!(|data: &[u8]| {
             first.is_none() || cut == used,
             "extent {first:?} before the end {used}"
         );
+        // What it says it lacks never reaches past the Bottle (a reader asks for that much).
+        if first.is_none() {
+            assert!(
+                cut + extent.need() <= used,
+                "need {} at {cut} past the end {used}",
+                extent.need()
+            );
+        }
         assert_eq!(extent.scan(data), Ok(Some(used)));
         let bytes = b.to_bytes();
         assert_eq!(bytes.len(), b.encoded_len());

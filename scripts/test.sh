@@ -4,7 +4,8 @@
 #   scripts/test.sh                  everything, installing real YARP 3.5 for the interop tests if missing
 #   CAREFUL_SKIP_YARP=1 scripts/test.sh   quick local run: no YARP build; interop tests then say they were skipped
 #
-# The training tests (scripts/tests/, a `train.py --quick` run on a small synthetic dataset) run after
+# The training tests (scripts/tests/: a `train.py --quick` run on a small synthetic dataset, and
+# scripts/baseline.py on made-up datasets) run after
 # the Rust tests; they need the training venv, which `setup.sh --train` installs once (~2.8 GB
 # download). Last, every fuzz target is built and run for a 3-second smoke (scripts/fuzz.sh --smoke,
 # which installs cargo-fuzz when missing), so the targets keep building; scripts/fuzz.sh SECONDS
@@ -36,7 +37,7 @@ if cargo nextest --version >/dev/null 2>&1; then
 else
   cargo test --no-fail-fast "$@" || status=$?
 fi
-echo "[test] scripts/train.py (unittest with a --quick training run)" >&2
+echo "[test] scripts/train.py and scripts/baseline.py (unittest with a --quick training run)" >&2
 [ -n "${CAREFUL_TRAIN_PYTHON:-}" ] || { echo "[test] CAREFUL_TRAIN_PYTHON unset: scripts/setup.sh --train failed?" >&2; exit 1; }
 cargo build --quiet --bin careful
 CAREFUL_BIN="$PWD/target/debug/careful" "$CAREFUL_TRAIN_PYTHON" -m unittest discover -s scripts/tests || status=$?

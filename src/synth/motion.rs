@@ -7,6 +7,9 @@
 //! point, via-points in front of the shelf and a set-down point) traversed with a bell-shaped
 //! speed profile `v(τ) ∝ τ^a (1−τ)^b` (minimum jerk for a = b = 2). `a/(a+b)` places the speed
 //! peak; careful transports peak earlier and decelerate longer, heavy ones start more slowly.
+//! Direction and slot change the movement too, more than weight does: a glass drawn out of a
+//! slot starts slowly, one set into a slot decelerates longer, high slots and placing into a
+//! slot take longer, and each subject has a habit per placement.
 //!
 //! Scene frame (mm): x to the person's right, y forward (away from the person), z up; the table
 //! top is at z = 720.
@@ -359,6 +362,30 @@ pub struct SubjectTraits {
     pub tremor_hz: f64,
     /// How strongly weight shows in this subject's movements (1 = the parameters' size).
     pub weight_sensitivity: f64,
+    /// This subject's habit per placement ([`placement_index`]): onset order offset and
+    /// log duration factor (see `SynthParams::placement_onset_spread`).
+    pub placement: [(f64, f64); PLACEMENTS],
+    /// This subject's habitual lift height offset, mm (`SynthParams::subject_lift_spread_mm`).
+    pub lift_offset_mm: f64,
+}
+
+/// The lowest lift height above the start surface a transport takes, mm.
+pub const MIN_LIFT_MM: f64 = 10.0;
+
+/// Number of placements: direction × shelf level × slot.
+pub const PLACEMENTS: usize = 16;
+
+/// A trial's placement, 0..16: direction (scale → shelf first), shelf level, slot.
+pub fn placement_index(t: &Trial) -> usize {
+    let direction = match t.start {
+        Start::Scale => 0,
+        Start::Shelf => 1,
+    };
+    let level = match t.shelf_level {
+        ShelfLevel::Low => 0,
+        ShelfLevel::High => 1,
+    };
+    direction * 8 + level * 4 + t.shelf_position.index()
 }
 
 /// Standard normal quantile (Acklam's rational approximation, relative error below 1.2e-9).
@@ -410,7 +437,8 @@ fn normal_quantile(p: f64) -> f64 {
 
 /// Draws every subject's traits. Median durations are placed on normal quantiles (shuffled by
 /// the seed) so that the median over subjects is exactly the parameter; the always-careful
-/// subject takes the slowest rank and then its own median.
+/// subject takes the slowest rank and then its own median. The placement habits are drawn after
+/// every other trait, so that with zero spreads the other traits do not depend on them.
 pub fn draw_subjects<R: Rng>(p: &SynthParams, n: u32, rng: &mut R) -> Vec<SubjectTraits> {
     let n = n as usize;
     let mut ranks: Vec<usize> = (0..n).collect();
@@ -424,7 +452,7 @@ pub fn draw_subjects<R: Rng>(p: &SynthParams, n: u32, rng: &mut R) -> Vec<Subjec
         let top = ranks.iter().position(|&r| r == n - 1).unwrap_or(0);
         ranks.swap(top, special - 1);
     }
-    (0..n)
+    let mut subjects: Vec<SubjectTraits> = (0..n)
         .map(|i| {
             let z = normal_quantile((ranks[i] as f64 + 0.5) / n as f64);
             let nc = (p.not_careful_median_s + p.subject_spread_s * z).max(0.5);
@@ -442,9 +470,34 @@ pub fn draw_subjects<R: Rng>(p: &SynthParams, n: u32, rng: &mut R) -> Vec<Subjec
                 tremor_mm: p.tremor_mm * rng.gen_range(0.7..1.3),
                 tremor_hz: rng.gen_range(p.tremor_min_hz..=p.tremor_max_hz),
                 weight_sensitivity: 1.0 + p.weight_sensitivity_spread * rng.gen_range(-1.0..=1.0),
+                placement: [(0.0, 0.0); PLACEMENTS],
+                lift_offset_mm: 0.0,
             }
         })
-        .collect()
+        .collect();
+    if p.placement_onset_spread > 0.0 || p.placement_duration_spread > 0.0 {
+        for s in &mut subjects {
+            for h in &mut s.placement {
+                let onset: f64 = rng.sample(StandardNormal);
+                let duration: f64 = rng.sample(StandardNormal);
+                *h = (
+                    p.placement_onset_spread * onset,
+                    p.placement_duration_spread * duration,
+                );
+            }
+            // Centre the log duration factors so the subject's median duration stays put.
+            let mean = s.placement.iter().map(|h| h.1).sum::<f64>() / PLACEMENTS as f64;
+            for h in &mut s.placement {
+                h.1 -= mean;
+            }
+        }
+    }
+    if p.subject_lift_spread_mm > 0.0 {
+        for s in &mut subjects {
+            s.lift_offset_mm = p.subject_lift_spread_mm * rng.sample::<f64, _>(StandardNormal);
+        }
+    }
+    subjects
 }
 
 /// Where the glass starts and ends in a trial.
@@ -562,10 +615,19 @@ impl Timeline {
             let order = p.profile_order + if careful { p.careful_extra_order } else { 0.0 };
             let total = 2.0 * order;
             let ws = traits.weight_sensitivity;
+            let (habit_onset, habit_log_duration) = traits.placement[placement_index(trial)];
+            let out_of_slot = trial.start == Start::Shelf;
             let mut a = total * peak;
-            let b = total - a;
-            // Natural variation of the onset, then the weight's (subject-scaled) slower lift-off.
-            a = (a + p.onset_order_spread * rng.sample::<f64, _>(StandardNormal)).max(1.5);
+            let mut b = total - a;
+            // Natural variation of the onset and the subject's habit for this placement, then
+            // the weight's (subject-scaled) slower lift-off.
+            a = (a + p.onset_order_spread * rng.sample::<f64, _>(StandardNormal) + habit_onset)
+                .max(1.5);
+            if out_of_slot {
+                a += p.slot_exit_onset_order;
+            } else {
+                b += p.slot_entry_offset_order;
+            }
             if heavy {
                 a += p.heavy_onset_order * ws;
             }
@@ -583,21 +645,47 @@ impl Timeline {
             // Split the weight effect evenly so the median over both weights stays put.
             let half_ratio = p.heavy_duration_ratio.powf(0.5 * ws);
             measured *= if heavy { half_ratio } else { 1.0 / half_ratio };
+            // Level, direction and the subject's placement habit, each split evenly likewise.
+            let high = trial.shelf_level == ShelfLevel::High;
+            measured *= p.high_shelf_duration_ratio.powf(if high { 0.5 } else { -0.5 });
+            measured *= p
+                .into_slot_duration_ratio
+                .powf(if out_of_slot { -0.5 } else { 0.5 });
+            measured *= habit_log_duration.exp();
             let full = measured / (hi - lo);
             let transport_end = transport_start + full;
-            let lift = (if careful {
+            let mut lift = (if careful {
                 p.careful_lift_mm
             } else {
                 p.lift_mm
-            }) + if heavy { p.heavy_lift_mm * ws } else { 0.0 };
-            let mut way = vec![from, add(from, [0.0, 0.0, lift])];
+            }) + if heavy { p.heavy_lift_mm * ws } else { 0.0 }
+                + traits.lift_offset_mm;
+            // No one takes the same path twice: the lift height and every via-point vary from
+            // trial to trial (drawn only when asked for, so zero spreads change nothing else).
+            if p.lift_spread_mm > 0.0 {
+                lift += p.lift_spread_mm * rng.sample::<f64, _>(StandardNormal);
+            }
+            let lift = lift.max(MIN_LIFT_MM);
+            let via = |at: Vec3, rng: &mut R| {
+                if p.path_spread_mm > 0.0 {
+                    let d: Vec3 = [
+                        rng.sample(StandardNormal),
+                        rng.sample(StandardNormal),
+                        rng.sample(StandardNormal),
+                    ];
+                    add(at, scale(d, p.path_spread_mm))
+                } else {
+                    at
+                }
+            };
+            let mut way = vec![from, via(add(from, [0.0, 0.0, lift]), rng)];
             if from[1] > SHELF_FRONT_Y {
-                way.push(approach(from, lift));
+                way.push(via(approach(from, lift), rng));
             }
             if to[1] > SHELF_FRONT_Y {
-                way.push(approach(to, lift));
+                way.push(via(approach(to, lift), rng));
             }
-            way.push(add(to, [0.0, 0.0, lift]));
+            way.push(via(add(to, [0.0, 0.0, lift]), rng));
             way.push(to);
             pieces.push(Piece {
                 t0: transport_start,

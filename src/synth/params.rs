@@ -4,6 +4,18 @@
 //! Defaults follow the paper (Lastrico et al. 2020) where it gives numbers: not-careful transports
 //! last 1.47 s (median over subjects), careful ones clearly longer, subject 8 moves carefully even
 //! with empty glasses (2.04 s), weight changes the movement only slightly.
+//!
+//! Where the paper gives no number (the size of the weight's effects, the variability from
+//! direction and shelf slot), the defaults are calibrated to the paper's difficulty
+//! (`reports/calibration.md`): on `careful synth --subjects 15 --seed 1`, a logistic regression
+//! on nine summary numbers per transport (`scripts/baseline.py`, leave-one-subject-out) reaches
+//! about 63 % on weight and 89 % on carefulness, and the paper's CNN-LSTM on MoCap lands near
+//! its Table 3 and Table 5 numbers, where the paper's deep models reached 54–62 % and 88–95 % on
+//! the real data. Before the calibration every transport of a placement took the same path and
+//! the same speed profile but for the weight's effects: the baseline reached 78 % on weight and
+//! the CNN-LSTM 84 %. What made weight hard is variability, not smaller weight effects: the
+//! direction and slot change the movement more than weight does, subjects have their habits,
+//! and no path is taken twice.
 
 use super::timing::StreamTiming;
 use crate::experiment::markers::MarkerLayout;
@@ -32,7 +44,9 @@ pub struct SynthParams {
     pub always_careful_median_s: f64,
     /// Where in the movement (fraction 0..1) hand speed peaks when not careful.
     pub not_careful_peak_at: f64,
-    /// Where hand speed peaks when careful (earlier: a longer, gentler deceleration).
+    /// Where hand speed peaks when careful (earlier: a longer, gentler deceleration). With the
+    /// path and lift spreads below, 0.40 puts the CNN-LSTM at the paper's 92 % on carefulness
+    /// (0.43 put it at 89 %; without the spreads 0.40 gave 99 %).
     pub careful_peak_at: f64,
     /// Sharpness of the bell-shaped speed profile (2 = minimum jerk); careful adds to it.
     pub profile_order: f64,
@@ -42,19 +56,63 @@ pub struct SynthParams {
     pub lift_mm: f64,
     /// Lift height when careful, mm.
     pub careful_lift_mm: f64,
-    /// Ratio of heavy to light transport duration (weight's small effect on timing).
+    /// Ratio of heavy to light transport duration (weight's small effect on timing). 1.02 (1.03
+    /// before the calibration).
     pub heavy_duration_ratio: f64,
     /// Extra onset order for heavy glasses: slower acceleration at lift-off, which mostly lowers
-    /// the vertical speed while the glass leaves the surface.
+    /// the vertical speed while the glass leaves the surface. The strongest weight cue: with
+    /// every transport of a placement alike, 0.4 alone let the baseline reach 77 %. 0.35, about
+    /// the trial-to-trial spread (`onset_order_spread`) and the placement habits.
     pub heavy_onset_order: f64,
-    /// Lift height change for heavy glasses, mm (negative: lifted less).
+    /// Lift height change for heavy glasses, mm (negative: lifted less). −6, below the lift
+    /// height's spreads (`lift_spread_mm`, `subject_lift_spread_mm`).
     pub heavy_lift_mm: f64,
     /// Subjects differ in how much weight shows: each scales the weight effects by a factor
     /// drawn uniformly from `1 ± this` (some barely react to weight at all).
     pub weight_sensitivity_spread: f64,
     /// Trial-to-trial spread (standard deviation) of the speed profile's onset order, which
-    /// masks the weight's effect on lift-off in single trials.
+    /// masks the weight's effect on lift-off in single trials. 0.25 (0.15 before the
+    /// calibration): no one lifts a glass twice the same way.
     pub onset_order_spread: f64,
+    /// Extra onset order when the glass leaves a shelf slot (shelf → scale): it is drawn
+    /// straight out from under the shelf above before the hand speeds up, so the lift-off is
+    /// slow whatever the weight. With `slot_entry_offset_order` this makes the direction
+    /// change the speed profile more than weight does, as the paper suspects of the real data.
+    /// 0.6: more than the weight's onset effect (the calibration's choice; the paper gives no
+    /// number).
+    pub slot_exit_onset_order: f64,
+    /// Extra offset order when the glass is set into a shelf slot (scale → shelf): a longer,
+    /// gentler deceleration into the narrow slot (the speed peak comes earlier). 0.6, as
+    /// `slot_exit_onset_order`.
+    pub slot_entry_offset_order: f64,
+    /// Ratio of a high-shelf to a low-shelf transport duration (the glass is lifted 300 mm
+    /// more, or lowered as much); split evenly between the levels so the medians stay put.
+    /// 1.08: four times the weight's duration effect, within the trial spread.
+    pub high_shelf_duration_ratio: f64,
+    /// Ratio of a scale → shelf to a shelf → scale transport duration (setting a glass into a
+    /// slot asks for more precision than onto the scale); split evenly between the directions.
+    /// 1.08, as `high_shelf_duration_ratio`.
+    pub into_slot_duration_ratio: f64,
+    /// Subjects have their own habits per placement (direction × shelf level × slot, 16 in
+    /// all): each draws, once per placement, an onset order offset from a normal with this
+    /// standard deviation. Consistent within a subject, unknown for a held-out one, so it
+    /// masks the weight's effect on lift-off across subjects (leave-one-subject-out). 0.3, about
+    /// the weight's onset effect.
+    pub placement_onset_spread: f64,
+    /// The same for the duration: a log-normal factor per subject and placement with this
+    /// spread, centred so that it does not move the subject's median much. 0.03: small, so
+    /// that the calibrated durations (subject 8's median) hold.
+    pub placement_duration_spread: f64,
+    /// Trial-to-trial spread (standard deviation) of the lift height, mm. Without it every
+    /// transport of a placement took exactly the same path, so the curvature at the lift told
+    /// the weight's few millimetres (`heavy_lift_mm`) to a deep model in every trial. 8 mm.
+    pub lift_spread_mm: f64,
+    /// Trial-to-trial spread (standard deviation, per axis) of the path's via-points (the lift
+    /// points and the points in front of a slot), mm: real paths wander by a few centimetres.
+    /// 15 mm.
+    pub path_spread_mm: f64,
+    /// Spread (standard deviation) across subjects of their habitual lift height, mm. 8 mm.
+    pub subject_lift_spread_mm: f64,
     /// Median reach duration (rest → glass), seconds.
     pub reach_s: f64,
     /// Median return duration (glass → rest), seconds.
@@ -116,11 +174,20 @@ impl Default for SynthParams {
             careful_extra_order: 0.6,
             lift_mm: 60.0,
             careful_lift_mm: 40.0,
-            heavy_duration_ratio: 1.03,
-            heavy_onset_order: 0.4,
-            heavy_lift_mm: -5.0,
+            heavy_duration_ratio: 1.02,
+            heavy_onset_order: 0.35,
+            heavy_lift_mm: -6.0,
             weight_sensitivity_spread: 0.8,
-            onset_order_spread: 0.15,
+            onset_order_spread: 0.25,
+            slot_exit_onset_order: 0.6,
+            slot_entry_offset_order: 0.6,
+            high_shelf_duration_ratio: 1.08,
+            into_slot_duration_ratio: 1.08,
+            placement_onset_spread: 0.3,
+            placement_duration_spread: 0.03,
+            lift_spread_mm: 8.0,
+            path_spread_mm: 15.0,
+            subject_lift_spread_mm: 8.0,
             reach_s: 0.95,
             return_s: 1.0,
             reaction_s: 0.45,
@@ -190,6 +257,8 @@ impl SynthParams {
             ("always_careful_median_s", self.always_careful_median_s),
             ("profile_order", self.profile_order),
             ("heavy_duration_ratio", self.heavy_duration_ratio),
+            ("high_shelf_duration_ratio", self.high_shelf_duration_ratio),
+            ("into_slot_duration_ratio", self.into_slot_duration_ratio),
             ("reach_s", self.reach_s),
             ("return_s", self.return_s),
             ("dropout_s", self.dropout_s),
@@ -208,6 +277,13 @@ impl SynthParams {
             ("careful_extra_order", self.careful_extra_order),
             ("heavy_onset_order", self.heavy_onset_order),
             ("onset_order_spread", self.onset_order_spread),
+            ("slot_exit_onset_order", self.slot_exit_onset_order),
+            ("slot_entry_offset_order", self.slot_entry_offset_order),
+            ("placement_onset_spread", self.placement_onset_spread),
+            ("placement_duration_spread", self.placement_duration_spread),
+            ("lift_spread_mm", self.lift_spread_mm),
+            ("path_spread_mm", self.path_spread_mm),
+            ("subject_lift_spread_mm", self.subject_lift_spread_mm),
             ("reaction_s", self.reaction_s),
             ("grasp_s", self.grasp_s),
             ("release_s", self.release_s),

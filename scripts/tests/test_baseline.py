@@ -1,0 +1,142 @@
+"""Tests of scripts/baseline.py on small made-up datasets whose answers are known.
+
+Run with either venv (NumPy only): python -m unittest discover -s scripts/tests
+"""
+from __future__ import annotations
+
+import io
+import json
+import sys
+import tempfile
+import unittest
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import numpy as np
+
+SCRIPTS = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(SCRIPTS))
+
+import baseline as B  # noqa: E402
+
+FRAMES = 132
+
+
+def transport(n: int, peak: float, peak_at: float) -> np.ndarray:
+    """A bell-shaped speed profile of `n` frames peaking at `peak` at fraction `peak_at`, as the
+    padded 132 × 4 form (speed, curvature, radius, angular velocity)."""
+    rows = np.zeros((FRAMES, 4), np.float32)
+    tau = (np.arange(n) + 0.5) / n
+    a = 4.0 * peak_at
+    b = 4.0 - a
+    speed = tau**a * (1 - tau) ** b
+    rows[:n, 0] = peak * speed / speed.max()
+    rows[:n, 1] = 0.001
+    rows[:n, 2] = 1000.0
+    rows[:n, 3] = rows[:n, 0] / 1000.0
+    return rows
+
+
+def made_up(subjects: int, per_subject: int, rng: np.random.Generator, careful_sets_duration: bool,
+            heavy_random: bool) -> dict:
+    """Rows where carefulness alone sets the duration (when asked) and weight is a coin toss
+    (when asked), everything else drawn at random."""
+    padded, mask, careful, heavy, subject, direction = [], [], [], [], [], []
+    for s in range(1, subjects + 1):
+        for k in range(per_subject):
+            c = k % 2
+            h = int(rng.integers(0, 2)) if heavy_random else (k // 2) % 2
+            n = (44 if c else 32) if careful_sets_duration else int(rng.integers(30, 46))
+            n += int(rng.integers(-2, 3))
+            padded.append(transport(n, float(rng.uniform(700, 900)), float(rng.uniform(0.4, 0.5))))
+            m = np.zeros(FRAMES, bool)
+            m[:n] = True
+            mask.append(m)
+            careful.append(c)
+            heavy.append(h)
+            subject.append(s)
+            direction.append(k % 4 // 2)
+    return {
+        "padded": np.array(padded),
+        "mask": np.array(mask),
+        "careful": np.array(careful),
+        "heavy": np.array(heavy),
+        "subject": np.array(subject),
+        "direction": np.array(direction),
+    }
+
+
+class SummaryFeatures(unittest.TestCase):
+    def test_numbers_of_a_known_transport(self):
+        rows = transport(22, 1000.0, 0.5)[None]
+        mask = np.zeros((1, FRAMES), bool)
+        mask[0, :22] = True
+        f = dict(zip(B.FEATURE_NAMES, B.summary_features(rows, mask)[0]))
+        self.assertAlmostEqual(f["duration_s"], 1.0)
+        self.assertAlmostEqual(f["peak_speed"], 1000.0, places=3)
+        s = rows[0, :22, 0].astype(np.float64)
+        self.assertAlmostEqual(f["mean_speed"], s.mean(), places=3)
+        self.assertAlmostEqual(f["path_length"], s.sum() / 22.0, places=3)
+        self.assertAlmostEqual(f["peak_time_s"], int(s.argmax()) / 22.0)
+        self.assertAlmostEqual(f["onset_speed"], s[:5].mean(), places=3)  # ceil(22 / 5) frames
+        # Padding beyond the mask never counts, whatever it holds.
+        rows[0, 22:, 0] = 1e6
+        self.assertAlmostEqual(B.summary_features(rows, mask)[0][1], 1000.0, places=3)
+
+    def test_a_transport_of_one_frame_is_refused_by_row(self):
+        mask = np.zeros((2, FRAMES), bool)
+        mask[0, :10] = True
+        mask[1, :1] = True
+        with self.assertRaisesRegex(ValueError, "row 1"):
+            B.summary_features(np.zeros((2, FRAMES, 4)), mask)
+
+
+class Loso(unittest.TestCase):
+    def test_a_perfectly_separating_feature_gives_full_accuracy_and_coin_tosses_chance(self):
+        rng = np.random.default_rng(3)
+        data = made_up(8, 40, rng, careful_sets_duration=True, heavy_random=True)
+        r = B.evaluate(data)
+        self.assertEqual(r["careful"]["folds"], 8)
+        self.assertEqual(r["careful"]["test_mean"], 100.0)
+        self.assertGreater(r["careful"]["mean_weights"]["duration_s"], 0.5)
+        # Weight is random: leave-one-subject-out must not find it (expected 50 %, one fold has
+        # 40 rows, so the mean of 8 folds stays within a few points of it).
+        self.assertLess(abs(r["heavy"]["test_mean"] - 50.0), 10.0, r["heavy"])
+
+    def test_without_the_cue_carefulness_is_chance_too(self):
+        rng = np.random.default_rng(4)
+        data = made_up(8, 40, rng, careful_sets_duration=False, heavy_random=True)
+        r = B.evaluate(data)
+        self.assertLess(abs(r["careful"]["test_mean"] - 50.0), 10.0, r["careful"])
+
+
+class Command(unittest.TestCase):
+    def test_reads_a_dataset_folder_and_writes_json(self):
+        rng = np.random.default_rng(5)
+        data = made_up(4, 20, rng, careful_sets_duration=True, heavy_random=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            n = len(data["careful"])
+            np.savez(d / "dataset.npz", mocap_padded=data["padded"], mocap_mask=data["mask"],
+                     mocap_ok=np.ones(n, bool), careful=data["careful"].astype(np.int8),
+                     heavy=data["heavy"].astype(np.int8), subject=data["subject"].astype(np.int32),
+                     direction=data["direction"].astype(np.int8))
+            out = io.StringIO()
+            with redirect_stdout(out):
+                self.assertEqual(B.main([str(d), "--json", str(d / "b.json")]), 0)
+            self.assertIn("carefulness", out.getvalue())
+            got = json.loads((d / "b.json").read_text())
+            self.assertEqual(got["rows"], 80)
+            self.assertEqual(got["careful"]["test_mean"], 100.0)
+
+    def test_a_folder_without_a_dataset_is_a_clear_error(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            err = io.StringIO()
+            from contextlib import redirect_stderr
+            with redirect_stderr(err):
+                self.assertEqual(B.main([tmp]), 1)
+            self.assertIn("no dataset.npz", err.getvalue())
+
+
+if __name__ == "__main__":
+    unittest.main()

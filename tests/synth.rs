@@ -3,7 +3,7 @@
 //! shelves hide the hand), the session folders, the camera and the timing options.
 
 use careful::experiment::markers::{MarkerLayout, OPTOTRAK_MISSING};
-use careful::experiment::protocol::{Protocol, Weight};
+use careful::experiment::protocol::{Protocol, Start, Trial, Weight};
 use careful::session::dumper::{DumpFolder, DumpType, Payload};
 use careful::session::format::{SessionFile, StreamKind, TrialTruth};
 use careful::synth::motion::{self, Timeline};
@@ -621,5 +621,121 @@ fn the_printed_transport_median_is_that_of_the_5pc_bounds() {
         assert_eq!(printed, format!("{want:.2}"), "{line}");
         // The rest-to-rest motion is visibly longer: the two could not be confused.
         assert!(median(&mut rest_to_rest) > want + 0.1, "{line}");
+    }
+}
+
+/// Per transport of the first `subjects` subjects: (subject, trial, speed-peak time as a
+/// fraction of the transport, path length in mm), from the hand's smooth path (tremor off).
+fn transport_shapes(cfg: &SynthConfig, subjects: usize) -> Vec<(usize, Trial, f64, f64)> {
+    let mut out = Vec::new();
+    for (i, tr) in subject_traits(cfg).iter().enumerate().take(subjects) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + i as u64);
+        let tl = Timeline::plan(&cfg.params, tr, &cfg.protocol.trials, 0.0, &mut rng);
+        for (t, g) in cfg.protocol.trials.iter().zip(&tl.truth) {
+            let dt = 0.002;
+            let mut hint = 0;
+            let n = ((g.transport_end - g.transport_start) / dt) as usize;
+            let pos: Vec<[f64; 3]> = (0..=n)
+                .map(|k| tl.hand(g.transport_start + k as f64 * dt, &mut hint).0)
+                .collect();
+            let step: Vec<f64> = pos
+                .windows(2)
+                .map(|w| {
+                    ((w[1][0] - w[0][0]).powi(2)
+                        + (w[1][1] - w[0][1]).powi(2)
+                        + (w[1][2] - w[0][2]).powi(2))
+                    .sqrt()
+                })
+                .collect();
+            let peak = step
+                .iter()
+                .enumerate()
+                .fold((0, 0.0), |m, (k, &s)| if s > m.1 { (k, s) } else { m })
+                .0;
+            out.push((
+                i,
+                t.clone(),
+                peak as f64 / step.len() as f64,
+                step.iter().sum(),
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn direction_and_slot_change_the_movement_more_than_weight_does() {
+    let mut cfg = SynthConfig::standard(13);
+    cfg.params.tremor_mm = 0.0;
+    cfg.params.orientation_wobble_rad = 0.0;
+    let peak_shift = |shapes: &[(usize, Trial, f64, f64)]| {
+        let med = |f: &dyn Fn(&Trial) -> bool| {
+            let mut v: Vec<f64> = shapes.iter().filter(|s| f(&s.1)).map(|s| s.2).collect();
+            median(&mut v)
+        };
+        let direction = med(&|t| t.start == Start::Shelf) - med(&|t| t.start == Start::Scale);
+        let weight = med(&|t| t.heavy()) - med(&|t| !t.heavy());
+        (direction, weight)
+    };
+    // Drawn out of a slot, the glass starts slowly (the speed peaks later); set into one, the
+    // hand decelerates longer (it peaks earlier). Weight's slower lift-off moves the peak less.
+    let (direction, weight) = peak_shift(&transport_shapes(&cfg, 4));
+    println!("speed peak shift: direction {direction:.3}, weight {weight:.3}");
+    assert!(
+        direction > 0.06,
+        "direction moves the speed peak by {direction}"
+    );
+    assert!(weight > 0.0, "heavy glasses peak later: {weight}");
+    assert!(
+        direction > 2.0 * weight,
+        "direction {direction} vs weight {weight}"
+    );
+    // Without the direction effects and habits, both directions share one profile.
+    let mut flat = cfg.clone();
+    flat.params.slot_exit_onset_order = 0.0;
+    flat.params.slot_entry_offset_order = 0.0;
+    flat.params.placement_onset_spread = 0.0;
+    let (direction, _) = peak_shift(&transport_shapes(&flat, 4));
+    assert!(
+        direction.abs() < 0.03,
+        "no direction effect left: {direction}"
+    );
+}
+
+#[test]
+fn no_path_is_taken_twice_unless_the_spreads_are_zero() {
+    // The light, not-careful transport of one placement in two subjects: the same path when
+    // every path spread is zero, different ones with the defaults.
+    let path_lengths = |cfg: &SynthConfig| -> Vec<(f64, f64)> {
+        let shapes = transport_shapes(cfg, 2);
+        let pick = |subject: usize| -> Vec<f64> {
+            shapes
+                .iter()
+                .filter(|s| s.0 == subject && !s.1.heavy() && !s.1.careful())
+                .map(|s| s.3)
+                .collect()
+        };
+        pick(0).into_iter().zip(pick(1)).collect()
+    };
+    let mut cfg = SynthConfig::standard(14);
+    cfg.protocol = Protocol::standard().select(&(17..=80).collect::<Vec<_>>());
+    cfg.params.tremor_mm = 0.0;
+    cfg.params.orientation_wobble_rad = 0.0;
+    let varied = path_lengths(&cfg);
+    assert_eq!(varied.len(), 16);
+    let differ = varied.iter().filter(|(a, b)| (a - b).abs() > 1.0).count();
+    assert!(
+        differ >= 12,
+        "{differ} of 16 placements differ by over 1 mm: {varied:?}"
+    );
+    cfg.params.lift_spread_mm = 0.0;
+    cfg.params.path_spread_mm = 0.0;
+    cfg.params.subject_lift_spread_mm = 0.0;
+    for (a, b) in path_lengths(&cfg) {
+        // Sampled at 2 ms along transports of different durations: equal up to the chords.
+        assert!(
+            (a - b).abs() < 0.05,
+            "same placement, same path: {a} vs {b}"
+        );
     }
 }

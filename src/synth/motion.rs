@@ -647,7 +647,9 @@ impl Timeline {
             measured *= if heavy { half_ratio } else { 1.0 / half_ratio };
             // Level, direction and the subject's placement habit, each split evenly likewise.
             let high = trial.shelf_level == ShelfLevel::High;
-            measured *= p.high_shelf_duration_ratio.powf(if high { 0.5 } else { -0.5 });
+            measured *= p
+                .high_shelf_duration_ratio
+                .powf(if high { 0.5 } else { -0.5 });
             measured *= p
                 .into_slot_duration_ratio
                 .powf(if out_of_slot { -0.5 } else { 0.5 });

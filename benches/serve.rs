@@ -16,8 +16,7 @@
 //! Run with `cargo bench --bench serve`. `SERVE_BENCH_HOUR_S` sets the session time of the memory
 //! run (default 3600 s), `SERVE_BENCH_SPEED` its replay speed (default 16); `SERVE_BENCH_PARTS`
 //! picks parts (comma-separated of `live`, `two`, `memory`; default all) and `SERVE_BENCH_CAMERA=0`
-//! leaves the camera out of the live part; `SERVE_BENCH_CAMERA_IDLE=1` runs the services' camera
-//! paths at idle priority (`--camera-idle`).
+//! leaves the camera out of the live part.
 
 use careful::experiment::ports::{self, ServicePort};
 use careful::experiment::protocol::Protocol;
@@ -144,7 +143,6 @@ async fn run(names: &NameClient, name: &str, subjects: &[PathBuf], speed: f64) -
     let service = Service::start(
         ServeConfig {
             prefix: name.to_string(),
-            camera_idle: std::env::var_os("SERVE_BENCH_CAMERA_IDLE").is_some(),
             ..ServeConfig::default()
         },
         names.clone(),

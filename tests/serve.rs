@@ -317,28 +317,6 @@ fn mocap_only_at_ten_times_its_rate_every_trial_gets_its_final_or_a_skip() {
     });
 }
 
-/// Linux's idle scheduling class (`sched.h`).
-const SCHED_IDLE: u32 = 5;
-
-/// The scheduling policy of every camera thread in this process (field 41 of
-/// `/proc/self/task/TID/stat`); tests run side by side, so there may be several.
-fn camera_thread_policies() -> Vec<u32> {
-    let mut out = Vec::new();
-    for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
-        let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
-        if comm.trim() != "careful-camera" {
-            continue;
-        }
-        let stat = std::fs::read_to_string(task.path().join("stat")).unwrap_or_default();
-        // Fields after the command's closing parenthesis start at field 3.
-        let after = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
-        if let Some(policy) = after.split_whitespace().nth(41 - 3) {
-            out.push(policy.parse().unwrap());
-        }
-    }
-    out
-}
-
 #[test]
 fn camera_only_and_both_sources_answer_with_fusion() {
     let dir = tempfile::tempdir().unwrap();
@@ -355,18 +333,8 @@ fn camera_only_and_both_sources_answer_with_fusion() {
         sink.close(Duration::from_secs(5)).await.unwrap();
         w.stop().await;
 
-        // Both: a final per source and a fused one when both have theirs; the camera path at
-        // idle priority, which changes when it runs, never what it answers.
-        let w = World::start(ServeConfig {
-            camera_idle: true,
-            ..ServeConfig::default()
-        })
-        .await;
-        assert!(
-            camera_thread_policies().contains(&SCHED_IDLE),
-            "no camera thread at SCHED_IDLE: {:?}",
-            camera_thread_policies()
-        );
+        // Both: a final per source and a fused one when both have theirs.
+        let w = World::start(ServeConfig::default()).await;
         let (streams, sink) = w
             .sources(
                 &subject,

@@ -64,11 +64,6 @@ pub struct ServeArgs {
     /// How often the name server is asked whether the ports are still registered, seconds.
     #[arg(long, default_value_t = 2.0, value_name = "S")]
     pub check_registration_s: f64,
-    /// Runs the camera path (Farneback, ~14 ms a frame) at the idle scheduling priority
-    /// (Linux SCHED_IDLE): MoCap answers never wait for it, but on a fully loaded machine the
-    /// camera keeps only its newest image and flow answers come late or not at all.
-    #[arg(long)]
-    pub camera_idle: bool,
 }
 
 /// `careful serve` parsed alone, for re-reading the command line after a configuration file.
@@ -251,7 +246,6 @@ impl ServeArgs {
                 self.check_registration_s,
                 "--check-registration-s",
             )?),
-            camera_idle: self.camera_idle,
         })
     }
 }

@@ -69,10 +69,6 @@ pub struct ServeConfig {
     pub mocap_queue: usize,
     /// How often the name server is asked whether the ports are still registered.
     pub check_registration: Duration,
-    /// Runs the camera path at the scheduler's idle priority (Linux `SCHED_IDLE`), so MoCap
-    /// answers never wait for Farneback; under full load the camera keeps only its newest
-    /// image and flow answers come late or not at all.
-    pub camera_idle: bool,
 }
 
 impl Default for ServeConfig {
@@ -85,7 +81,6 @@ impl Default for ServeConfig {
             first_trial: None,
             mocap_queue: 4096,
             check_registration: Duration::from_secs(2),
-            camera_idle: false,
         }
     }
 }
@@ -424,20 +419,9 @@ impl Service {
                 &pname(ServicePort::Camera),
                 config.align,
             )?;
-            let idle = config.camera_idle;
             std::thread::Builder::new()
                 .name("careful-camera".into())
-                .spawn(move || {
-                    if idle {
-                        if let Err(why) = run_at_idle_priority() {
-                            tracing::warn!(
-                                "the camera path stays at normal priority: {why}; MoCap answers \
-                                 may wait for it (drop --camera-idle to silence this)"
-                            );
-                        }
-                    }
-                    camera_loop(path, camera_in, ckey_rx, events, status, stop)
-                })
+                .spawn(move || camera_loop(path, camera_in, ckey_rx, events, status, stop))
                 .map_err(|e| ServeError::Thread("camera", e))?
         };
         drop(events_tx);
@@ -548,29 +532,6 @@ pub type RpcHook = Box<
 fn decode_frame(d: &Delivery) -> Result<MarkerFrame, &'static str> {
     let b = d.bottle().map_err(|_| "a Bottle")?;
     MarkerFrame::from_bottle(&b).map_err(|_| "an Optotrak frame (15 markers × x y z [visible])")
-}
-
-/// Puts the calling thread in Linux's idle scheduling class: it runs only on CPU time no other
-/// thread wants, and any other thread that wakes takes its core at once (a lower nice value
-/// would still let it finish its time slice first, ~3 ms of Farneback).
-fn run_at_idle_priority() -> Result<(), String> {
-    #[cfg(target_os = "linux")]
-    {
-        use thread_priority::unix::{
-            set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
-            ThreadSchedulePolicy,
-        };
-        set_thread_priority_and_policy(
-            thread_native_id(),
-            thread_priority::ThreadPriority::Min,
-            ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
-        )
-        .map_err(|e| format!("SCHED_IDLE refused ({e:?})"))
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        Err("SCHED_IDLE exists only on Linux".into())
-    }
 }
 
 fn camera_loop(

@@ -18,8 +18,15 @@ use std::path::Path;
 /// Offline MoCap bounds vs the truth (hand speed at 5 % of the transport peak): the marker is
 /// not the grasp point and the offline filters smooth the 5 % crossing, so tens of ms.
 const MOCAP_TRUTH_TOLERANCE_S: f64 = 0.06;
-/// Online bounds that are dated with the transport peak known (the end, the re-dated start)
-/// vs offline: the causal filters' delay is compensated, what is left is their shape.
+/// The offline start vs the truth: a glass drawn slowly out of an occluded shelf slot hides the
+/// hand markers during its lift-off, and the linear fill of that gap moves the hand at its mean
+/// speed there, so the 5 % crossing comes early. Measured with the calibrated synthetic defaults
+/// (reports/calibration.md): 2.8 ms median, 9.5 ms p90, 89 ms at most over 3 subjects × 80
+/// trials of seed 7; 107 ms on this test's subject 1 trial 19. The online path, which does not
+/// fill ahead, stays within a few ms of the truth there (checked below against the truth).
+const MOCAP_TRUTH_START_TOLERANCE_S: f64 = 0.12;
+/// Online bounds that are dated with the transport peak known (the end vs offline, the re-dated
+/// start vs the truth): the causal filters' delay is compensated, what is left is their shape.
 const ONLINE_DATED_TOLERANCE_S: f64 = 0.04;
 /// The announced start vs offline: dated with the reach peak standing in for the transport's.
 const ONLINE_ANNOUNCED_START_TOLERANCE_S: f64 = 0.25;
@@ -28,8 +35,11 @@ const ONLINE_ANNOUNCED_START_TOLERANCE_S: f64 = 0.25;
 /// under 5 % through the causal filters).
 const START_DELAY_MAX_S: f64 = 0.45;
 const END_DELAY_MAX_S: f64 = 0.15;
-/// Flow bounds (camera at 22 Hz, flow of the whole arm and glass) vs the hand's truth.
-const FLOW_TRUTH_TOLERANCE_S: f64 = 0.25;
+/// Flow bounds (camera at 22 Hz, flow of the whole arm and glass) vs the hand's truth. With the
+/// calibrated defaults the glass goes into a slot with a longer deceleration, which the arm's
+/// flow shows after the hand's 5 % crossing: trial 22 here ends 284 ms after the truth (0.25 s
+/// was enough before the calibration).
+const FLOW_TRUTH_TOLERANCE_S: f64 = 0.32;
 
 fn config(subjects: u32, trials: &[u32], camera: bool) -> SynthConfig {
     SynthConfig {
@@ -52,7 +62,7 @@ fn check_clean(eval: &SessionEvaluation, expected_trials: usize) {
             .as_ref()
             .unwrap_or_else(|e| panic!("{who}: mocap refused: {e}"));
         assert!(
-            (off.start - truth.transport_start_5pc).abs() < MOCAP_TRUTH_TOLERANCE_S
+            (off.start - truth.transport_start_5pc).abs() < MOCAP_TRUTH_START_TOLERANCE_S
                 && (off.end - truth.transport_end_5pc).abs() < MOCAP_TRUTH_TOLERANCE_S,
             "{who}: offline {off:?} vs truth {:.3} .. {:.3}",
             truth.transport_start_5pc,
@@ -64,9 +74,11 @@ fn check_clean(eval: &SessionEvaluation, expected_trials: usize) {
             (start - off.start).abs() < ONLINE_ANNOUNCED_START_TOLERANCE_S,
             "{who}: {start}"
         );
+        // Against the truth, not the offline start, which an occlusion can move (above).
         assert!(
-            (redated - off.start).abs() < ONLINE_DATED_TOLERANCE_S,
-            "{who}: {redated}"
+            (redated - truth.transport_start_5pc).abs() < ONLINE_DATED_TOLERANCE_S,
+            "{who}: {redated} vs truth {:.3}",
+            truth.transport_start_5pc
         );
         assert!(
             (end - off.end).abs() < ONLINE_DATED_TOLERANCE_S,

@@ -339,6 +339,38 @@ fn us(d: Duration) -> String {
     format!("{:.1}", d.as_secs_f64() * 1e6)
 }
 
+/// The bytes a tcp message of `payload` puts on the wire (index, command, body), for the floor.
+fn wire_len(payload: &Payload) -> usize {
+    payload.len() + 8 + 18 + 4 * 4
+}
+
+/// The title and header of a round-trip table, and its raw-TCP row.
+fn print_rtt_table(title: &str, raw: &Row) {
+    println!("\n{title}");
+    println!(
+        "{:<30} {:>11} {:>11} {:>8}",
+        "case", "rtt p50 µs", "rtt p99 µs", "vs raw"
+    );
+    println!(
+        "{:<30} {:>11} {:>11} {:>8}",
+        "raw tcp",
+        us(raw.p50),
+        us(raw.p99),
+        "1.00"
+    );
+}
+
+/// One row of a round-trip table: p50 and p99, and p50 against the raw row's.
+fn print_rtt_row(label: &str, p50: Duration, p99: Duration, raw: &Row) {
+    println!(
+        "{:<30} {:>11} {:>11} {:>8.2}",
+        label,
+        us(p50),
+        us(p99),
+        p50.as_secs_f64() / raw.p50.as_secs_f64()
+    );
+}
+
 fn main() {
     let quick = std::env::var_os("BENCH_QUICK").is_some();
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -384,7 +416,7 @@ fn main() {
         let blob = Bottle::new().with("a".repeat(320 * 240 * 3));
         for (k, case) in cases.iter().enumerate() {
             // The same bytes a tcp message of this payload puts on the wire, for the floor.
-            let wire = case.payload.len() + 8 + 18 + 4 * 4;
+            let wire = wire_len(&case.payload);
             let raw = raw_case(case.label, wire, case.messages, case.pings).await;
             println!(
                 "{:<30} {:>10.0} {:>8} {:>8} {:>11} {:>11} {:>8}",
@@ -448,23 +480,15 @@ fn main() {
         // the port's own tasks (the writer of each output, the reader of each connection) are
         // then woken from a worker, into its LIFO slot, rather than from a thread outside the
         // runtime, which costs a cross-thread unpark (futex) per hop.
-        println!("\nround trips from a spawned task, multi-thread runtime (Bottle 60×f64):");
-        println!(
-            "{:<30} {:>11} {:>11} {:>8}",
-            "case", "rtt p50 µs", "rtt p99 µs", "vs raw"
-        );
         let case = cases[0].clone();
-        let wire = case.payload.len() + 8 + 18 + 4 * 4;
+        let wire = wire_len(&case.payload);
         let (label, messages, pings) = (case.label, case.messages, case.pings);
         let raw = tokio::spawn(async move { raw_case(label, wire, messages, pings).await })
             .await
             .unwrap();
-        println!(
-            "{:<30} {:>11} {:>11} {:>8}",
-            "raw tcp",
-            us(raw.p50),
-            us(raw.p99),
-            "1.00"
+        print_rtt_table(
+            "round trips from a spawned task, multi-thread runtime (Bottle 60×f64):",
+            &raw,
         );
         for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
             let (names, case) = (names.clone(), case.clone());
@@ -474,12 +498,11 @@ fn main() {
                 )
                 .await
                 .unwrap();
-            println!(
-                "{:<30} {:>11} {:>11} {:>8.2}",
-                format!("{carrier} ports ping-pong"),
-                us(row.p50),
-                us(row.p99),
-                row.p50.as_secs_f64() / raw.p50.as_secs_f64()
+            print_rtt_row(
+                &format!("{carrier} ports ping-pong"),
+                row.p50,
+                row.p99,
+                &raw,
             );
         }
         ns.shutdown().await;
@@ -504,19 +527,11 @@ fn main() {
             pings: 2_000 / scale,
             image: false,
         };
-        let wire = case.payload.len() + 8 + 18 + 4 * 4;
+        let wire = wire_len(&case.payload);
         let raw = raw_case(case.label, wire, case.messages, case.pings).await;
-        println!("\nround trips on a current-thread runtime (Bottle 60×f64):");
-        println!(
-            "{:<30} {:>11} {:>11} {:>8}",
-            "case", "rtt p50 µs", "rtt p99 µs", "vs raw"
-        );
-        println!(
-            "{:<30} {:>11} {:>11} {:>8}",
-            "raw tcp",
-            us(raw.p50),
-            us(raw.p99),
-            "1.00"
+        print_rtt_table(
+            "round trips on a current-thread runtime (Bottle 60×f64):",
+            &raw,
         );
         for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
             let tag = format!("st{j}");
@@ -526,13 +541,7 @@ fn main() {
                 ("ports ping-pong", ports.p50, ports.p99),
                 ("rpc inline", p50, p99),
             ] {
-                println!(
-                    "{:<30} {:>11} {:>11} {:>8.2}",
-                    format!("{carrier} {label}"),
-                    us(a),
-                    us(b),
-                    a.as_secs_f64() / raw.p50.as_secs_f64()
-                );
+                print_rtt_row(&format!("{carrier} {label}"), a, b, &raw);
             }
         }
         ns.shutdown().await;

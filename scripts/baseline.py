@@ -9,9 +9,10 @@ carefulness and weight, and writes them as JSON with `--json`.
 
 The nine numbers follow issue 8: duration, peak speed, mean speed, time of the speed peak, path
 length, and instead of the peak velocity per axis (dataset.npz has no per-axis velocity: the
-models see only the four features) three numbers of the features the models do see: the time of
+models see only the four features) four numbers of the features the models do see: the time of
 the peak as a fraction of the duration, the mean speed over the first fifth of the transport (the
-lift-off, where the synthetic weight effect lives), and the mean log curvature.
+lift-off, where the synthetic weight effect lives), the mean log curvature and the peak angular
+velocity.
 
 It needs only NumPy (present in both the service's and the training venv):
 

@@ -8,6 +8,7 @@ mod common;
 use careful::yarp::bottle::{Bottle, Value};
 use careful::yarp::carrier::{yarp_number, Carrier, Limits, TCP_ACK};
 use careful::yarp::image::{Image, PixelCode};
+use careful::yarp::net::connection::Connection;
 use careful::yarp::net::nameserver::NameServerHandle;
 use careful::yarp::net::port::NameClient;
 use careful::yarp::net::rpc::{self, admin_call, RpcClient};
@@ -185,13 +186,28 @@ async fn images_over_tcp_fast_tcp_and_text() {
     r.close().await.unwrap();
 }
 
+/// Our two `Connection` ends over real loopback TCP: the acceptor's and the connector's
+/// (announcing itself as `sender` with `carrier`), headers exchanged.
+async fn connection_pair(carrier: Carrier, sender: &str) -> (Connection, Connection) {
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let accept = async {
+        let (s, _) = listener.accept().await.unwrap();
+        Connection::accept(s, addr.port(), Limits::default(), WAIT)
+            .await
+            .unwrap()
+    };
+    let connect = Connection::connect(addr, carrier, sender, Limits::default(), WAIT);
+    let (acceptor, connector) = tokio::join!(accept, connect);
+    (acceptor, connector.unwrap())
+}
+
 /// A camera stream's frames go from the socket to the reader's `Image` without a copy: after the
 /// first frame (which the reader grows into as it arrives), the read buffer moves only the few
 /// bytes of each message's index, never a pixel, and each image's pixels lie inside the body
 /// the connection read them into. Both sides are our `Connection`, on real loopback TCP.
 #[tokio::test]
 async fn image_frames_are_read_without_copying_their_pixels() {
-    use careful::yarp::net::connection::Connection;
     use careful::yarp::net::Payload;
     let packed: Vec<u8> = (0..320 * 240 * 3).map(|i| (i % 253) as u8).collect();
     let img = Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap();
@@ -199,17 +215,7 @@ async fn image_frames_are_read_without_copying_their_pixels() {
     let blocks: Vec<&[u8]> = payload.blocks().iter().map(|b| b.as_ref()).collect();
     const FRAMES: usize = 20;
     for carrier in [Carrier::Tcp, Carrier::FastTcp] {
-        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let accept = async {
-            let (s, _) = listener.accept().await.unwrap();
-            Connection::accept(s, addr.port(), Limits::default(), WAIT)
-                .await
-                .unwrap()
-        };
-        let connect = Connection::connect(addr, carrier, "/copy/w", Limits::default(), WAIT);
-        let (mut reader, writer) = tokio::join!(accept, connect);
-        let mut writer = writer.unwrap();
+        let (mut reader, mut writer) = connection_pair(carrier, "/copy/w").await;
         let send = async {
             for _ in 0..FRAMES {
                 writer
@@ -251,22 +257,11 @@ async fn image_frames_are_read_without_copying_their_pixels() {
 #[tokio::test]
 async fn large_replies_and_text_lines_are_read_in_few_socket_reads() {
     use careful::yarp::command::PortCommand;
-    use careful::yarp::net::connection::Connection;
     let blob = Bottle::new()
         .with("a".repeat(320 * 240 * 3))
         .with(Bottle::new().with("b".repeat(100_000)).with(7));
     for carrier in [Carrier::Tcp, Carrier::FastTcp, Carrier::TextAck] {
-        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let accept = async {
-            let (s, _) = listener.accept().await.unwrap();
-            Connection::accept(s, addr.port(), Limits::default(), WAIT)
-                .await
-                .unwrap()
-        };
-        let connect = Connection::connect(addr, carrier, "/few/c", Limits::default(), WAIT);
-        let (mut server, client) = tokio::join!(accept, connect);
-        let mut client = client.unwrap();
+        let (mut server, mut client) = connection_pair(carrier, "/few/c").await;
         let request = blob.to_bytes();
         let before = server.reads();
         let ask = async {

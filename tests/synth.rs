@@ -445,45 +445,61 @@ fn bad_parameters_are_refused() {
     let _ = motion::MARKERS;
 }
 
+/// Every transport of the first `subjects` subjects as the planned hand path, sampled every
+/// `dt` seconds from its start to its end: (subject index, trial, positions). Subject `i`'s plan
+/// is seeded with `seed + i`.
+fn planned_transports(
+    cfg: &SynthConfig,
+    subjects: usize,
+    seed: u64,
+    dt: f64,
+) -> Vec<(usize, Trial, Vec<[f64; 3]>)> {
+    let mut out = Vec::new();
+    for (i, tr) in subject_traits(cfg).iter().enumerate().take(subjects) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + i as u64);
+        let tl = Timeline::plan(&cfg.params, tr, &cfg.protocol.trials, 0.0, &mut rng);
+        for (t, g) in cfg.protocol.trials.iter().zip(&tl.truth) {
+            let mut hint = 0;
+            let n = ((g.transport_end - g.transport_start) / dt) as usize;
+            let pos = (0..=n)
+                .map(|k| tl.hand(g.transport_start + k as f64 * dt, &mut hint).0)
+                .collect();
+            out.push((i, t.clone(), pos));
+        }
+    }
+    out
+}
+
 /// Per transport: (careful, heavy, lift-off vertical speed mm/s, mean |jerk| mm/s³), from the
 /// planned hand path without tremor, sampled at 1 kHz.
 fn transport_kinematics(cfg: &SynthConfig) -> Vec<(bool, bool, f64, f64)> {
+    let dt = 0.001;
     let mut out = Vec::new();
-    for (i, tr) in subject_traits(cfg).iter().enumerate().take(6) {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
-        let tl = Timeline::plan(&cfg.params, tr, &cfg.protocol.trials, 0.0, &mut rng);
-        for (t, g) in cfg.protocol.trials.iter().zip(&tl.truth) {
-            let dt = 0.001;
-            let mut hint = 0;
-            let n = ((g.transport_end - g.transport_start) / dt) as usize;
-            let pos: Vec<[f64; 3]> = (0..=n)
-                .map(|k| tl.hand(g.transport_start + k as f64 * dt, &mut hint).0)
-                .collect();
-            let d = |v: &[[f64; 3]]| -> Vec<[f64; 3]> {
-                v.windows(2)
-                    .map(|w| {
-                        [
-                            (w[1][0] - w[0][0]) / dt,
-                            (w[1][1] - w[0][1]) / dt,
-                            (w[1][2] - w[0][2]) / dt,
-                        ]
-                    })
-                    .collect()
-            };
-            let vel = d(&pos);
-            let jerk = d(&d(&vel));
-            // Lift-off: the first quarter of the movement, where the glass leaves the surface.
-            let lift = vel[..vel.len() / 4]
-                .iter()
-                .map(|v| v[2].abs())
-                .fold(0.0, f64::max);
-            let mean_jerk = jerk
-                .iter()
-                .map(|j| (j[0] * j[0] + j[1] * j[1] + j[2] * j[2]).sqrt())
-                .sum::<f64>()
-                / jerk.len() as f64;
-            out.push((t.careful(), t.heavy(), lift, mean_jerk));
-        }
+    for (_, t, pos) in planned_transports(cfg, 6, 0, dt) {
+        let d = |v: &[[f64; 3]]| -> Vec<[f64; 3]> {
+            v.windows(2)
+                .map(|w| {
+                    [
+                        (w[1][0] - w[0][0]) / dt,
+                        (w[1][1] - w[0][1]) / dt,
+                        (w[1][2] - w[0][2]) / dt,
+                    ]
+                })
+                .collect()
+        };
+        let vel = d(&pos);
+        let jerk = d(&d(&vel));
+        // Lift-off: the first quarter of the movement, where the glass leaves the surface.
+        let lift = vel[..vel.len() / 4]
+            .iter()
+            .map(|v| v[2].abs())
+            .fold(0.0, f64::max);
+        let mean_jerk = jerk
+            .iter()
+            .map(|j| (j[0] * j[0] + j[1] * j[1] + j[2] * j[2]).sqrt())
+            .sum::<f64>()
+            / jerk.len() as f64;
+        out.push((t.careful(), t.heavy(), lift, mean_jerk));
     }
     out
 }
@@ -628,37 +644,22 @@ fn the_printed_transport_median_is_that_of_the_5pc_bounds() {
 /// fraction of the transport, path length in mm), from the hand's smooth path (tremor off).
 fn transport_shapes(cfg: &SynthConfig, subjects: usize) -> Vec<(usize, Trial, f64, f64)> {
     let mut out = Vec::new();
-    for (i, tr) in subject_traits(cfg).iter().enumerate().take(subjects) {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + i as u64);
-        let tl = Timeline::plan(&cfg.params, tr, &cfg.protocol.trials, 0.0, &mut rng);
-        for (t, g) in cfg.protocol.trials.iter().zip(&tl.truth) {
-            let dt = 0.002;
-            let mut hint = 0;
-            let n = ((g.transport_end - g.transport_start) / dt) as usize;
-            let pos: Vec<[f64; 3]> = (0..=n)
-                .map(|k| tl.hand(g.transport_start + k as f64 * dt, &mut hint).0)
-                .collect();
-            let step: Vec<f64> = pos
-                .windows(2)
-                .map(|w| {
-                    ((w[1][0] - w[0][0]).powi(2)
-                        + (w[1][1] - w[0][1]).powi(2)
-                        + (w[1][2] - w[0][2]).powi(2))
-                    .sqrt()
-                })
-                .collect();
-            let peak = step
-                .iter()
-                .enumerate()
-                .fold((0, 0.0), |m, (k, &s)| if s > m.1 { (k, s) } else { m })
-                .0;
-            out.push((
-                i,
-                t.clone(),
-                peak as f64 / step.len() as f64,
-                step.iter().sum(),
-            ));
-        }
+    for (i, t, pos) in planned_transports(cfg, subjects, 100, 0.002) {
+        let step: Vec<f64> = pos
+            .windows(2)
+            .map(|w| {
+                ((w[1][0] - w[0][0]).powi(2)
+                    + (w[1][1] - w[0][1]).powi(2)
+                    + (w[1][2] - w[0][2]).powi(2))
+                .sqrt()
+            })
+            .collect();
+        let peak = step
+            .iter()
+            .enumerate()
+            .fold((0, 0.0), |m, (k, &s)| if s > m.1 { (k, s) } else { m })
+            .0;
+        out.push((i, t, peak as f64 / step.len() as f64, step.iter().sum()));
     }
     out
 }

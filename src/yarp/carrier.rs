@@ -67,7 +67,10 @@ impl Default for Limits {
 pub enum Progress<T> {
     /// A complete value and the number of input bytes it used.
     Done(T, usize),
-    /// The input is a valid beginning; at least this many more bytes are needed.
+    /// The input is a valid beginning; at least this many more bytes are needed, all of them
+    /// within the value (a reader may ask the socket for exactly that much). `Need(1)` is also
+    /// what a scanner says when it cannot tell (a line looking for its end): readers take it as
+    /// "any amount" and read what is there.
     Need(usize),
 }
 

@@ -133,7 +133,6 @@ fn is_separator(b: u8) -> bool {
     matches!(b, b' ' | b'\t' | b'\n' | b'\r' | b',')
 }
 
-/// Whether a byte is whitespace that is skipped before a token begins.
 /// The first position at or after `pos` that is not blank (or the end).
 fn skip_blanks(b: &[u8], mut pos: usize) -> usize {
     while pos < b.len() && is_blank(b[pos]) {
@@ -142,6 +141,7 @@ fn skip_blanks(b: &[u8], mut pos: usize) -> usize {
     pos
 }
 
+/// Whether a byte is whitespace that is skipped before a token begins.
 fn is_blank(b: u8) -> bool {
     matches!(b, b' ' | b'\t' | b'\n' | b'\r')
 }

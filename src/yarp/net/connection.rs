@@ -307,9 +307,8 @@ impl Connection {
                     return Ok((v, used));
                 }
                 Progress::Need(n) => {
-                    // `Need(1)` is a scanner that cannot tell yet (a text line, looking for its
-                    // end): any amount helps, and a read limited to it would cost a system
-                    // call per byte. A larger need is what the frame lacks at least.
+                    // `Need(1)`: a scanner that cannot tell yet; a read limited to it would
+                    // cost a system call per byte (see `Progress::Need`).
                     let exact = n > 1;
                     let have = self.buf.len();
                     let was = self.buf.as_ptr();
@@ -592,23 +591,22 @@ impl Connection {
         // (each byte scanned once), then decode it once.
         let mut extent = BottleExtent::default();
         let ((), used) = self
-            .fill("reply", |buf| match extent.scan(buf) {
-                Ok(Some(n)) if n <= limits.max_message => Ok(Progress::Done((), n)),
-                // What the reply already says it needs is refused before it arrives.
-                Ok(None) if buf.len().saturating_add(extent.need()) <= limits.max_message => {
-                    Ok(Progress::Need(extent.need()))
+            .fill("reply", |buf| {
+                let end = extent.scan(buf).map_err(FrameError::Bottle)?;
+                // Its length once complete, else what it already says it needs: refused
+                // before it arrives.
+                let len = end.unwrap_or_else(|| buf.len().saturating_add(extent.need()));
+                if len > limits.max_message {
+                    return Err(FrameError::TooLarge {
+                        what: "reply",
+                        len: len as u64,
+                        max: limits.max_message,
+                    });
                 }
-                Ok(None) => Err(FrameError::TooLarge {
-                    what: "reply",
-                    len: buf.len().saturating_add(extent.need()) as u64,
-                    max: limits.max_message,
-                }),
-                Ok(Some(n)) => Err(FrameError::TooLarge {
-                    what: "reply",
-                    len: n as u64,
-                    max: limits.max_message,
-                }),
-                Err(e) => Err(FrameError::Bottle(e)),
+                Ok(match end {
+                    Some(n) => Progress::Done((), n),
+                    None => Progress::Need(extent.need()),
+                })
             })
             .await?;
         let reply = self.buf.split_to(used).freeze();

@@ -295,6 +295,17 @@ def import_torch(threads: int):
     _define_models()
 
 
+def log1p_exact(x):
+    """log(1 + x) to a few float32 ulp in operators ONNX has (opset 17 has no Log1p): the exporter
+    writes `torch.log1p` as Log(1 + x), which for a small x keeps only the digits of 1 + x (a relative
+    error up to 1e-4 at x = 1e-3, which ONNX Runtime then differed from PyTorch by 1-3e-5 in a
+    probability). Goldberg's form: with u = 1 + x rounded, log(u) * x / (u - 1) is exact to a few
+    ulp; where u rounds to 1, log1p(x) = x to float32 precision."""
+    u = 1 + x
+    d = u - 1
+    return torch.where(d == 0, x, torch.log(u) * (x / d))
+
+
 def _define_models():
     global Normalise, CnnLstm, LstmDnn, Probabilities
 
@@ -308,7 +319,7 @@ def _define_models():
             self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
 
         def forward(self, x):
-            x = torch.where(self.use_log, torch.log1p(x), x)
+            x = torch.where(self.use_log, log1p_exact(x), x)
             return (x - self.mean) / self.std
 
     class CnnLstm(nn.Module):
@@ -905,6 +916,49 @@ def add_lstm_state(data: bytes) -> bytes:
         for n in dead:
             g.node.remove(n)
     return m.SerializeToString()
+
+
+def exact_log1p_graph(data: bytes) -> tuple:
+    """A graph exported before `log1p_exact` with its Log(1 + x) nodes rewritten to the same form
+    (log(u) * x / (u - 1), x where u = 1 + x rounds to 1), and how many it rewrote. The weights
+    and every other node stay; the probabilities move towards PyTorch's (`torch.log1p`)."""
+    import onnx
+    from onnx import helper, numpy_helper
+    m = onnx.load_from_string(data)
+    g = m.graph
+    consts = {n.output[0]: numpy_helper.to_array(n.attribute[0].t) for n in g.node
+              if n.op_type == "Constant" and n.attribute and n.attribute[0].name == "value"}
+    consts.update({i.name: numpy_helper.to_array(i) for i in g.initializer})
+    producer = {o: n for n in g.node for o in n.output}
+    rewritten = 0
+    nodes = list(g.node)
+    for log in nodes:
+        add = producer.get(log.input[0]) if log.op_type == "Log" else None
+        if add is None or add.op_type != "Add":
+            continue
+        if any(n.op_type == "Sub" and n.input[0] == add.output[0] for n in nodes):
+            continue  # already the exact form (exported from `log1p_exact`)
+        one = [k for k, name in enumerate(add.input) if name in consts and np.all(consts[name] == 1)]
+        if len(one) != 1:
+            continue
+        x, one_name, u = add.input[1 - one[0]], add.input[one[0]], add.output[0]
+        p = f"{log.name}/exact"
+        zero = helper.make_tensor(f"{p}/zero", onnx.TensorProto.FLOAT, [], [0.0])
+        g.initializer.append(zero)
+        extra = [
+            helper.make_node("Sub", [u, one_name], [f"{p}/d"], name=f"{p}/Sub"),
+            helper.make_node("Equal", [f"{p}/d", zero.name], [f"{p}/exact1"], name=f"{p}/Equal"),
+            helper.make_node("Log", [u], [f"{p}/log"], name=f"{p}/Log"),
+            helper.make_node("Div", [x, f"{p}/d"], [f"{p}/ratio"], name=f"{p}/Div"),
+            helper.make_node("Mul", [f"{p}/log", f"{p}/ratio"], [f"{p}/scaled"], name=f"{p}/Mul"),
+            helper.make_node("Where", [f"{p}/exact1", x, f"{p}/scaled"], [log.output[0]], name=f"{p}/Where"),
+        ]
+        at = list(g.node).index(log)
+        g.node.remove(log)
+        for k, n in enumerate(extra):
+            g.node.insert(at + k, n)
+        rewritten += 1
+    return (m.SerializeToString() if rewritten else data), rewritten
 
 
 def check_onnx_graph(data: bytes, kind: str):

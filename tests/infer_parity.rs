@@ -230,7 +230,7 @@ fn lstm_partials_with_carried_state_give_pytorchs_probabilities() {
         let card_path = model.card_path().to_path_buf();
         assert!(
             model.carries_state(),
-            "{}: the shipped LSTMs carry their state (scripts/lstm_state.py upgrades older ones)",
+            "{}: the shipped LSTMs carry their state (scripts/upgrade_models.py upgrades older ones)",
             card_path.display()
         );
         let path = parity_path(&card_path);

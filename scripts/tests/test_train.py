@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -166,6 +167,37 @@ class Networks(unittest.TestCase):
         x = torch.tensor([[[5.0, 9.0, 99.0, 0.0]]])
         want = torch.tensor([[[(5 - 1) / 2, (np.log(10) - 2) / 4, (np.log(100) - 3) / 5, (0 - 4) / 0.5]]])
         torch.testing.assert_close(norm(x), want.float())
+
+    def test_log1p_exact_keeps_the_digits_that_log_of_one_plus_x_loses(self):
+        x = torch.tensor([0.0, 1e-9, 3e-8, 1e-6, 1.234e-3, 0.05, 0.7, 3.0, 250.0, 1e4], dtype=torch.float32)
+        want = np.log1p(x.double().numpy())
+        exact = T.log1p_exact(x).double().numpy()
+        naive = torch.log(1 + x).double().numpy()
+        rel = lambda a: np.abs(a - want)[1:] / want[1:]
+        self.assertLess(rel(exact).max(), 4 * 2.0 ** -24)
+        self.assertGreater(rel(naive).max(), 1e-3)  # what the exporter's Log(1 + x) gave
+        self.assertEqual(float(T.log1p_exact(x)[0]), 0.0)
+
+    def test_exact_log1p_graph_rewrites_an_old_export_once(self):
+        class Old(torch.nn.Module):
+            def forward(self, x):
+                return torch.log1p(x)
+
+        buf = io.BytesIO()
+        torch.onnx.export(Old(), (torch.zeros(2, 5),), buf, input_names=["x"], output_names=["y"],
+                          dynamic_axes={"x": {0: "b"}}, opset_version=T.OPSET, dynamo=False)
+        new, n = T.exact_log1p_graph(buf.getvalue())
+        self.assertEqual(n, 1)
+        onnx.checker.check_model(onnx.load_from_string(new))
+        again, n2 = T.exact_log1p_graph(new)
+        self.assertEqual((n2, again), (0, new))
+        x = np.array([[0.0, 1e-7, 2e-4, 0.3, 900.0]] * 2, np.float32)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        run = lambda b: ort.InferenceSession(b, so, providers=["CPUExecutionProvider"]).run(None, {"x": x})[0]
+        want = np.log1p(x.astype(np.float64))
+        self.assertGreater(np.abs(run(buf.getvalue()) - want)[:, 1:].max() / want[0, 1], 1e-2)
+        np.testing.assert_allclose(run(new), want, rtol=4 * 2.0 ** -24, atol=0)
 
     def test_cnn_lstm_reads_four_subsequences_of_eight_frames(self):
         # Changing frames 8..31 must leave the convolution output of sub-sequence 0 alone.

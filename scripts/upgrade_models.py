@@ -1,16 +1,17 @@
 #!/usr/bin/env python3
-"""Gives the LSTM models of a models folder their recurrent state as inputs and outputs, in place.
+"""Brings the models of a models folder to the graph `train.py` exports today, in place.
 
-    scripts/lstm_state.py models/
+    scripts/upgrade_models.py models/
 
-`train.py` exports LSTM graphs in this form already; this upgrades models exported before it
-(no retraining: the weights and every other node are kept). For each `*.json` card of kind `lstm`
-whose graph has no state inputs yet, it
-- rewrites the graph with `train.add_lstm_state`,
-- checks it: the contract's inputs and outputs, the card's parity vectors (PyTorch's probabilities,
-  zero initial state) within the card's tolerance, and the sequence fed in pieces against one call,
-- writes the `.onnx` and the card (new `onnx_sha256`, `input.names` with the state inputs), each to
-  a temporary name renamed when complete.
+No retraining: the weights and every other node are kept. For each `*.json` card it
+- gives an LSTM graph without them its recurrent state as inputs and outputs (`train.add_lstm_state`),
+- rewrites Log(1 + x) in the normalisation to the exact form of `train.log1p_exact`
+  (`train.exact_log1p_graph`; ONNX Runtime then agrees with PyTorch to ~1e-7 instead of ~1e-5),
+- checks the result: the contract's inputs and outputs, the card's parity vectors (PyTorch's
+  probabilities, zero initial state) within the card's tolerance, and for an LSTM the sequence fed
+  in pieces against one call,
+- writes the `.onnx` and the card (new `onnx_sha256`, `input.names`), each to a temporary name
+  renamed when complete. A model already in today's form is left alone.
 Needs the training environment (`scripts/setup.sh --train`; `$CAREFUL_TRAIN_PYTHON`).
 """
 
@@ -44,7 +45,7 @@ def check_parity(onnx_bytes: bytes, cases: list, tolerance: float, where: Path) 
         got = sess.run(["probabilities"], train.with_zero_state(sess, inputs))[0]
         diff = float(np.max(np.abs(got - want)))
         if diff > tolerance:
-            raise train.TrainError(f"{where}: case {name}: the graph with state differs from PyTorch by {diff:.3g}")
+            raise train.TrainError(f"{where}: case {name}: the upgraded graph differs from PyTorch by {diff:.3g}")
         worst = max(worst, diff)
     return worst
 
@@ -55,21 +56,31 @@ def upgrade(models: Path) -> int:
         if card_path.name.endswith(".parity.json"):
             continue
         card = json.loads(card_path.read_text())
-        if card.get("kind") != "lstm" or card["input"]["names"] != ["features", "mask"]:
-            continue
         onnx_path = card_path.with_name(card["file"])
-        data = train.add_lstm_state(onnx_path.read_bytes())
-        train.check_onnx_graph(data, "lstm")
+        data = original = onnx_path.read_bytes()
+        what = []
+        if card.get("kind") == "lstm" and card["input"]["names"] == ["features", "mask"]:
+            data = train.add_lstm_state(data)
+            card["input"]["names"] = ["features", "mask"] + train.LSTM_STATE_INPUTS
+            what.append("state inputs added")
+        data, logs = train.exact_log1p_graph(data)
+        if logs:
+            what.append(f"{logs} Log(1 + x) made exact")
+        if not what:
+            continue
+        train.check_onnx_graph(data, card["kind"])
         parity = card_path.with_name(card_path.stem + ".parity.json")
         cases, tolerance = parity_cases(parity)
         worst = check_parity(data, cases, tolerance, parity)
-        longest = max((c[1]["features"] for c in cases if c[0].endswith("_unpadded")), key=lambda x: x.shape[1])
-        steps = train.check_lstm_steps(data, longest)
+        before = check_parity(original, cases, float("inf"), parity)
+        pieces = ""
+        if card["kind"] == "lstm":
+            longest = max((c[1]["features"] for c in cases if c[0].endswith("_unpadded")), key=lambda x: x.shape[1])
+            pieces = f", in pieces {train.check_lstm_steps(data, longest):.2g}"
         card["onnx_sha256"] = train.hashlib.sha256(data).hexdigest()
-        card["input"]["names"] = ["features", "mask"] + train.LSTM_STATE_INPUTS
         train.atomic_write(onnx_path, data)
         train.atomic_write(card_path, (json.dumps(card, indent=1) + "\n").encode())
-        print(f"{card_path.name}: state inputs added; parity {worst:.2g}, in pieces {steps:.2g}")
+        print(f"{card_path.name}: {', '.join(what)}; parity {before:.2g} -> {worst:.2g}{pieces}")
         done += 1
     return done
 
@@ -82,9 +93,9 @@ def main(argv=None) -> int:
     try:
         n = upgrade(Path(args[0]))
     except (train.TrainError, OSError, KeyError, ValueError) as e:
-        print(f"lstm_state: {e}", file=sys.stderr)
+        print(f"upgrade_models: {e}", file=sys.stderr)
         return 1
-    print(f"{n} LSTM model(s) upgraded")
+    print(f"{n} model(s) upgraded")
     return 0
 
 

@@ -16,12 +16,15 @@
 //! Run with `cargo bench --bench serve`. `SERVE_BENCH_HOUR_S` sets the session time of the memory
 //! run (default 3600 s), `SERVE_BENCH_SPEED` its replay speed (default 16); `SERVE_BENCH_PARTS`
 //! picks parts (comma-separated of `live`, `two`, `memory`; default all) and `SERVE_BENCH_CAMERA=0`
-//! leaves the camera out of the live part.
+//! leaves the camera out of the live part. The live part runs twice in one process, first with every
+//! thread on every CPU (`--camera-cpus off`), then with the camera path on CPUs of its own (`auto`,
+//! `careful serve`'s default); `SERVE_BENCH_CAMERA_CPUS=off` or `=auto` runs only that one.
 
 use careful::experiment::ports::{self, ServicePort};
 use careful::experiment::protocol::Protocol;
 use careful::infer::Models;
 use careful::service::answers::{AnswerSource, Stage};
+use careful::service::cpus::{self, CameraCpus, CpuPlan};
 use careful::service::engine::ModelEngine;
 use careful::service::serve::{ServeConfig, Service};
 use careful::service::wire::{self, Prediction};
@@ -139,10 +142,38 @@ struct Run {
 /// One service (prefix `name`) taking the sessions `subjects`, one after the other, at `speed`
 /// (their envelopes must increase from one to the next, as synthetic subjects' do).
 async fn run(names: &NameClient, name: &str, subjects: &[PathBuf], speed: f64) -> Run {
+    run_on(names, name, subjects, speed, None).await
+}
+
+/// Every thread of this process (the runtime's workers, the replay's, the main thread) on `cpus`,
+/// as `careful serve` puts its runtime on the CPUs the camera path leaves; the service's camera
+/// and answer threads are started afterwards and pinned by the service itself.
+fn pin_every_thread(cpus: &[usize]) {
+    let mut set = nix::sched::CpuSet::new();
+    for &c in cpus {
+        set.set(c).unwrap();
+    }
+    for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+        if let Some(tid) = task.file_name().to_str().and_then(|t| t.parse().ok()) {
+            // A thread may have ended since the listing.
+            let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(tid), &set);
+        }
+    }
+}
+
+/// [`run`] with the service's camera and answer threads on the CPUs of `cpus`.
+async fn run_on(
+    names: &NameClient,
+    name: &str,
+    subjects: &[PathBuf],
+    speed: f64,
+    cpus: Option<CpuPlan>,
+) -> Run {
     let models = Models::load(&models_dir()).expect("models (models/ or CAREFUL_MODELS_DIR)");
     let service = Service::start(
         ServeConfig {
             prefix: name.to_string(),
+            cpus,
             ..ServeConfig::default()
         },
         names.clone(),
@@ -262,7 +293,27 @@ fn main() {
         let (subject, truth) = session(&dir.path().join("live"), &trials, camera);
         let subject_again = subject.clone();
         if part("live") {
-        let r = run(&names, "/bench1", &[subject], 1.0).await;
+        // The camera path on CPUs of its own (careful serve's default, --camera-cpus auto) and,
+        // before it in the same process, everything on every CPU (--camera-cpus off).
+        let all_cpus = cpus::available().unwrap();
+        let plan = cpus::plan(&CameraCpus::Auto, &all_cpus).unwrap();
+        let modes: Vec<Option<CpuPlan>> = match std::env::var("SERVE_BENCH_CAMERA_CPUS").as_deref() {
+            Ok("off") => vec![None],
+            Ok("auto") => vec![plan.clone()],
+            _ if plan.is_some() => vec![None, plan.clone()],
+            _ => vec![None],
+        };
+        for (k, mode) in modes.into_iter().enumerate() {
+        pin_every_thread(mode.as_ref().map_or(&all_cpus, |p| &p.rest));
+        match &mode {
+            None => println!("== --camera-cpus off: every thread on CPU {}", cpus::list_text(&all_cpus)),
+            Some(p) => println!(
+                "== --camera-cpus auto: the camera path on CPU {}, every other thread on CPU {}",
+                cpus::list_text(&p.camera),
+                cpus::list_text(&p.rest)
+            ),
+        }
+        let r = run_on(&names, &format!("/bench1{k}"), std::slice::from_ref(&subject), 1.0, mode).await;
         for source in [AnswerSource::Mocap, AnswerSource::Flow, AnswerSource::Fused] {
             let of: Vec<&Prediction> = r
                 .answers
@@ -333,7 +384,8 @@ fn main() {
             r.camera_dropped,
             1.0 / cores.max(1e-9)
         );
-
+        }
+        pin_every_thread(&all_cpus);
         }
 
         // 1b. Two live sessions at once, under different names, in one process.

@@ -488,3 +488,61 @@ fn floods_of_bad_messages_are_counted_and_skipped() {
         w.stop().await;
     });
 }
+
+/// The CPUs each thread of this process named `name` may run on (`Cpus_allowed_list`).
+fn thread_cpus(name: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+        let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+        if comm.trim_end() != name {
+            continue;
+        }
+        let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+        if let Some(l) = status.lines().find(|l| l.starts_with("Cpus_allowed_list:")) {
+            out.push(l["Cpus_allowed_list:".len()..].trim().to_string());
+        }
+    }
+    out
+}
+
+#[test]
+fn the_camera_path_and_the_answers_run_on_the_cpus_of_the_plan() {
+    use careful::service::cpus::{self, CameraCpus};
+    let available = cpus::available().unwrap();
+    let Some(plan) = cpus::plan(&CameraCpus::Auto, &available).unwrap() else {
+        eprintln!("one CPU only ({available:?}): nothing to pin, nothing to check");
+        return;
+    };
+    runtime().block_on(async {
+        let w = World::start(ServeConfig {
+            cpus: Some(plan.clone()),
+            ..ServeConfig::default()
+        })
+        .await;
+        // The threads pin themselves as they start.
+        let want_camera = cpus::list_text(&plan.camera);
+        let want_rest = cpus::list_text(&plan.rest);
+        let mut seen = (Vec::new(), Vec::new());
+        for _ in 0..100 {
+            seen = (
+                thread_cpus("careful-camera"),
+                thread_cpus("careful-answers"),
+            );
+            if seen.0.contains(&want_camera) && seen.1.contains(&want_rest) {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        assert!(
+            seen.0.contains(&want_camera),
+            "camera threads on {:?}, want {want_camera}",
+            seen.0
+        );
+        assert!(
+            seen.1.contains(&want_rest),
+            "answer threads on {:?}, want {want_rest}",
+            seen.1
+        );
+        w.stop().await;
+    });
+}

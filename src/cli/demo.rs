@@ -17,6 +17,7 @@ use crate::experiment::protocol::Protocol;
 use crate::infer::Models;
 use crate::segment::compare::quantile;
 use crate::service::answers::{AnswerSource, Stage};
+use crate::service::cpus::{self, CameraCpus, CpuPlan};
 use crate::service::engine::ModelEngine;
 use crate::service::rpc::hook as rpc_hook;
 use crate::service::serve::{Engine, ServeConfig, Service};
@@ -78,12 +79,23 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             args.carrier
         ),
     };
+    // With the camera, as `careful serve --camera-cpus auto`: the flow on CPUs of its own, the
+    // rest (this runtime included, so before it starts) on the others.
+    let cpus = if args.camera {
+        let plan = cpus::plan(&CameraCpus::Auto, &cpus::available()?)?;
+        if let Some(p) = &plan {
+            cpus::pin_current_thread(&p.rest)?;
+        }
+        plan
+    } else {
+        None
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    rt.block_on(demo(args, carrier))
+    rt.block_on(demo(args, carrier, cpus))
 }
 
 /// A name server to use: a live one from the conf file, else our embedded one.
@@ -123,7 +135,7 @@ fn percentiles_us(mut d: Vec<f64>) -> (f64, f64) {
     (quantile(&d, 0.5) * 1e6, quantile(&d, 0.99) * 1e6)
 }
 
-async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
+async fn demo(args: &DemoArgs, carrier: Carrier, cpus: Option<CpuPlan>) -> anyhow::Result<()> {
     let (names, server) = name_server(args.embedded).await?;
     let queue = args.bottles.max(args.images).max(16);
     let opts = PortOptions {
@@ -280,7 +292,7 @@ async fn demo(args: &DemoArgs, carrier: Carrier) -> anyhow::Result<()> {
     inp.close().await?;
 
     if !args.trials.trim().is_empty() && args.trials != "none" {
-        live_session(args, &names).await?;
+        live_session(args, &names, cpus).await?;
     }
     if let Some(s) = server {
         s.shutdown().await;
@@ -344,7 +356,11 @@ fn verdict(p: f64, truth: bool) -> &'static str {
 }
 
 /// Part 2: synthesise, replay through ports into the service, show its answers live.
-async fn live_session(args: &DemoArgs, names: &NameClient) -> anyhow::Result<()> {
+async fn live_session(
+    args: &DemoArgs,
+    names: &NameClient,
+    cpus: Option<CpuPlan>,
+) -> anyhow::Result<()> {
     let numbers = crate::experiment::parse_selection(&args.trials)
         .map_err(|e| anyhow::anyhow!("--trials {:?}: {e}", args.trials))?;
     if !(args.speed.is_finite() && args.speed > 0.0) {
@@ -374,7 +390,10 @@ async fn live_session(args: &DemoArgs, names: &NameClient) -> anyhow::Result<()>
     let engine = ModelEngine::new(loaded);
     let model_lines = engine.describe();
     let service = Service::start(
-        ServeConfig::default(),
+        ServeConfig {
+            cpus,
+            ..ServeConfig::default()
+        },
         names.clone(),
         Box::new(engine),
         wire::encoder(),

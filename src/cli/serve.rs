@@ -7,6 +7,7 @@
 
 use crate::experiment::ports::{self, ServicePort};
 use crate::pipeline::{AlignParams, CameraParams, MocapParams};
+use crate::service::cpus::{self, CameraCpus};
 use crate::service::serve::{Control, ServeConfig, Service};
 use crate::yarp::ini::{Ini, MAX_INI_BYTES};
 use crate::yarp::net::nameclient::NameClient;
@@ -64,6 +65,12 @@ pub struct ServeArgs {
     /// How often the name server is asked whether the ports are still registered, seconds.
     #[arg(long, default_value_t = 2.0, value_name = "S")]
     pub check_registration_s: f64,
+    /// CPUs for the camera path (its ~14 ms of optical flow per image); every other thread of the
+    /// service runs on the other CPUs this process may use, so a MoCap answer never waits behind
+    /// the flow. `auto`: the upper half when there are two or more; `off`: no pinning; or a list
+    /// such as `3` or `2-3,6`.
+    #[arg(long, default_value = "auto", value_name = "auto|off|LIST")]
+    pub camera_cpus: CameraCpus,
 }
 
 /// `careful serve` parsed alone, for re-reading the command line after a configuration file.
@@ -246,6 +253,8 @@ impl ServeArgs {
                 self.check_registration_s,
                 "--check-registration-s",
             )?),
+            cpus: cpus::plan(&self.camera_cpus, &cpus::available()?)
+                .with_context(|| format!("--camera-cpus {}", self.camera_cpus))?,
         })
     }
 }
@@ -265,6 +274,15 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     let config = args.config()?;
     let engine = crate::service::engine::ModelEngine::load(&args.models)
         .with_context(|| format!("loading the models in {}", args.models.display()))?;
+    if let Some(plan) = &config.cpus {
+        // Before the runtime starts, so its workers inherit the mask.
+        cpus::pin_current_thread(&plan.rest).context("--camera-cpus")?;
+        tracing::info!(
+            "camera path on CPU {}, the rest on CPU {} (--camera-cpus)",
+            cpus::list_text(&plan.camera),
+            cpus::list_text(&plan.rest)
+        );
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -415,6 +433,23 @@ mod tests {
         let argv = ["--from", missing.to_str().unwrap()];
         let e = resolve(parse(&argv), &os(&argv)).unwrap_err().to_string();
         assert!(e.contains("absent.ini"), "{e}");
+    }
+
+    #[test]
+    fn camera_cpus_default_to_auto_and_are_checked_against_the_machine() {
+        assert_eq!(parse(&[]).camera_cpus, CameraCpus::Auto);
+        assert_eq!(
+            parse(&["--camera-cpus", "off"]).config().unwrap().cpus,
+            None
+        );
+        let e = parse(&["--camera-cpus", "1000-1003"]).config().unwrap_err();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("--camera-cpus 1000-1003") && e.contains("not one this process may use"),
+            "{e}"
+        );
+        let e = ServeCli::try_parse_from(["careful serve", "--camera-cpus", "two"]).unwrap_err();
+        assert!(e.to_string().contains("auto, off or a CPU list"), "{e}");
     }
 
     #[test]

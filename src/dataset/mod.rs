@@ -25,6 +25,7 @@ use crate::session::fsutil::{self, Durability};
 use ndarray::{Array1, Array2, Array3};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -269,8 +270,14 @@ pub fn build(sessions: &[PathBuf], params: &DatasetParams) -> Result<Dataset, Da
     let mut trials: Vec<TrialResult> = Vec::new();
     let mut seen: BTreeMap<u32, PathBuf> = BTreeMap::new();
     let mut has_flow = true;
-    for dir in sessions {
-        let run = run_session(dir, &eval)?;
+    // Folders in parallel (each also runs its subjects in parallel): the camera path costs ~15 ms
+    // of CPU a frame, so a folder per subject one after the other left a core idle.
+    let runs: Vec<Result<Vec<TrialResult>, EvalError>> = sessions
+        .par_iter()
+        .map(|dir| run_session(dir, &eval))
+        .collect();
+    for (dir, run) in sessions.iter().zip(runs) {
+        let run = run?;
         for t in &run {
             if let Some(first) = seen.get(&t.subject) {
                 if first != dir {

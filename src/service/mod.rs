@@ -4,6 +4,7 @@
 //! port.
 
 pub mod answers;
+pub mod cpus;
 pub mod engine;
 pub mod rpc;
 pub mod serve;

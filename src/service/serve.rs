@@ -27,6 +27,7 @@
 //!   output's own), as YARP modules copy their input's envelope.
 
 use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
+use super::cpus::{list_text, CpuPlan};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
 use crate::pipeline::{
@@ -69,6 +70,9 @@ pub struct ServeConfig {
     pub mocap_queue: usize,
     /// How often the name server is asked whether the ports are still registered.
     pub check_registration: Duration,
+    /// CPUs for the camera thread and for the answer thread (`None`: not pinned). The port tasks
+    /// run where the caller's runtime runs: `careful serve` pins its runtime to `rest`.
+    pub cpus: Option<CpuPlan>,
 }
 
 impl Default for ServeConfig {
@@ -81,6 +85,7 @@ impl Default for ServeConfig {
             first_trial: None,
             mocap_queue: 4096,
             check_registration: Duration::from_secs(2),
+            cpus: None,
         }
     }
 }
@@ -413,6 +418,7 @@ impl Service {
             let camera_in = camera_in.clone();
             let status = status.clone();
             let events = events_tx.clone();
+            let camera_cpus = config.cpus.as_ref().map(|c| c.camera.clone());
             let path = AlignedPath::new(
                 CameraPath::new(config.camera)?,
                 &pname(ServicePort::Keys),
@@ -421,7 +427,10 @@ impl Service {
             )?;
             std::thread::Builder::new()
                 .name("careful-camera".into())
-                .spawn(move || camera_loop(path, camera_in, ckey_rx, events, status, stop))
+                .spawn(move || {
+                    pin(camera_cpus.as_deref(), "camera");
+                    camera_loop(path, camera_in, ckey_rx, events, status, stop)
+                })
                 .map_err(|e| ServeError::Thread("camera", e))?
         };
         drop(events_tx);
@@ -429,6 +438,7 @@ impl Service {
         // Answers and the models, on a thread of their own: events in, predictions out.
         let out = Arc::new(out);
         let answers_thread = {
+            let rest_cpus = config.cpus.as_ref().map(|c| c.rest.clone());
             let publisher = Publisher {
                 out: out.clone(),
                 status: status.clone(),
@@ -440,7 +450,10 @@ impl Service {
             let status = status.clone();
             std::thread::Builder::new()
                 .name("careful-answers".into())
-                .spawn(move || answer_loop(engine, events_rx, publisher, status))
+                .spawn(move || {
+                    pin(rest_cpus.as_deref(), "answers");
+                    answer_loop(engine, events_rx, publisher, status)
+                })
                 .map_err(|e| ServeError::Thread("answers", e))?
         };
 
@@ -532,6 +545,16 @@ pub type RpcHook = Box<
 fn decode_frame(d: &Delivery) -> Result<MarkerFrame, &'static str> {
     let b = d.bottle().map_err(|_| "a Bottle")?;
     MarkerFrame::from_bottle(&b).map_err(|_| "an Optotrak frame (15 markers × x y z [visible])")
+}
+
+/// Pins the calling thread to `cpus`, or says why it could not (the service runs on unpinned).
+fn pin(cpus: Option<&[usize]>, thread: &str) {
+    if let Some(cpus) = cpus {
+        match crate::service::cpus::pin_current_thread(cpus) {
+            Ok(()) => tracing::debug!("{thread} thread on CPUs {}", list_text(cpus)),
+            Err(e) => tracing::warn!("{thread} thread not pinned: {e}"),
+        }
+    }
 }
 
 fn camera_loop(

@@ -412,9 +412,9 @@ impl CameraRenderer {
                 if g.full && vf > 0.08 {
                     texel = [texel[0] / 2, texel[1] / 2 + 30, texel[2].saturating_add(40)];
                 }
-                if g.heavy && vf > 0.85 {
-                    texel = [texel[0] / 3, texel[1] / 3, texel[2] / 3];
-                }
+                // The heavy glass looks like the light one: the weight must come from the motion
+                // alone. (A darker base drawn here once let the flow CNN-LSTM reach 68.9 % on
+                // weight, against the paper's 54.5.)
                 put(frame, stride, x, y, texel, 1.0 - 0.3 * uf * uf);
             }
         }
@@ -492,6 +492,29 @@ mod tests {
                 heavy: false,
             }),
         }
+    }
+
+    #[test]
+    fn the_heavy_glass_looks_like_the_light_one_and_the_full_one_does_not() {
+        let r = CameraRenderer::new(1);
+        let frame = |full: bool, heavy: bool| {
+            let mut v = view(Scene::scale());
+            v.glass = Some(GlassState {
+                centre: v.grasp,
+                full,
+                heavy,
+            });
+            let mut f = CameraRenderer::new_frame();
+            r.render(&v, &mut f);
+            f.data
+        };
+        for full in [false, true] {
+            assert!(frame(full, true) == frame(full, false), "full {full}");
+        }
+        assert!(
+            frame(true, false) != frame(false, false),
+            "the water is visible"
+        );
     }
 
     #[test]

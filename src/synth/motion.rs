@@ -345,7 +345,7 @@ pub struct GlassState {
     pub centre: Vec3,
     /// Whether it is full (careful trial).
     pub full: bool,
-    /// Whether it is the heavy glass.
+    /// Whether it is the heavy glass (drawn like the light one).
     pub heavy: bool,
 }
 

@@ -149,14 +149,10 @@ async fn run(names: &NameClient, name: &str, subjects: &[PathBuf], speed: f64) -
 /// as `careful serve` puts its runtime on the CPUs the camera path leaves; the service's camera
 /// and answer threads are started afterwards and pinned by the service itself.
 fn pin_every_thread(cpus: &[usize]) {
-    let mut set = nix::sched::CpuSet::new();
-    for &c in cpus {
-        set.set(c).unwrap();
-    }
     for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
         if let Some(tid) = task.file_name().to_str().and_then(|t| t.parse().ok()) {
             // A thread may have ended since the listing.
-            let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(tid), &set);
+            let _ = cpus::pin_thread(tid, cpus);
         }
     }
 }

@@ -183,6 +183,11 @@ pub fn available() -> Result<Vec<usize>, CpuError> {
 
 /// Restricts the calling thread (and the threads it starts afterwards) to `cpus`.
 pub fn pin_current_thread(cpus: &[usize]) -> Result<(), CpuError> {
+    pin_thread(0, cpus)
+}
+
+/// Restricts the thread `tid` of this process (0: the calling one) to `cpus`.
+pub fn pin_thread(tid: i32, cpus: &[usize]) -> Result<(), CpuError> {
     use nix::sched::{sched_setaffinity, CpuSet};
     use nix::unistd::Pid;
     let fail = |why: String| CpuError::System {
@@ -193,7 +198,7 @@ pub fn pin_current_thread(cpus: &[usize]) -> Result<(), CpuError> {
     for &c in cpus {
         set.set(c).map_err(|e| fail(e.to_string()))?;
     }
-    sched_setaffinity(Pid::from_raw(0), &set).map_err(|e| fail(e.to_string()))
+    sched_setaffinity(Pid::from_raw(tid), &set).map_err(|e| fail(e.to_string()))
 }
 
 #[cfg(test)]

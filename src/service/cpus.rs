@@ -3,8 +3,8 @@
 //! The camera path spends ~14 ms of CPU on each image (Farneback flow); the MoCap path a few hundred
 //! microseconds per answer. Sharing CPUs, a MoCap answer woken while the camera thread runs waits
 //! out the scheduler's slice (~3 ms under EEVDF): measured on 2 vCPUs, `cargo bench --bench serve`,
-//! MoCap p99 3.6–5.4 ms unpinned against 1.1–1.3 ms with the camera on a CPU of its own (flow p99
-//! unchanged, no image dropped). So by default (`--camera-cpus auto`) the camera thread (and the
+//! MoCap p99 3.6–5.5 ms unpinned against 1.1–2.8 ms with the camera on a CPU of its own (flow p99
+//! unchanged or lower). So by default (`--camera-cpus auto`) the camera thread (and the
 //! OpenCV workers it starts, which inherit its mask) gets the upper half of the CPUs this process
 //! may use and every other thread of the service the lower half; with one CPU nothing is pinned.
 //! Other processes are not affected: this only restricts our own threads.

@@ -594,9 +594,13 @@ async fn recorder_started_before_its_sources_connects_when_they_appear() {
     let recorder = Recorder::start(&client, RecordOptions::new(out.path(), ports.clone()))
         .await
         .unwrap();
-    let sink = PortSink::open(&ports, &client, PortOptions::default())
-        .await
-        .unwrap();
+    // Room for the whole session per reader: with YARP's default 16 a loaded machine could make
+    // the output drop for a slow reader (it flaked once), which is not what this test is about.
+    let roomy = PortOptions {
+        reader_queue: 256,
+        ..PortOptions::default()
+    };
+    let sink = PortSink::open(&ports, &client, roomy).await.unwrap();
     assert!(
         sink.wait_for_readers(WAIT).await,
         "recorder retried and connected"
@@ -610,6 +614,11 @@ async fn recorder_started_before_its_sources_connects_when_they_appear() {
         .await
         .expect("bounded")
         .unwrap();
+    assert!(
+        sink.dropped().iter().all(|&d| d == 0),
+        "dropped {:?}",
+        sink.dropped()
+    );
     sink.close(WAIT).await.unwrap();
     assert!(recorder.wait_written(report.total(), WAIT).await);
     let rec = recorder.stop().await.unwrap();

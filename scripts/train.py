@@ -993,13 +993,21 @@ def with_zero_state(sess, feeds: dict) -> dict:
     return out
 
 
-def check_lstm_steps(onnx_bytes: bytes, x: np.ndarray, steps=(1, 2, 5)) -> float:
-    """Feeding a sequence in pieces, the state carried from piece to piece, gives the answer of
-    one call on the whole prefix; the largest difference over the pieces' ends."""
+def ort_session(model):
+    """An ONNX Runtime session as the service runs one (CPU, one thread); `model`: the graph's
+    bytes or its path."""
     import onnxruntime as ort
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
-    sess = ort.InferenceSession(onnx_bytes, sess_options=so, providers=["CPUExecutionProvider"])
+    so.inter_op_num_threads = 1
+    return ort.InferenceSession(model if isinstance(model, bytes) else str(model), sess_options=so,
+                                providers=["CPUExecutionProvider"])
+
+
+def check_lstm_steps(onnx_bytes: bytes, x: np.ndarray, steps=(1, 2, 5)) -> float:
+    """Feeding a sequence in pieces, the state carried from piece to piece, gives the answer of
+    one call on the whole prefix; the largest difference over the pieces' ends."""
+    sess = ort_session(onnx_bytes)
     unit = sess.get_inputs()[2].shape[2]
     worst = 0.0
     t_all = x.shape[1]
@@ -1070,11 +1078,7 @@ def parity_json(file: str, cases: list) -> bytes:
 
 def run_parity(model, onnx_bytes: bytes, cases: list) -> tuple:
     """PyTorch and ONNX Runtime on each case; raises when they differ by more than the tolerance."""
-    import onnxruntime as ort
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    sess = ort.InferenceSession(onnx_bytes, sess_options=so, providers=["CPUExecutionProvider"])
+    sess = ort_session(onnx_bytes)
     wrapped = Probabilities(model).eval()
     out_cases, worst = [], 0.0
     for name, inputs in cases:

@@ -36,10 +36,7 @@ def parity_cases(path: Path) -> tuple:
 
 
 def check_parity(onnx_bytes: bytes, cases: list, tolerance: float, where: Path) -> float:
-    import onnxruntime as ort
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    sess = ort.InferenceSession(onnx_bytes, sess_options=so, providers=["CPUExecutionProvider"])
+    sess = train.ort_session(onnx_bytes)
     worst = 0.0
     for name, inputs, want in cases:
         got = sess.run(["probabilities"], train.with_zero_state(sess, inputs))[0]

@@ -32,16 +32,9 @@ import train as T  # noqa: E402
 
 T.import_torch(1)
 import onnx  # noqa: E402
-import onnxruntime as ort  # noqa: E402
 import torch  # noqa: E402
 
 NAMES = [f"{task}-{source}-{kind}" for task in T.TASKS for source in T.SOURCES for kind in T.KINDS]
-
-
-def ort_session(path: Path):
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    return ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
 
 
 class PureParts(unittest.TestCase):
@@ -192,9 +185,7 @@ class Networks(unittest.TestCase):
         again, n2 = T.exact_log1p_graph(new)
         self.assertEqual((n2, again), (0, new))
         x = np.array([[0.0, 1e-7, 2e-4, 0.3, 900.0]] * 2, np.float32)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        run = lambda b: ort.InferenceSession(b, so, providers=["CPUExecutionProvider"]).run(None, {"x": x})[0]
+        run = lambda b: T.ort_session(b).run(None, {"x": x})[0]
         want = np.log1p(x.astype(np.float64))
         self.assertGreater(np.abs(run(buf.getvalue()) - want)[:, 1:].max() / want[0, 1], 1e-2)
         np.testing.assert_allclose(run(new), want, rtol=4 * 2.0 ** -24, atol=0)
@@ -381,7 +372,7 @@ class QuickRun(unittest.TestCase):
             kind = name.split("-")[2]
             m = onnx.load(str(self.models / f"{name}.onnx"))
             dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in m.graph.input}
-            sess = ort_session(self.models / f"{name}.onnx")
+            sess = T.ort_session(self.models / f"{name}.onnx")
             if kind == "cnn_lstm":
                 self.assertEqual(dims, {"features": ["batch", 32, 4]})
                 for b in (1, 3, 64):
@@ -404,7 +395,7 @@ class QuickRun(unittest.TestCase):
             if not name.endswith("-lstm"):
                 continue
             source = name.split("-")[1]
-            sess = ort_session(self.models / f"{name}.onnx")
+            sess = T.ort_session(self.models / f"{name}.onnx")
             rows = np.flatnonzero(self.ds[f"{source}_ok"])[:4]
             feats = self.ds[f"{source}_padded"][rows]
             mask = self.ds[f"{source}_mask"][rows].astype(np.float32)
@@ -429,7 +420,7 @@ class QuickRun(unittest.TestCase):
             par = json.loads((self.models / f"{name}.parity.json").read_text())
             self.assertEqual(par["model"], f"{name}.onnx")
             self.assertLessEqual(par["tolerance"], 1e-5)
-            sess = ort_session(self.models / par["model"])
+            sess = T.ort_session(self.models / par["model"])
             shapes = []
             for case in par["cases"]:
                 inputs = {k: np.array(v["data"], np.float32).reshape(v["shape"]) for k, v in case["inputs"].items()}

@@ -52,6 +52,9 @@ pub enum CpuError {
     /// The list leaves no CPU for the rest of the service.
     #[error("the camera path would have every available CPU ({}); leave at least one for the rest, or say off", list_text(.0))]
     NothingLeft(Vec<usize>),
+    /// The system would not say which CPUs this thread may use.
+    #[error("reading this thread's CPU affinity: {0}")]
+    Query(String),
     /// The system refused the affinity.
     #[error("setting the CPU affinity to {}: {why}", list_text(.cpus))]
     System {
@@ -172,10 +175,7 @@ pub fn plan(choice: &CameraCpus, available: &[usize]) -> Result<Option<CpuPlan>,
 pub fn available() -> Result<Vec<usize>, CpuError> {
     use nix::sched::{sched_getaffinity, CpuSet};
     use nix::unistd::Pid;
-    let set = sched_getaffinity(Pid::from_raw(0)).map_err(|e| CpuError::System {
-        cpus: Vec::new(),
-        why: e.to_string(),
-    })?;
+    let set = sched_getaffinity(Pid::from_raw(0)).map_err(|e| CpuError::Query(e.to_string()))?;
     Ok((0..CpuSet::count())
         .filter(|&c| set.is_set(c).unwrap_or(false))
         .collect())

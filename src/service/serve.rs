@@ -27,7 +27,7 @@
 //!   output's own), as YARP modules copy their input's envelope.
 
 use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
-use super::cpus::{list_text, CpuPlan};
+use super::cpus::{list_text, pin_current_thread, CpuPlan};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
 use crate::pipeline::{
@@ -550,7 +550,7 @@ fn decode_frame(d: &Delivery) -> Result<MarkerFrame, &'static str> {
 /// Pins the calling thread to `cpus`, or says why it could not (the service runs on unpinned).
 fn pin(cpus: Option<&[usize]>, thread: &str) {
     if let Some(cpus) = cpus {
-        match crate::service::cpus::pin_current_thread(cpus) {
+        match pin_current_thread(cpus) {
             Ok(()) => tracing::debug!("{thread} thread on CPUs {}", list_text(cpus)),
             Err(e) => tracing::warn!("{thread} thread not pinned: {e}"),
         }

@@ -35,7 +35,7 @@ const ONLINE_ANNOUNCED_START_TOLERANCE_S: f64 = 0.25;
 /// under 5 % through the causal filters).
 const START_DELAY_MAX_S: f64 = 0.45;
 const END_DELAY_MAX_S: f64 = 0.15;
-/// Flow bounds (camera at 22 Hz, flow of the whole arm and glass) vs the hand's truth. With the
+/// Flow bounds (camera at 22 frames/s, flow of the whole arm and glass) vs the hand's truth. With the
 /// calibrated defaults the glass goes into a slot with a longer deceleration, which the arm's
 /// flow shows after the hand's 5 % crossing: trial 22 here ends 284 ms after the truth (0.25 s
 /// was enough before the calibration).
@@ -154,7 +154,8 @@ fn synthetic_sessions_segment_offline_and_online() {
         let f = t.flow.as_ref().expect("a flow result for every trial");
         // The flow speed (mean flow vector over moving pixels) of the synthetic camera often
         // has more than three prominent peaks: then the trial must be refused with the
-        // offline rule's reason, and when it is segmented the bounds must be near the truth.
+        // offline rule's reason (or for a run of lost frames: the calibrated camera loses 27 %
+        // of them), and when it is segmented the bounds must be near the truth.
         match &f.offline {
             Ok(off) => assert!(
                 (off.start - truth.transport_start_5pc).abs() < FLOW_TRUTH_TOLERANCE_S
@@ -164,7 +165,10 @@ fn synthetic_sessions_segment_offline_and_online() {
                 truth.transport_start_5pc,
                 truth.transport_end_5pc
             ),
-            Err(why) => assert!(matches!(why, Refusal::Rule(_)), "{why}"),
+            Err(why) => assert!(
+                matches!(why, Refusal::Rule(_) | Refusal::Sampling { .. }),
+                "{why}"
+            ),
         }
         // The online flow path runs regardless and announces a transport inside the trial.
         let (start, at) = f.online.start.expect("flow start announced");

@@ -396,9 +396,10 @@ fn camera_frames_show_the_movement() {
     let cam = DumpFolder::read(&dir.join("camera")).unwrap();
     let duration = g.next_key_press - g.key_press + 2.0;
     let n = cam.entries.len() as f64;
+    let rate = cfg.params.camera.rate_hz;
     assert!(
-        n > 0.8 * duration * 22.0 && n < 0.97 * duration * 22.0,
-        "{n} frames with 10 % dropped"
+        n > 0.8 * duration * rate && n < 0.97 * duration * rate,
+        "{n} frames at {rate} Hz with 10 % dropped"
     );
     let gaps = cam
         .entries
@@ -418,7 +419,8 @@ fn camera_frames_show_the_movement() {
             (e.time - 0.25, img.to_rgb8().unwrap())
         })
         .collect();
-    let changed = |a: &[u8], b: &[u8]| a.iter().zip(b).filter(|(x, y)| x != y).count();
+    // Changed beyond the sensor noise (1 grey level: at most ±3.5 per frame, ±7 between two).
+    let changed = |a: &[u8], b: &[u8]| a.iter().zip(b).filter(|(&x, &y)| x.abs_diff(y) > 8).count();
     let moving: usize = frames
         .windows(2)
         .filter(|w| w[0].0 > g.transport_start_5pc && w[1].0 < g.transport_end_5pc)

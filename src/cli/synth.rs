@@ -32,7 +32,7 @@ pub struct SynthArgs {
     /// Seed of the whole experiment.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Also render the iCub camera (320×240 at 22 Hz).
+    /// Also render the iCub camera (320×240; about 22 frames/s arrive, see `--print-params`).
     #[arg(long)]
     pub camera: bool,
     /// File format of camera frames.

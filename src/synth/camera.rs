@@ -421,6 +421,100 @@ impl CameraRenderer {
     }
 }
 
+/// The camera's sensor: integrates the rendered scene over the exposure and adds noise, so
+/// that the flow sees what a real camera gives it (blurred fast movements, noisy still pixels)
+/// rather than perfect instants.
+pub struct Sensor {
+    noise_sd: f64,
+    sub: Image,
+    sum: Vec<u16>,
+}
+
+/// Longest stretch of the exposure one sub-frame stands for, seconds.
+const SUB_FRAME_S: f64 = 0.004;
+/// Most sub-frames per exposure (a longer exposure is sampled more coarsely).
+const MAX_SUB_FRAMES: usize = 8;
+
+impl Sensor {
+    /// A sensor with noise of standard deviation `noise_sd` grey levels per pixel and channel.
+    pub fn new(noise_sd: f64) -> Sensor {
+        Sensor {
+            noise_sd: noise_sd.max(0.0),
+            sub: CameraRenderer::new_frame(),
+            sum: vec![0; (WIDTH * HEIGHT * 3) as usize],
+        }
+    }
+
+    /// The instants (seconds before the frame's acquisition, oldest first) at which an
+    /// exposure of `exposure_s` is sampled: the middles of equal sub-intervals.
+    pub fn sample_offsets(exposure_s: f64) -> Vec<f64> {
+        let exposure_s = exposure_s.max(0.0);
+        let steps = ((exposure_s / SUB_FRAME_S).ceil() as usize).clamp(1, MAX_SUB_FRAMES);
+        (0..steps)
+            .map(|k| exposure_s * (1.0 - (k as f64 + 0.5) / steps as f64))
+            .collect()
+    }
+
+    /// Renders `views` (the scene at [`Sensor::sample_offsets`], oldest first) into `frame` as
+    /// their mean, then adds the sensor noise drawn from `noise_seed` (one seed per frame).
+    pub fn expose(
+        &mut self,
+        renderer: &CameraRenderer,
+        views: &[View],
+        noise_seed: u64,
+        frame: &mut Image,
+    ) {
+        match views {
+            [] => return,
+            [only] => renderer.render(only, frame),
+            _ => {
+                self.sum.iter_mut().for_each(|v| *v = 0);
+                for view in views {
+                    renderer.render(view, &mut self.sub);
+                    let row = WIDTH as usize * 3;
+                    let stride = self.sub.stride();
+                    for y in 0..HEIGHT as usize {
+                        let src = &self.sub.data[y * stride..y * stride + row];
+                        for (acc, &v) in self.sum[y * row..(y + 1) * row].iter_mut().zip(src) {
+                            *acc += u16::from(v);
+                        }
+                    }
+                }
+                let n = views.len() as u16;
+                let row = WIDTH as usize * 3;
+                let stride = frame.stride();
+                for y in 0..HEIGHT as usize {
+                    let dst = &mut frame.data[y * stride..y * stride + row];
+                    for (d, &acc) in dst.iter_mut().zip(&self.sum[y * row..(y + 1) * row]) {
+                        *d = ((acc + n / 2) / n) as u8;
+                    }
+                }
+            }
+        }
+        if self.noise_sd > 0.0 {
+            add_noise(frame, self.noise_sd, noise_seed);
+        }
+    }
+}
+
+/// Adds zero-mean noise of standard deviation `sd` to every channel of `frame`, drawn from
+/// `seed` (Irwin–Hall: the sum of four uniforms, close to a Gaussian and cheap).
+fn add_noise(frame: &mut Image, sd: f64, seed: u64) {
+    // sqrt(12 / 4): four uniforms on 0..1 have variance 1/3.
+    let k = sd * 3f64.sqrt() / 65536.0;
+    for (i, px) in frame.data.iter_mut().enumerate() {
+        let mut h = seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        h ^= h >> 30;
+        h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        h ^= h >> 27;
+        h = h.wrapping_mul(0x94D0_49BB_1331_11EB);
+        h ^= h >> 31;
+        let s = (h & 0xFFFF) + ((h >> 16) & 0xFFFF) + ((h >> 32) & 0xFFFF) + (h >> 48);
+        let n = (s as f64 - 2.0 * 65535.0) * k;
+        *px = (f64::from(*px) + n).round().clamp(0.0, 255.0) as u8;
+    }
+}
+
 /// The elbow of a two-link arm (upper arm 300 mm, forearm 270 mm), hanging down and out.
 fn elbow(shoulder: Vec3, wrist: Vec3) -> Vec3 {
     let (l1, l2) = (300.0, 270.0);
@@ -514,6 +608,89 @@ mod tests {
         assert!(
             frame(true, false) != frame(false, false),
             "the water is visible"
+        );
+    }
+
+    #[test]
+    fn the_sensor_noise_has_the_asked_spread_and_changes_with_every_frame() {
+        let r = CameraRenderer::new(1);
+        let v = view(Scene::scale());
+        let mut clean = CameraRenderer::new_frame();
+        r.render(&v, &mut clean);
+        let mut sensor = Sensor::new(4.0);
+        let mut a = CameraRenderer::new_frame();
+        let mut b = CameraRenderer::new_frame();
+        sensor.expose(&r, &[v], 11, &mut a);
+        sensor.expose(&r, &[v], 12, &mut b);
+        // Away from saturation the difference to the clean frame is the noise itself.
+        let d: Vec<f64> = a
+            .data
+            .iter()
+            .zip(&clean.data)
+            .filter(|(_, &c)| (20..=235).contains(&c))
+            .map(|(&n, &c)| f64::from(n) - f64::from(c))
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
+        assert!(mean.abs() < 0.05, "zero mean: {mean}");
+        assert!((sd - 4.0).abs() < 0.1, "sd {sd}");
+        assert!(a.data != b.data, "new noise in every frame");
+        let mut again = CameraRenderer::new_frame();
+        sensor.expose(&r, &[v], 11, &mut again);
+        assert!(again.data == a.data, "the same seed gives the same frame");
+    }
+
+    #[test]
+    fn a_long_exposure_blurs_a_moving_hand_and_an_instant_does_not() {
+        assert_eq!(Sensor::sample_offsets(0.0), vec![0.0]);
+        let offsets = Sensor::sample_offsets(0.02);
+        assert_eq!(offsets.len(), 5);
+        assert!((offsets[0] - 0.018).abs() < 1e-12 && (offsets[4] - 0.002).abs() < 1e-12);
+        let r = CameraRenderer::new(1);
+        let (from, to) = (Scene::scale(), [60.0, 380.0, 835.0]);
+        let views: Vec<View> = (0..5)
+            .map(|k| {
+                let f = k as f64 / 4.0;
+                view([
+                    from[0] + (to[0] - from[0]) * f,
+                    from[1] + (to[1] - from[1]) * f,
+                    from[2] + (to[2] - from[2]) * f,
+                ])
+            })
+            .collect();
+        let mut sensor = Sensor::new(0.0);
+        let mut blurred = CameraRenderer::new_frame();
+        sensor.expose(&r, &views, 0, &mut blurred);
+        let instants: Vec<Vec<u8>> = views
+            .iter()
+            .map(|v| {
+                let mut f = CameraRenderer::new_frame();
+                r.render(v, &mut f);
+                f.data.to_vec()
+            })
+            .collect();
+        let mut one = CameraRenderer::new_frame();
+        sensor.expose(&r, &views[..1], 0, &mut one);
+        assert!(
+            one.data[..] == instants[0][..],
+            "one view and no noise: the plain render"
+        );
+        // Where the hand passed, the blurred frame is neither the first nor the last instant;
+        // the still background is untouched.
+        let (mut between, mut moved) = (0, 0);
+        for (i, &b) in blurred.data.iter().enumerate() {
+            let (s, e) = (instants[0][i], instants[4][i]);
+            if instants.iter().all(|f| f[i] == s) {
+                assert_eq!(b, s, "still pixels stay");
+            } else {
+                moved += 1;
+                between += usize::from(b != s && b != e);
+            }
+        }
+        assert!(moved > 100, "{moved}");
+        assert!(
+            between * 2 > moved,
+            "blurred: {between} of {moved} moving values in between"
         );
     }
 

@@ -5,17 +5,17 @@
 //! Output: **one session folder per subject** (`<out>/subject_01`, …), because the method is
 //! evaluated leave-one-subject-out and the published dataset is organised per subject. Each
 //! holds the dumper folders `mocap/` (Bottles of 60 or 45 values at 100 Hz), `keys/` (one
-//! Bottle `key <n>` per press), optionally `camera/` (320×240 frames at 22 Hz), and
+//! Bottle `key <n>` per press), optionally `camera/` (320×240 frames, about 22 a second), and
 //! `session.toml` with the trial table, the ground truth of every trial's phases and every
 //! parameter ([`params::SynthParams`]) and the seed, so the session can be made again exactly.
 //!
 //! Subjects run in parallel (one thread per core); the output does not depend on the thread
 //! count. Cost measured in release on the shared 2-core machine (`cargo bench --bench synth`):
 //! the full 15 subjects × 80 trials without camera (≈ 7 400 s of recording, 820 MB of text)
-//! take about 11 s. The camera costs about 0.1 ms per frame to render and 1.2 ms per frame all
-//! in with PPM files (1.9 ms JPEG, 8 ms PNG); a full 15-subject camera session is about 165 000
-//! frames: roughly 2 minutes of CPU and 37 GB as PPM (4 GB as JPEG), so use `--trials` or a few
-//! `--subjects` for camera work.
+//! take about 11 s. The camera costs about 0.1 ms per render, and the default 20 ms exposure
+//! renders five sub-frames per stored frame; a full 15-subject camera session stores about
+//! 164 000 frames: 296 s of CPU (187 s on 2 cores) and 4.6 GB as JPEG, about ten times that as
+//! PPM, so use `--trials` or a few `--subjects` for camera work.
 
 pub mod camera;
 pub mod motion;
@@ -35,7 +35,7 @@ use crate::yarp::floattext::FloatText;
 use crate::yarp::stamp::Stamp;
 use motion::{MarkerSampler, SubjectTraits, Timeline};
 use params::SynthParams;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 
@@ -377,24 +377,31 @@ fn write_camera(win: &Window, kind: DumpType) -> Result<u64, SynthError> {
     };
     let mut w = win.open("camera", CAMERA_PORT, opts)?;
     let mut rng = win.rng(5);
+    let mut noise_rng = win.rng(7);
     let renderer = camera::CameraRenderer::new(sub_seed(win.cfg.seed, win.subject, 6));
+    let mut sensor = camera::Sensor::new(p.camera_noise_sd);
+    let offsets = camera::Sensor::sample_offsets(p.camera_exposure_s);
     let mut frame = camera::CameraRenderer::new_frame();
-    let (mut hint, mut glass_hint, mut trial_hint) = (0usize, 0usize, 0usize);
+    // One set of search hints per sub-frame instant, so that each moves forward in time.
+    let mut hints = vec![(0usize, 0usize, 0usize); offsets.len()];
+    let mut views = Vec::with_capacity(offsets.len());
     let mut stored = 0u64;
     for tick in timing::TickSource::new(p.camera, win.start, win.end, &mut rng) {
         if tick.dropped {
             continue;
         }
-        let (grasp, attitude) = tl.hand(tick.acquired, &mut hint);
-        let glass = tl.glass(tick.acquired, &mut glass_hint, &mut trial_hint);
-        renderer.render(
-            &camera::View {
+        views.clear();
+        for (&offset, (hint, glass_hint, trial_hint)) in offsets.iter().zip(&mut hints) {
+            let t = tick.acquired - offset;
+            let (grasp, attitude) = tl.hand(t, hint);
+            let glass = tl.glass(t, glass_hint, trial_hint);
+            views.push(camera::View {
                 grasp,
                 attitude,
                 glass,
-            },
-            &mut frame,
-        );
+            });
+        }
+        sensor.expose(&renderer, &views, noise_rng.gen(), &mut frame);
         w.write_image(
             Some(Stamp::new(tick.count, tick.stamp)),
             tick.received,

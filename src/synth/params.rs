@@ -16,6 +16,12 @@
 //! the CNN-LSTM 84 %. What made weight hard is variability, not smaller weight effects: the
 //! direction and slot change the movement more than weight does, subjects have their habits,
 //! and no path is taken twice.
+//!
+//! The camera is calibrated as well: an ideal 22 Hz camera let the optical flow read weight from
+//! the sharpness of the flow's speed peak (the flow CNN-LSTM at 72.5 %, the paper's 54.5 %). The
+//! default camera grabs at 30 Hz and loses 27 % of its frames on the way, as real camera streams
+//! that deliver about 22 frames a second do, with a 20 ms exposure and sensor noise of one grey
+//! level; the frame loss is what hides the cue (`reports/calibration.md`, "The camera").
 
 use super::timing::StreamTiming;
 use crate::experiment::markers::MarkerLayout;
@@ -145,6 +151,12 @@ pub struct SynthParams {
     pub dropout_rate_hz: f64,
     /// Mean duration of a brief dropout, seconds.
     pub dropout_s: f64,
+    /// Exposure time of each camera frame, seconds: the image integrates the scene over the
+    /// exposure that ends at the frame's acquisition, so fast movements blur. 0 renders an instant.
+    pub camera_exposure_s: f64,
+    /// Sensor noise of the camera: standard deviation per pixel and channel, in grey levels of
+    /// 255, drawn anew for every frame. Dense flow reads some of it as motion.
+    pub camera_noise_sd: f64,
     /// Marker layout of the mocap Bottles.
     pub layout: MarkerLayout,
     /// Session clock time of the first subject's first sample (Unix seconds).
@@ -204,6 +216,8 @@ impl Default for SynthParams {
             upper_shelf_occlusion: 0.25,
             dropout_rate_hz: 0.3,
             dropout_s: 0.06,
+            camera_exposure_s: 0.02,
+            camera_noise_sd: 1.0,
             layout: MarkerLayout::XyzVisible,
             start_time: 1_600_000_000.0,
             mocap: StreamTiming {
@@ -213,12 +227,16 @@ impl Default for SynthParams {
                 latency_s: 0.002,
                 drop_probability: 0.0,
             },
+            // The camera grabs at 30 Hz and about 22 frames a second arrive: 27 % are lost on
+            // the way, each on its own, so the flow between two stored frames spans one, two or
+            // more grabs. Part of the camera's calibration (reports/calibration.md): the clean
+            // 22 Hz camera let the flow CNN-LSTM read weight at 72.5 %, the paper's 54.5.
             camera: StreamTiming {
-                rate_hz: 22.0,
-                jitter_s: 0.002,
+                rate_hz: 30.0,
+                jitter_s: 0.005,
                 clock_offset_s: 0.0,
                 latency_s: 0.008,
-                drop_probability: 0.0,
+                drop_probability: 0.27,
             },
             keys: StreamTiming {
                 rate_hz: 0.0,
@@ -294,6 +312,8 @@ impl SynthParams {
             ("dropout_rate_hz", self.dropout_rate_hz),
             ("lift_mm", self.lift_mm),
             ("careful_lift_mm", self.careful_lift_mm),
+            ("camera_exposure_s", self.camera_exposure_s),
+            ("camera_noise_sd", self.camera_noise_sd),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -317,6 +337,13 @@ impl SynthParams {
             if !(0.0..=1.0).contains(&v) {
                 return Err(format!("{name} = {v} must be a probability"));
             }
+        }
+        if self.camera_exposure_s >= 1.0 / self.camera.rate_hz {
+            return Err(format!(
+                "camera_exposure_s = {} must be shorter than a frame (1 / camera.rate_hz = {:.4} s)",
+                self.camera_exposure_s,
+                1.0 / self.camera.rate_hz
+            ));
         }
         if !(self.tremor_min_hz > 0.0 && self.tremor_max_hz >= self.tremor_min_hz) {
             return Err("tremor band must satisfy 0 < tremor_min_hz ≤ tremor_max_hz".into());

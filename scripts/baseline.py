@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """A plain baseline for a `careful dataset` folder: how hard is each task without deep learning?
 
-Per MoCap transport, nine summary numbers are computed from the 132-frame masked form
-(`mocap_padded`, `mocap_mask`; per-frame speed, curvature, radius, angular velocity at 22 Hz, see
-docs/models.md), standardised on the training fold, and an L2-regularised logistic regression is
+Per MoCap transport (or per flow transport with `--source flow`), nine summary numbers are computed
+from the 132-frame masked form (`mocap_padded`, `mocap_mask`, or the `flow_` arrays; per-frame
+speed, curvature, radius, angular velocity at 22 Hz, see docs/models.md), standardised on the training fold, and an L2-regularised logistic regression is
 fitted leave-one-subject-out (LOSO). It prints mean ± std of the test accuracy over folds for
 carefulness and weight, and writes them as JSON with `--json`.
 
@@ -16,7 +16,7 @@ velocity.
 
 It needs only NumPy (present in both the service's and the training venv):
 
-    python scripts/baseline.py DATASET_DIR [--json OUT.json] [--l2 1.0]
+    python scripts/baseline.py DATASET_DIR [--source mocap|flow] [--json OUT.json] [--l2 1.0]
 
 Why it exists: a synthetic experiment on which this baseline beats the paper's deep models by far
 (weight 54-62 %, carefulness 88-95 % on the real data) is easier than the real one; the synthetic
@@ -130,19 +130,26 @@ def loso(x: np.ndarray, y: np.ndarray, subject: np.ndarray, l2: float) -> dict:
     }
 
 
-def load(dataset_dir: Path) -> dict:
-    """The arrays of `dataset.npz` that the baseline uses (rows with a MoCap transport only)."""
+SOURCES = ("mocap", "flow")
+
+
+def load(dataset_dir: Path, source: str = "mocap") -> dict:
+    """The arrays of `dataset.npz` that the baseline uses (rows with a transport of `source` only)."""
+    if source not in SOURCES:
+        raise ValueError(f"source {source!r}: use one of {', '.join(SOURCES)}")
     path = dataset_dir / "dataset.npz"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no dataset.npz (write one with `careful dataset`)")
     with np.load(path) as z:
-        for name in ("mocap_padded", "mocap_mask", "mocap_ok", "careful", "heavy", "subject", "direction"):
+        for name in (f"{source}_padded", f"{source}_mask", f"{source}_ok", "careful", "heavy", "subject",
+                     "direction"):
             if name not in z:
-                raise KeyError(f"{path}: array `{name}` missing")
-        ok = z["mocap_ok"].astype(bool)
+                hint = " (the sessions had no camera?)" if source == "flow" else ""
+                raise KeyError(f"{path}: array `{name}` missing{hint}")
+        ok = z[f"{source}_ok"].astype(bool)
         return {
-            "padded": z["mocap_padded"][ok],
-            "mask": z["mocap_mask"][ok],
+            "padded": z[f"{source}_padded"][ok],
+            "mask": z[f"{source}_mask"][ok],
             "careful": z["careful"][ok].astype(int),
             "heavy": z["heavy"][ok].astype(int),
             "subject": z["subject"][ok].astype(int),
@@ -173,16 +180,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder with dataset.npz")
     ap.add_argument("--json", type=Path, metavar="OUT", help="also write the results as JSON")
     ap.add_argument("--l2", type=float, default=1.0, help="L2 penalty on the standardised weights (default 1)")
+    ap.add_argument("--source", choices=SOURCES, default="mocap",
+                    help="the features of which source (default mocap; flow: the camera's optical flow)")
     args = ap.parse_args(argv)
     if not args.l2 >= 0:
         ap.error("--l2 must be ≥ 0")
     try:
-        data = load(args.dataset)
+        data = load(args.dataset, args.source)
         result = evaluate(data, args.l2)
+        result["source"] = args.source
     except (OSError, KeyError, ValueError) as e:
         print(f"baseline: {e}", file=sys.stderr)
         return 1
-    print(f"{result['rows']} transports, {result['subjects']} subjects; logistic regression (L2 {args.l2}) on "
+    print(f"{result['rows']} {args.source} transports, {result['subjects']} subjects; logistic regression (L2 {args.l2}) on "
           f"{len(FEATURE_NAMES)} summary numbers, leave-one-subject-out, test accuracy mean ± std over folds")
     for key, label in (("careful", "carefulness"), ("heavy", "weight"), ("heavy_scale_to_shelf", "weight, scale→shelf")):
         if key in result:

@@ -129,6 +129,46 @@ class Command(unittest.TestCase):
             self.assertEqual(got["rows"], 80)
             self.assertEqual(got["careful"]["test_mean"], 100.0)
 
+    def test_the_flow_source_reads_the_flow_arrays_and_only_those(self):
+        rng = np.random.default_rng(6)
+        sep = made_up(4, 20, rng, careful_sets_duration=True, heavy_random=True)
+        noise = made_up(4, 20, rng, careful_sets_duration=False, heavy_random=True)
+        n = len(sep["careful"])
+        # MoCap carries no carefulness cue here, flow carries a perfect one; the labels are shared.
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            np.savez(d / "dataset.npz", mocap_padded=noise["padded"], mocap_mask=noise["mask"],
+                     mocap_ok=np.ones(n, bool), flow_padded=sep["padded"], flow_mask=sep["mask"],
+                     flow_ok=np.arange(n) % 8 != 0, careful=sep["careful"].astype(np.int8),
+                     heavy=sep["heavy"].astype(np.int8), subject=sep["subject"].astype(np.int32),
+                     direction=sep["direction"].astype(np.int8))
+            with redirect_stdout(io.StringIO()):
+                self.assertEqual(B.main([str(d), "--source", "flow", "--json", str(d / "f.json")]), 0)
+                self.assertEqual(B.main([str(d), "--json", str(d / "m.json")]), 0)
+            flow = json.loads((d / "f.json").read_text())
+            mocap = json.loads((d / "m.json").read_text())
+            self.assertEqual(flow["source"], "flow")
+            self.assertEqual(flow["rows"], n - n // 8)
+            self.assertEqual(flow["careful"]["test_mean"], 100.0)
+            self.assertEqual(mocap["rows"], n)
+            self.assertLess(mocap["careful"]["test_mean"], 75.0)
+
+    def test_flow_without_a_camera_is_a_clear_error(self):
+        data = made_up(2, 4, np.random.default_rng(1), careful_sets_duration=True, heavy_random=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            n = len(data["careful"])
+            np.savez(d / "dataset.npz", mocap_padded=data["padded"], mocap_mask=data["mask"],
+                     mocap_ok=np.ones(n, bool), careful=data["careful"].astype(np.int8),
+                     heavy=data["heavy"].astype(np.int8), subject=data["subject"].astype(np.int32),
+                     direction=data["direction"].astype(np.int8))
+            err = io.StringIO()
+            from contextlib import redirect_stderr
+            with redirect_stderr(err):
+                self.assertEqual(B.main([str(d), "--source", "flow"]), 1)
+            self.assertIn("flow_padded", err.getvalue())
+            self.assertIn("camera", err.getvalue())
+
     def test_a_folder_without_a_dataset_is_a_clear_error(self):
         with tempfile.TemporaryDirectory() as tmp:
             err = io.StringIO()

@@ -489,6 +489,34 @@ fn floods_of_bad_messages_are_counted_and_skipped() {
     });
 }
 
+#[test]
+fn a_service_dropped_without_stopping_ends_its_threads_and_its_runtime_shuts_down() {
+    // As when a test assertion or the service's owner panics: the service is dropped with its
+    // runtime, never stopped. Its runtime used to wait forever on the answer thread, which
+    // waited for input that the camera thread's open channel promised.
+    let threads = || thread_cpus("careful-answers").len() + thread_cpus("careful-camera").len();
+    let rt = runtime();
+    rt.block_on(async {
+        let w = World::start(ServeConfig::default()).await;
+        assert_eq!(threads(), 2, "the service's two threads run");
+        drop(w);
+    });
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        drop(rt);
+        let _ = tx.send(());
+    });
+    assert!(
+        rx.recv_timeout(Duration::from_secs(60)).is_ok(),
+        "the runtime did not shut down within 60 s of the service's drop"
+    );
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while threads() > 0 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(threads(), 0, "the answer and camera threads ended");
+}
+
 /// The CPUs each thread of this process named `name` may run on (`Cpus_allowed_list`).
 fn thread_cpus(name: &str) -> Vec<String> {
     let mut out = Vec::new();

@@ -189,8 +189,23 @@ pub struct Service {
     /// Shared numbers (what `status` reads).
     pub status: Arc<Mutex<Status>>,
     control: mpsc::UnboundedSender<Control>,
-    done: tokio::task::JoinHandle<()>,
+    done: Option<tokio::task::JoinHandle<()>>,
+    /// Straight to the answer thread, for [`Drop`]: the runtime may be gone by then.
+    quit: std::sync::mpsc::Sender<AnswerInput>,
+    camera_stop: Arc<std::sync::atomic::AtomicBool>,
     names: Vec<String>,
+}
+
+/// A service dropped without [`Service::wait`] (its owner returned early or panicked) still
+/// stops: the answer thread ends on a `Quit` sent to it directly and the camera thread on its
+/// stop flag, so neither waits forever for input that will not come, and a runtime shutting
+/// down around the service does not hang on them.
+impl Drop for Service {
+    fn drop(&mut self) {
+        let _ = self.quit.send(AnswerInput::Control(Control::Quit));
+        self.camera_stop
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 fn now() -> f64 {
@@ -237,8 +252,10 @@ impl Service {
     }
 
     /// Waits until the service has stopped and closed its ports.
-    pub async fn wait(self) {
-        let _ = self.done.await;
+    pub async fn wait(mut self) {
+        if let Some(done) = self.done.take() {
+            let _ = done.await;
+        }
     }
 
     /// Opens the ports and starts the tasks and threads; returns at once.
@@ -433,6 +450,7 @@ impl Service {
                 })
                 .map_err(|e| ServeError::Thread("camera", e))?
         };
+        let quit = events_tx.clone();
         drop(events_tx);
 
         // Answers and the models, on a thread of their own: events in, predictions out.
@@ -482,6 +500,7 @@ impl Service {
             config.check_registration,
         ));
 
+        let service_camera_stop = camera_stop.clone();
         let done = tokio::spawn(async move {
             let _ = tokio::task::spawn_blocking(move || answers_thread.join()).await;
             control_forward.abort();
@@ -519,7 +538,9 @@ impl Service {
         Ok(Service {
             status,
             control: control_tx,
-            done,
+            done: Some(done),
+            quit,
+            camera_stop: service_camera_stop,
             names: names_list,
         })
     }

@@ -142,6 +142,7 @@ pub struct AlignedPath<P: Path> {
     refused: u64,
     refed_keys: u64,
     too_late_keys: u64,
+    keys_applied: u64,
     was_absent: bool,
 }
 
@@ -189,6 +190,7 @@ where
             refused: 0,
             refed_keys: 0,
             too_late_keys: 0,
+            keys_applied: 0,
             was_absent: false,
         })
     }
@@ -221,6 +223,11 @@ where
     /// Key presses that came after samples stamped later and were applied at their stamp.
     pub fn refed_keys(&self) -> u64 {
         self.refed_keys
+    }
+
+    /// Key presses that started a trial, on time or late (the trials so far).
+    pub fn keys_applied(&self) -> u64 {
+        self.keys_applied
     }
 
     /// Key presses older than the kept samples: their trial starts with the oldest one kept.
@@ -297,6 +304,7 @@ where
         for a in released.drain(..) {
             match a.item {
                 Input::Key => {
+                    self.keys_applied += 1;
                     if self.last_sample.is_some_and(|t| t >= a.time) {
                         self.key_behind(a.time);
                     } else {
@@ -414,6 +422,9 @@ mod tests {
         assert_eq!(started, Some(10.02));
         // Applied at its stamp, and the three frames since then went to its trial again.
         assert_eq!((a.refed_keys(), a.too_late_keys()), (1, 0));
+        // It counts as a trial started, though the aligner handed it on late.
+        assert_eq!(a.keys_applied(), 1);
+        assert_eq!(a.key_counts().released, 0);
         assert_eq!(a.path().current_trial(), Some((0, 10.02)));
         let mut ev = Vec::new();
         path_frames_after_rewind_are_in_the_trial(&mut a, &mut ev);

@@ -412,7 +412,7 @@ impl Service {
                             s.absences = c.absences;
                             s.late = c.late + path.refed_keys();
                             s.present = matches!(path.presence(), crate::align::Presence::Present);
-                            st.trials = st.trials.max(path.key_counts().released as u32);
+                            st.trials = st.trials.max(path.keys_applied() as u32);
                         }
                         for ev in out.drain(..) {
                             let _ =
@@ -661,6 +661,7 @@ fn camera_loop(
                 s.absences = c.absences;
                 s.late = c.late + path.refed_keys();
                 s.present = matches!(path.presence(), crate::align::Presence::Present);
+                st.trials = st.trials.max(path.keys_applied() as u32);
             }
             for ev in out.drain(..) {
                 if events

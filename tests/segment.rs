@@ -327,6 +327,53 @@ fn broken_trials_get_a_reason() {
     ));
 }
 
+#[test]
+fn gaps_are_measured_against_the_nominal_step_when_the_stream_grabs_faster() {
+    use careful::segment::offline::check_samples;
+    // A camera grabbing at 30 Hz that delivers about 22 frames/s: the median step is 1/30 s.
+    let with_gap = |gap_frames: usize| -> Vec<f64> {
+        let mut t: Vec<f64> = (0..200).map(|k| k as f64 / 30.0).collect();
+        for ti in &mut t[100..] {
+            *ti += gap_frames as f64 / 30.0;
+        }
+        t
+    };
+    let speed = vec![0.0; 200];
+    let median_only = OfflineParams::default();
+    let nominal_22 = OfflineParams {
+        nominal_step_s: 1.0 / 22.0,
+        ..OfflineParams::default()
+    };
+    // Five lost grabs: a step of 0.2 s, six median steps but 4.4 nominal ones.
+    let five_lost = with_gap(5);
+    assert!(matches!(
+        check_samples(&five_lost, &speed, &median_only),
+        Err(Unsegmentable::Gap { index: 100, .. })
+    ));
+    let rate = check_samples(&five_lost, &speed, &nominal_22).expect("not a gap at 22 Hz");
+    assert!(
+        (rate - 30.0).abs() < 1e-9,
+        "the filter rate is the median's: {rate}"
+    );
+    // Eight lost: 0.3 s, beyond five nominal steps (0.227 s) as well.
+    assert!(matches!(
+        check_samples(&with_gap(8), &speed, &nominal_22),
+        Err(Unsegmentable::Gap { index: 100, .. })
+    ));
+    // A stream slower than its nominal rate is held to its own median step, as before.
+    let slow: Vec<f64> = (0..200).map(|k| k as f64 / 10.0).collect();
+    let rate = check_samples(&slow, &speed, &nominal_22).expect("even steps");
+    assert!((rate - 10.0).abs() < 1e-9, "{rate}");
+    let mut slow_gap = slow.clone();
+    for ti in &mut slow_gap[100..] {
+        *ti += 0.5;
+    }
+    assert!(matches!(
+        check_samples(&slow_gap, &speed, &nominal_22),
+        Err(Unsegmentable::Gap { index: 100, .. })
+    ));
+}
+
 /// 100 Hz MoCap-like trials, noisy.
 fn mocap_trials(n: usize, seed: u64) -> Vec<Trial> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -43,7 +43,11 @@ impl Default for OfflineRule {
     fn default() -> Self {
         OfflineRule {
             mocap: OfflineParams::default(),
-            flow: OfflineParams::default(),
+            // Gaps of the camera measured in frames of its nominal 22 Hz.
+            flow: OfflineParams {
+                nominal_step_s: 1.0 / crate::experiment::ports::CAMERA_RATE_HZ,
+                ..OfflineParams::default()
+            },
             position_order: 2,
             position_cutoff_hz: 10.0,
             mocap_rate_hz: crate::experiment::ports::MOCAP_RATE_HZ,
@@ -125,6 +129,7 @@ fn check_cover(
     from: f64,
     to: f64,
     tolerance: f64,
+    params: &OfflineParams,
 ) -> Result<(), Refusal> {
     let (Some(&first), Some(&last)) = (t.first(), t.last()) else {
         return Err(Refusal::NoSamples(source));
@@ -137,11 +142,9 @@ fn check_cover(
             length: to - from,
         });
     }
-    check_samples(t, &vec![0.0; t.len()], &OfflineParams::default()).map_err(|why| {
-        Refusal::Sampling {
-            stream: source,
-            why,
-        }
+    check_samples(t, &vec![0.0; t.len()], params).map_err(|why| Refusal::Sampling {
+        stream: source,
+        why,
     })?;
     Ok(())
 }
@@ -185,7 +188,14 @@ pub fn mocap_offline(
     if rec.truncated > 0 {
         return Err(Refusal::Truncated(rec.truncated));
     }
-    check_cover(Source::Mocap, &rec.t, key_press, end, rule.cut_tolerance_s)?;
+    check_cover(
+        Source::Mocap,
+        &rec.t,
+        key_press,
+        end,
+        rule.cut_tolerance_s,
+        &rule.mocap,
+    )?;
     let marker = most_visible_marker(&rec.hand).ok_or(Refusal::NoHandMarker)?;
     let track: Vec<[f64; 3]> = rec
         .hand
@@ -237,7 +247,14 @@ pub fn flow_offline(
     if rec.truncated > 0 {
         return Err(Refusal::Truncated(rec.truncated));
     }
-    check_cover(Source::Flow, &rec.t, key_press, end, rule.cut_tolerance_s)?;
+    check_cover(
+        Source::Flow,
+        &rec.t,
+        key_press,
+        end,
+        rule.cut_tolerance_s,
+        &rule.flow,
+    )?;
     let f = &rule.flow_stage;
     let sos = butter_lowpass(f.lowpass_order, f.lowpass_cutoff_hz, f.frame_rate_hz)?;
     let needed = sos.default_padlen() + 1;

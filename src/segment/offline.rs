@@ -48,8 +48,13 @@ pub struct OfflineParams {
     pub pause_fraction: f64,
     /// A peak must also reach this speed, in the input's units (0 = no absolute floor).
     pub min_peak_speed: f64,
-    /// A time step larger than this many times the median step is a gap: the trial is refused.
+    /// A time step larger than this many times the reference step is a gap: the trial is refused.
     pub max_gap_steps: f64,
+    /// The stream's nominal sample interval, seconds. The reference step of `max_gap_steps` is
+    /// the larger of this and the median step, so a camera that grabs faster than it delivers
+    /// (30 Hz grabs, a quarter lost: a median step of 1/30 s) is held to the gaps its nominal
+    /// rate allows, not to five of its shortest steps. 0: the median step alone.
+    pub nominal_step_s: f64,
 }
 
 impl Default for OfflineParams {
@@ -62,6 +67,7 @@ impl Default for OfflineParams {
             pause_fraction: 0.07,
             min_peak_speed: 0.0,
             max_gap_steps: 5.0,
+            nominal_step_s: 0.0,
         }
     }
 }
@@ -244,9 +250,10 @@ pub fn check_samples(
     let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
     steps.sort_by(f64::total_cmp);
     let median_dt = steps[steps.len() / 2];
+    let reference = median_dt.max(params.nominal_step_s);
     if let Some(i) = t
         .windows(2)
-        .position(|w| w[1] - w[0] > params.max_gap_steps * median_dt)
+        .position(|w| w[1] - w[0] > params.max_gap_steps * reference)
     {
         return Err(Unsegmentable::Gap {
             index: i + 1,

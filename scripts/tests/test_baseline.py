@@ -110,17 +110,26 @@ class Loso(unittest.TestCase):
         self.assertLess(abs(r["careful"]["test_mean"] - 50.0), 10.0, r["careful"])
 
 
+def write_dataset(d: Path, mocap: dict, flow: dict | None = None, flow_ok: np.ndarray | None = None) -> None:
+    """A `dataset.npz` in `d` with `mocap`'s rows and labels, and `flow`'s transports when given
+    (all rows usable unless `flow_ok` says otherwise)."""
+    n = len(mocap["careful"])
+    arrays = dict(mocap_padded=mocap["padded"], mocap_mask=mocap["mask"], mocap_ok=np.ones(n, bool),
+                  careful=mocap["careful"].astype(np.int8), heavy=mocap["heavy"].astype(np.int8),
+                  subject=mocap["subject"].astype(np.int32), direction=mocap["direction"].astype(np.int8))
+    if flow is not None:
+        arrays.update(flow_padded=flow["padded"], flow_mask=flow["mask"],
+                      flow_ok=np.ones(n, bool) if flow_ok is None else flow_ok)
+    np.savez(d / "dataset.npz", **arrays)
+
+
 class Command(unittest.TestCase):
     def test_reads_a_dataset_folder_and_writes_json(self):
         rng = np.random.default_rng(5)
         data = made_up(4, 20, rng, careful_sets_duration=True, heavy_random=True)
         with tempfile.TemporaryDirectory() as tmp:
             d = Path(tmp)
-            n = len(data["careful"])
-            np.savez(d / "dataset.npz", mocap_padded=data["padded"], mocap_mask=data["mask"],
-                     mocap_ok=np.ones(n, bool), careful=data["careful"].astype(np.int8),
-                     heavy=data["heavy"].astype(np.int8), subject=data["subject"].astype(np.int32),
-                     direction=data["direction"].astype(np.int8))
+            write_dataset(d, data)
             out = io.StringIO()
             with redirect_stdout(out):
                 self.assertEqual(B.main([str(d), "--json", str(d / "b.json")]), 0)
@@ -135,13 +144,10 @@ class Command(unittest.TestCase):
         noise = made_up(4, 20, rng, careful_sets_duration=False, heavy_random=True)
         n = len(sep["careful"])
         # MoCap carries no carefulness cue here, flow carries a perfect one; the labels are shared.
+        mocap = dict(sep, padded=noise["padded"], mask=noise["mask"])
         with tempfile.TemporaryDirectory() as tmp:
             d = Path(tmp)
-            np.savez(d / "dataset.npz", mocap_padded=noise["padded"], mocap_mask=noise["mask"],
-                     mocap_ok=np.ones(n, bool), flow_padded=sep["padded"], flow_mask=sep["mask"],
-                     flow_ok=np.arange(n) % 8 != 0, careful=sep["careful"].astype(np.int8),
-                     heavy=sep["heavy"].astype(np.int8), subject=sep["subject"].astype(np.int32),
-                     direction=sep["direction"].astype(np.int8))
+            write_dataset(d, mocap, flow=sep, flow_ok=np.arange(n) % 8 != 0)
             with redirect_stdout(io.StringIO()):
                 self.assertEqual(B.main([str(d), "--source", "flow", "--json", str(d / "f.json")]), 0)
                 self.assertEqual(B.main([str(d), "--json", str(d / "m.json")]), 0)
@@ -157,11 +163,7 @@ class Command(unittest.TestCase):
         data = made_up(2, 4, np.random.default_rng(1), careful_sets_duration=True, heavy_random=True)
         with tempfile.TemporaryDirectory() as tmp:
             d = Path(tmp)
-            n = len(data["careful"])
-            np.savez(d / "dataset.npz", mocap_padded=data["padded"], mocap_mask=data["mask"],
-                     mocap_ok=np.ones(n, bool), careful=data["careful"].astype(np.int8),
-                     heavy=data["heavy"].astype(np.int8), subject=data["subject"].astype(np.int32),
-                     direction=data["direction"].astype(np.int8))
+            write_dataset(d, data)
             err = io.StringIO()
             from contextlib import redirect_stderr
             with redirect_stderr(err):

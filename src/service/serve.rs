@@ -190,7 +190,7 @@ pub struct Service {
     pub status: Arc<Mutex<Status>>,
     control: mpsc::UnboundedSender<Control>,
     done: Option<tokio::task::JoinHandle<()>>,
-    /// Straight to the answer thread, for [`Drop`]: the runtime may be gone by then.
+    /// Straight to the answer thread, for [`Service::stop`]: the runtime may be gone by then.
     quit: std::sync::mpsc::Sender<AnswerInput>,
     camera_stop: Arc<std::sync::atomic::AtomicBool>,
     names: Vec<String>,
@@ -202,7 +202,7 @@ pub struct Service {
 /// down around the service does not hang on them.
 impl Drop for Service {
     fn drop(&mut self) {
-        let _ = self.quit.send(AnswerInput::Control(Control::Quit));
+        self.stop();
         self.camera_stop
             .store(true, std::sync::atomic::Ordering::Relaxed);
     }
@@ -241,9 +241,10 @@ impl Service {
         &self.names
     }
 
-    /// Asks the service to stop (as the RPC `quit` does).
+    /// Asks the service to stop (as the RPC `quit` does), straight to the answer thread, so it
+    /// works whether or not the runtime still runs.
     pub fn stop(&self) {
-        let _ = self.control.send(Control::Quit);
+        let _ = self.quit.send(AnswerInput::Control(Control::Quit));
     }
 
     /// The sender of control commands (for the RPC handler and signal handlers).

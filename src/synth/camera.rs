@@ -464,6 +464,7 @@ impl Sensor {
         noise_seed: u64,
         frame: &mut Image,
     ) {
+        let row = WIDTH as usize * 3;
         match views {
             [] => return,
             [only] => renderer.render(only, frame),
@@ -471,7 +472,6 @@ impl Sensor {
                 self.sum.iter_mut().for_each(|v| *v = 0);
                 for view in views {
                     renderer.render(view, &mut self.sub);
-                    let row = WIDTH as usize * 3;
                     let stride = self.sub.stride();
                     for y in 0..HEIGHT as usize {
                         let src = &self.sub.data[y * stride..y * stride + row];
@@ -481,7 +481,6 @@ impl Sensor {
                     }
                 }
                 let n = views.len() as u16;
-                let row = WIDTH as usize * 3;
                 let stride = frame.stride();
                 for y in 0..HEIGHT as usize {
                     let dst = &mut frame.data[y * stride..y * stride + row];

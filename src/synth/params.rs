@@ -338,11 +338,11 @@ impl SynthParams {
                 return Err(format!("{name} = {v} must be a probability"));
             }
         }
-        if self.camera_exposure_s >= 1.0 / self.camera.rate_hz {
+        let frame_s = 1.0 / self.camera.rate_hz;
+        if self.camera_exposure_s >= frame_s {
             return Err(format!(
-                "camera_exposure_s = {} must be shorter than a frame (1 / camera.rate_hz = {:.4} s)",
-                self.camera_exposure_s,
-                1.0 / self.camera.rate_hz
+                "camera_exposure_s = {} must be shorter than a frame (1 / camera.rate_hz = {frame_s:.4} s)",
+                self.camera_exposure_s
             ));
         }
         if !(self.tremor_min_hz > 0.0 && self.tremor_max_hz >= self.tremor_min_hz) {

@@ -498,6 +498,13 @@ fn a_service_dropped_without_stopping_ends_its_threads_and_its_runtime_shuts_dow
     let rt = runtime();
     rt.block_on(async {
         let w = World::start(ServeConfig::default()).await;
+        // A thread names itself once it runs, a moment after the spawn returned.
+        for _ in 0..500 {
+            if threads() == 2 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         assert_eq!(threads(), 2, "the service's two threads run");
         drop(w);
     });

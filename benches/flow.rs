@@ -1,12 +1,13 @@
 //! Per-frame cost of the whole flow stage at 320×240 (grey conversion, Farneback, threshold,
 //! moving-region mean, 4 Hz low-pass) on a fixed sequence of textured frames, and of the bare
-//! Farneback call; with `$CAREFUL_PYTHON` set, the same Farneback call with the same parameters
+//! Farneback call, and of the stage with DIS flow in Farneback's place (`--flow dis`), with the
+//! ratio; with `$CAREFUL_PYTHON` set, the same Farneback call with the same parameters
 //! on the same frames in opencv-python (`scripts/bench_flow_opencv.py`), and the ratio.
 //!
 //! Run: `cargo bench --bench flow` (optional: `-- --frames 120 --repeats 3`).
 
 use careful::flow::texture::{render, Patch, Texture};
-use careful::flow::{FarnebackParams, FlowParams, FlowStage};
+use careful::flow::{FarnebackParams, FlowMethod, FlowParams, FlowStage};
 use careful::yarp::image::{Image, PixelCode};
 use opencv::core::{Mat, Scalar, CV_32FC2, CV_8UC1};
 use opencv::prelude::*;
@@ -79,10 +80,14 @@ fn measure(repeats: usize, per_run: usize, mut body: impl FnMut()) -> (f64, Opti
     (best(wall), cpu)
 }
 
-/// The whole stage per frame: (wall, CPU) ms, best of the repeats.
-fn bench_stage(frames: &[Image], repeats: usize) -> (f64, Option<f64>) {
+/// The whole stage per frame with the flow `method`: (wall, CPU) ms, best of the repeats.
+fn bench_stage(frames: &[Image], repeats: usize, method: FlowMethod) -> (f64, Option<f64>) {
+    let params = FlowParams {
+        method,
+        ..FlowParams::default()
+    };
     measure(repeats, frames.len() - 1, || {
-        let mut stage = FlowStage::new(FlowParams::default()).expect("stage");
+        let mut stage = FlowStage::new(params).expect("stage");
         stage.push(&frames[0], 0.0).expect("first");
         for (k, f) in frames.iter().enumerate().skip(1) {
             let s = stage.push(f, k as f64 / 22.0).expect("push");
@@ -227,7 +232,8 @@ fn main() {
     let default_threads = opencv::core::get_num_threads().unwrap_or(-1);
     for threads in [default_threads, 1] {
         opencv::core::set_num_threads(threads).expect("threads");
-        let (stage, stage_cpu) = bench_stage(&frames, repeats);
+        let (stage, stage_cpu) = bench_stage(&frames, repeats, FlowMethod::Farneback);
+        let (dis, dis_cpu) = bench_stage(&frames, repeats, FlowMethod::Dis);
         let (farneback, farneback_cpu) = bench_farneback(&frames, repeats);
         let (grey, mean) = bench_overhead(&frames, repeats);
         println!("OpenCV threads {threads}:");
@@ -247,6 +253,14 @@ fn main() {
                 "  ours: thread CPU: stage {sc:.3} ms/frame, Farneback alone {fc:.3} ms/frame"
             );
         }
+        println!(
+            "  the stage with DIS flow (--flow dis): wall {dis:.3} ms/frame{}; Farneback stage / DIS stage {:.1}",
+            match (threads == 1).then_some(dis_cpu).flatten() {
+                Some(c) => format!(", thread CPU {c:.3} ms/frame"),
+                None => String::new(),
+            },
+            stage / dis
+        );
         match python(dir.path(), threads, repeats) {
             Some([pf, ps, pfc, psc]) => {
                 println!(

@@ -18,11 +18,15 @@
 //! picks parts (comma-separated of `live`, `two`, `memory`; default all) and `SERVE_BENCH_CAMERA=0`
 //! leaves the camera out of the live part. The live part runs twice in one process, first with every
 //! thread on every CPU (`--camera-cpus off`), then with the camera path on CPUs of its own (`auto`,
-//! `careful serve`'s default); `SERVE_BENCH_CAMERA_CPUS=off` or `=auto` runs only that one.
+//! `careful serve`'s default); `SERVE_BENCH_CAMERA_CPUS=off` or `=auto` runs only that one. Each
+//! of these runs once per flow the models folder has flow models for (`--flow farneback`, then
+//! `dis`); `SERVE_BENCH_FLOW=dis` (or a comma list) picks.
 
 use careful::experiment::ports::{self, ServicePort};
 use careful::experiment::protocol::Protocol;
+use careful::flow::{FlowMethod, FlowParams};
 use careful::infer::Models;
+use careful::pipeline::CameraParams;
 use careful::service::answers::{AnswerSource, Stage};
 use careful::service::cpus::{self, CameraCpus, CpuPlan};
 use careful::service::engine::ModelEngine;
@@ -142,7 +146,7 @@ struct Run {
 /// One service (prefix `name`) taking the sessions `subjects`, one after the other, at `speed`
 /// (their envelopes must increase from one to the next, as synthetic subjects' do).
 async fn run(names: &NameClient, name: &str, subjects: &[PathBuf], speed: f64) -> Run {
-    run_on(names, name, subjects, speed, None).await
+    run_on(names, name, subjects, speed, None, FlowMethod::default()).await
 }
 
 /// Every thread of this process (the runtime's workers, the replay's, the main thread) on `cpus`,
@@ -157,19 +161,29 @@ fn pin_every_thread(cpus: &[usize]) {
     }
 }
 
-/// [`run`] with the service's camera and answer threads on the CPUs of `cpus`.
+/// [`run`] with the service's camera and answer threads on the CPUs of `cpus`, its camera path
+/// computing `flow` (and the flow models trained on it).
 async fn run_on(
     names: &NameClient,
     name: &str,
     subjects: &[PathBuf],
     speed: f64,
     cpus: Option<CpuPlan>,
+    flow: FlowMethod,
 ) -> Run {
-    let models = Models::load(&models_dir()).expect("models (models/ or CAREFUL_MODELS_DIR)");
+    let models =
+        Models::load_for(&models_dir(), flow).expect("models (models/ or CAREFUL_MODELS_DIR)");
     let service = Service::start(
         ServeConfig {
             prefix: name.to_string(),
             cpus,
+            camera: CameraParams {
+                flow: FlowParams {
+                    method: flow,
+                    ..FlowParams::default()
+                },
+                ..CameraParams::default()
+            },
             ..ServeConfig::default()
         },
         names.clone(),
@@ -299,17 +313,29 @@ fn main() {
             _ if plan.is_some() => vec![None, plan.clone()],
             _ => vec![None],
         };
-        for (k, mode) in modes.into_iter().enumerate() {
+        // Each flow the models folder has flow models for (SERVE_BENCH_FLOW picks), Farneback first.
+        let flows: Vec<FlowMethod> = match std::env::var("SERVE_BENCH_FLOW") {
+            Ok(v) => v.split(',').map(|m| FlowMethod::parse(m.trim()).unwrap()).collect(),
+            Err(_) => FlowMethod::ALL
+                .into_iter()
+                .filter(|m| Models::load_for(&models_dir(), *m).is_ok())
+                .collect(),
+        };
+        let runs: Vec<(FlowMethod, Option<CpuPlan>)> = flows
+            .iter()
+            .flat_map(|f| modes.iter().map(move |m| (*f, m.clone())))
+            .collect();
+        for (k, (flow, mode)) in runs.into_iter().enumerate() {
         pin_every_thread(mode.as_ref().map_or(&all_cpus, |p| &p.rest));
         match &mode {
-            None => println!("== --camera-cpus off: every thread on CPU {}", cpus::list_text(&all_cpus)),
+            None => println!("== --flow {flow} --camera-cpus off: every thread on CPU {}", cpus::list_text(&all_cpus)),
             Some(p) => println!(
-                "== --camera-cpus auto: the camera path on CPU {}, every other thread on CPU {}",
+                "== --flow {flow} --camera-cpus auto: the camera path on CPU {}, every other thread on CPU {}",
                 cpus::list_text(&p.camera),
                 cpus::list_text(&p.rest)
             ),
         }
-        let r = run_on(&names, &format!("/bench1{k}"), std::slice::from_ref(&subject), 1.0, mode).await;
+        let r = run_on(&names, &format!("/bench1{k}"), std::slice::from_ref(&subject), 1.0, mode, flow).await;
         for source in [AnswerSource::Mocap, AnswerSource::Flow, AnswerSource::Fused] {
             let of: Vec<&Prediction> = r
                 .answers

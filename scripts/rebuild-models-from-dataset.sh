@@ -10,7 +10,8 @@
 #              (default target/real-dataset)
 #
 # The chain: careful import (the iCub camera, cam_0, only: the models' flow source) → careful
-# dataset → scripts/train.py --data recorded, which publishes models/ and reports/. Every piece is
+# dataset, with Farneback flow and with DIS flow → scripts/train.py --data recorded on each, which
+# publish models/ and reports/ (the DIS run only its flow models, and reports/dis/). Every piece is
 # checked before the long steps start; a piece that has not landed yet stops the script with a
 # message saying which. An import already completed in WORK_DIR is reused.
 set -euo pipefail
@@ -58,14 +59,21 @@ else
   touch "$sessions/.import-complete"
 fi
 
-dataset=$work/dataset
-if [ -e "$dataset" ]; then
-  [ -f "$dataset/dataset.json" ] || die "$dataset exists and is not a training set; remove it and retry"
-  rm -rf -- "$dataset"
-fi
-say "building the training set in $dataset"
-"$careful" dataset "$sessions" --out "$dataset"
+# Two training sets from the same import: the paper's Farneback flow, and DIS flow for the flow
+# models of `careful serve --flow dis` (its MoCap rows are not used).
+for flow in farneback dis; do
+  dataset=$work/dataset-$flow
+  if [ -e "$dataset" ]; then
+    [ -f "$dataset/dataset.json" ] || die "$dataset exists and is not a training set; remove it and retry"
+    rm -rf -- "$dataset"
+  fi
+  say "building the training set in $dataset ($flow flow)"
+  "$careful" dataset "$sessions" --flow "$flow" --out "$dataset"
+done
 
 say "training (leave-one-subject-out; publishes models/ and reports/)"
-"$CAREFUL_TRAIN_PYTHON" scripts/train.py "$dataset" --out "$work/train" --data recorded "$@"
+"$CAREFUL_TRAIN_PYTHON" scripts/train.py "$work/dataset-farneback" --out "$work/train" --data recorded "$@"
+say "training the DIS flow models (publishes models/*-flow-dis-* and reports/dis/)"
+"$CAREFUL_TRAIN_PYTHON" scripts/train.py "$work/dataset-dis" --out "$work/train-dis" --data recorded \
+  --export flow --reports-subdir dis "$@"
 say "done: models/ and reports/ rebuilt from the dataset ($work holds the intermediate steps)"

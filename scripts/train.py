@@ -159,6 +159,9 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+FLOW_METHODS = ("farneback", "dis")  # `careful dataset --flow`, src/flow.rs FlowMethod
+
+
 @dataclasses.dataclass
 class Dataset:
     """The arrays of `dataset.npz`, checked against docs/models.md."""
@@ -195,6 +198,9 @@ def load_dataset(folder: Path) -> Dataset:
         raise TrainError(f"{json_path}: not valid JSON: {e}") from e
     if not isinstance(meta, dict):
         raise TrainError(f"{json_path}: expected a JSON object at the top")
+    if meta.get("flow_method", "farneback") not in FLOW_METHODS:
+        raise TrainError(f"{json_path}: field `flow_method` is {meta['flow_method']!r}, "
+                         f"expected one of {', '.join(FLOW_METHODS)}")
     sha = sha256_file(npz_path)
     for key, value in meta.items():
         if "sha256" in key and isinstance(value, str) and value.lower() != sha:
@@ -1102,6 +1108,20 @@ def data_note(data_kind: str, note: str | None) -> str:
     return base if not note else f"{base}. {note}"
 
 
+def flow_method(ds: Dataset) -> str:
+    """The optical flow the dataset's flow rows come from (`careful dataset --flow`); datasets
+    written before the field were all Farneback's."""
+    return ds.meta.get("flow_method", "farneback")
+
+
+def model_name(task: str, source: str, kind: str, ds: Dataset) -> str:
+    """`<task>-<source>-<kind>`; flow models of a flow other than Farneback carry its name
+    (`heavy-flow-dis-cnn_lstm`), so both sets can sit in one models/ folder."""
+    if source == "flow" and flow_method(ds) != "farneback":
+        return f"{task}-{source}-{flow_method(ds)}-{kind}"
+    return f"{task}-{source}-{kind}"
+
+
 def card_for(name: str, task: str, source: str, kind: str, onnx_bytes: bytes, fit: Fit, ds: Dataset,
              cfg: Config, scores: dict, early: dict | None, data_kind: str, train_rows: int,
              note: str | None = None) -> dict:
@@ -1114,7 +1134,7 @@ def card_for(name: str, task: str, source: str, kind: str, onnx_bytes: bytes, fi
         "task": task,
         "source": source,
         "kind": kind,
-        "file": f"{task}-{source}-{kind}.onnx",
+        "file": f"{name}.onnx",
         "onnx_sha256": hashlib.sha256(onnx_bytes).hexdigest(),
         "opset": OPSET,
         "input": {
@@ -1124,6 +1144,7 @@ def card_for(name: str, task: str, source: str, kind: str, onnx_bytes: bytes, fi
             "rate_hz": RATE_HZ,
             "names": ["features"] if kind == "cnn_lstm" else ["features", "mask"] + LSTM_STATE_INPUTS,
             "dynamic_time": kind == "lstm",
+            **({"flow_method": flow_method(ds)} if source == "flow" else {}),
         },
         "output": {"name": "probabilities", "classes": CLASSES[task], "positive": 1},
         "normalisation": {"baked_into_graph": True, "transform": TRANSFORMS, "mean": fit.mean, "std": fit.std},
@@ -1461,7 +1482,7 @@ def _loso_job(job):
 def _final_job(job):
     task, source, kind, cfg = job
     ds = _WORKER_DS
-    name = f"{task}-{source}-{kind}"
+    name = model_name(task, source, kind, ds)
     t0 = time.monotonic()
     fit, train_rows = train_final(ds, task, source, kind, cfg)
     onnx_bytes = export_onnx(fit.model, kind)

@@ -3,6 +3,10 @@
 //! flow magnitude is above a threshold, average the flow over that moving region, then a 2nd-order
 //! Butterworth low-pass at 4 Hz designed for the camera rate (22 Hz).
 //!
+//! [`FlowMethod::Dis`] puts OpenCV's DIS flow in Farneback's place, everything else the same: about
+//! 1 ms an image instead of 12, for a service that answers within 2 ms; models are trained for one
+//! or the other (`docs/design.md`, "Optical flow").
+//!
 //! Two ways in, same numbers:
 //! - online, [`FlowStage`]: fed one [`Image`] with its time at a time, causal filter;
 //! - offline, [`flow_offline`]: a whole trial, zero-phase filter (`sosfiltfilt`, as SciPy).
@@ -118,10 +122,62 @@ impl FarnebackParams {
     }
 }
 
-/// Everything the flow stage needs: Farneback, the moving-region threshold, the low-pass.
+/// Makes OpenCV run its calls on the calling thread only (process-wide). The flow gains nothing
+/// from OpenCV's thread pool at 320×240 (`cargo bench --bench flow`: Farneback 12.9 ms with one
+/// thread or two), and the pool's threads would compete with the service's answer thread.
+pub fn run_opencv_on_one_thread() -> Result<(), FlowError> {
+    opencv::core::set_num_threads(1)?;
+    Ok(())
+}
+
+/// Which dense optical flow the stage computes between two frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowMethod {
+    /// Farneback's polynomial expansion with [`FlowParams::farneback`]: the paper's method
+    /// (`docs/design.md` "Method"), about 12 ms a frame at 320×240 on one core.
+    #[default]
+    Farneback,
+    /// OpenCV's DIS (dense inverse search, Kroeger et al. 2016) at its ultrafast preset: about
+    /// 1 ms a frame at 320×240, for a camera path that must answer within a couple of
+    /// milliseconds. Its mean flow tracks Farneback's closely but not exactly, so models are
+    /// trained for one method or the other (the card's `input.flow_method`).
+    Dis,
+}
+
+impl FlowMethod {
+    /// Every method, in the order help texts list them.
+    pub const ALL: [FlowMethod; 2] = [FlowMethod::Farneback, FlowMethod::Dis];
+
+    /// The name used on the command line, in `dataset.json` and in model cards.
+    pub fn name(self) -> &'static str {
+        match self {
+            FlowMethod::Farneback => "farneback",
+            FlowMethod::Dis => "dis",
+        }
+    }
+
+    /// The method a name gives, or an error listing the names there are.
+    pub fn parse(name: &str) -> Result<FlowMethod, String> {
+        FlowMethod::ALL
+            .into_iter()
+            .find(|m| m.name() == name)
+            .ok_or_else(|| format!("unknown flow method {name:?} (farneback or dis)"))
+    }
+}
+
+impl std::fmt::Display for FlowMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Everything the flow stage needs: the flow method, the moving-region threshold, the low-pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FlowParams {
-    /// The dense flow parameters.
+    /// Which dense flow to compute.
+    pub method: FlowMethod,
+    /// The Farneback parameters, used when `method` is [`FlowMethod::Farneback`].
     pub farneback: FarnebackParams,
     /// A pixel is "moving" when its flow magnitude is strictly above this, in pixels per frame.
     ///
@@ -141,6 +197,7 @@ pub struct FlowParams {
 impl Default for FlowParams {
     fn default() -> Self {
         FlowParams {
+            method: FlowMethod::Farneback,
             farneback: FarnebackParams::default(),
             magnitude_threshold: 0.5,
             frame_rate_hz: CAMERA_RATE_HZ,
@@ -266,9 +323,11 @@ impl FrameFlow {
     }
 }
 
-/// Dense Farneback flow between consecutive frames, reduced to a [`FrameFlow`] each.
+/// Dense flow between consecutive frames, reduced to a [`FrameFlow`] each.
 pub struct FlowEstimator {
     farneback: FarnebackParams,
+    /// The DIS instance when the method is [`FlowMethod::Dis`] (it keeps buffers between calls).
+    dis: Option<opencv::core::Ptr<opencv::video::DISOpticalFlow>>,
     threshold: f32,
     prev: Mat,
     next: Mat,
@@ -280,15 +339,26 @@ pub struct FlowEstimator {
 impl FlowEstimator {
     /// An estimator with the given Farneback parameters and magnitude threshold (px/frame).
     pub fn new(farneback: FarnebackParams, magnitude_threshold: f32) -> Result<Self, FlowError> {
-        FlowParams {
+        FlowEstimator::for_params(&FlowParams {
             farneback,
             magnitude_threshold,
             ..FlowParams::default()
-        }
-        .check()?;
+        })
+    }
+
+    /// An estimator for the method, Farneback parameters and threshold of `params`.
+    pub fn for_params(params: &FlowParams) -> Result<Self, FlowError> {
+        params.check()?;
+        let dis = match params.method {
+            FlowMethod::Farneback => None,
+            FlowMethod::Dis => Some(opencv::video::DISOpticalFlow::create(
+                opencv::video::DISOpticalFlow_PRESET_ULTRAFAST,
+            )?),
+        };
         Ok(FlowEstimator {
-            farneback,
-            threshold: magnitude_threshold,
+            farneback: params.farneback,
+            dis,
+            threshold: params.magnitude_threshold,
             prev: Mat::default(),
             next: Mat::default(),
             flow: Mat::default(),
@@ -343,8 +413,15 @@ impl FlowEstimator {
             self.have_prev = true;
             return Ok(None);
         }
-        self.farneback
-            .calc(&self.prev, &self.next, &mut self.flow)?;
+        match &mut self.dis {
+            None => self
+                .farneback
+                .calc(&self.prev, &self.next, &mut self.flow)?,
+            Some(dis) => {
+                use opencv::video::DenseOpticalFlowTrait as _;
+                dis.calc(&self.prev, &self.next, &mut self.flow)?
+            }
+        }
         std::mem::swap(&mut self.prev, &mut self.next);
         let field = self.flow.data_typed::<Vec2f>()?;
         Ok(Some(moving_mean(field, self.threshold)))
@@ -462,7 +539,7 @@ impl FlowStage {
         params.check()?;
         Ok(FlowStage {
             params,
-            estimator: FlowEstimator::new(params.farneback, params.magnitude_threshold)?,
+            estimator: FlowEstimator::for_params(&params)?,
             sos: params.lowpass()?,
             filters: None,
             last_t: None,
@@ -560,7 +637,7 @@ where
 {
     params.check()?;
     let sos = params.lowpass()?;
-    let mut est = FlowEstimator::new(params.farneback, params.magnitude_threshold)?;
+    let mut est = FlowEstimator::for_params(params)?;
     let (mut t, mut raw) = (Vec::new(), Vec::new());
     let mut last: Option<f64> = None;
     for (image, ti) in frames {

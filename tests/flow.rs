@@ -1,9 +1,10 @@
-//! The flow stage on synthetic frames with known motion: real OpenCV Farneback on smooth random
-//! textures shifted by known amounts.
+//! The flow stage on synthetic frames with known motion: real OpenCV Farneback (and DIS, the
+//! cheaper method) on smooth random textures shifted by known amounts.
 
 use careful::flow::texture::{render, Patch, Texture};
 use careful::flow::{
-    flow_offline, FarnebackParams, FlowError, FlowEstimator, FlowParams, FlowStage, FrameFlow,
+    flow_offline, FarnebackParams, FlowError, FlowEstimator, FlowMethod, FlowParams, FlowStage,
+    FrameFlow,
 };
 use careful::yarp::image::{Image, PixelCode};
 
@@ -15,44 +16,74 @@ fn frame(code: PixelCode, bg: &Texture, offset: (f64, f64), patch: Option<&Patch
 }
 
 fn pair_flow(a: &Image, b: &Image, threshold: f32) -> FrameFlow {
-    let mut est = FlowEstimator::new(FarnebackParams::default(), threshold).unwrap();
+    pair_flow_by(FlowMethod::Farneback, a, b, threshold)
+}
+
+fn pair_flow_by(method: FlowMethod, a: &Image, b: &Image, threshold: f32) -> FrameFlow {
+    let mut est = FlowEstimator::for_params(&FlowParams {
+        method,
+        magnitude_threshold: threshold,
+        ..FlowParams::default()
+    })
+    .unwrap();
     assert_eq!(est.push(a).unwrap(), None, "first frame has no flow");
     est.push(b).unwrap().expect("second frame gives flow")
 }
 
 #[test]
 fn whole_frame_shift_is_recovered() {
+    for method in FlowMethod::ALL {
+        whole_frame_shift_is_recovered_by(method);
+    }
+}
+
+fn whole_frame_shift_is_recovered_by(method: FlowMethod) {
     let bg = Texture::random(7);
-    for &(dx, dy) in &[
-        (2.0, 0.0),
-        (0.0, -3.0),
-        (1.5, 1.0),
-        (-2.5, -1.5),
-        (4.0, 3.0),
-    ] {
+    let shifts: &[(f64, f64)] = match method {
+        FlowMethod::Farneback => &[
+            (2.0, 0.0),
+            (0.0, -3.0),
+            (1.5, 1.0),
+            (-2.5, -1.5),
+            (4.0, 3.0),
+        ],
+        // DIS ultrafast matches at quarter resolution, where this texture's 6-px waves alias:
+        // a 5-px shift can lock onto a wrong match (measured: (4, 3) read as (-0.7, 1.5)).
+        FlowMethod::Dis => &[(2.0, 0.0), (0.0, -3.0), (1.5, 1.0), (-2.5, -1.5)],
+    };
+    for &(dx, dy) in shifts {
         let a = frame(PixelCode::RGB, &bg, (0.0, 0.0), None);
         let b = frame(PixelCode::RGB, &bg, (dx, dy), None);
-        let f = pair_flow(&a, &b, 0.5);
+        let f = pair_flow_by(method, &a, &b, 0.5);
         let (mag, got) = (f64::hypot(dx, dy), f64::hypot(f.u, f.v));
         let cos = (f.u * dx + f.v * dy) / (mag * got);
         assert!(
             cos > 0.98,
-            "shift ({dx},{dy}) gave ({:.2},{:.2}): wrong direction",
+            "{method}: shift ({dx},{dy}) gave ({:.2},{:.2}): wrong direction",
             f.u,
             f.v
         );
         assert!(
             (got - mag).abs() < 0.2 * mag,
-            "shift ({dx},{dy}) gave ({:.2},{:.2}): magnitude {got:.2}",
+            "{method}: shift ({dx},{dy}) gave ({:.2},{:.2}): magnitude {got:.2}",
             f.u,
             f.v
         );
-        assert!(f.moving_fraction() > 0.8, "most of a shifted frame moves");
+        assert!(
+            f.moving_fraction() > 0.8,
+            "{method}: most of a shifted frame moves"
+        );
     }
 }
 
 #[test]
 fn threshold_keeps_the_moving_patch_only() {
+    for method in FlowMethod::ALL {
+        threshold_keeps_the_moving_patch_only_by(method);
+    }
+}
+
+fn threshold_keeps_the_moving_patch_only_by(method: FlowMethod) {
     let bg = Texture::random(11);
     let patch = |x: f64| Patch {
         texture: Texture::random(12),
@@ -64,24 +95,49 @@ fn threshold_keeps_the_moving_patch_only() {
     let a = frame(PixelCode::RGB, &bg, (0.0, 0.0), Some(&patch(100.0)));
     let b = frame(PixelCode::RGB, &bg, (0.0, 0.0), Some(&patch(103.0)));
 
-    let f = pair_flow(&a, &b, 0.5);
+    let f = pair_flow_by(method, &a, &b, 0.5);
     let patch_fraction = 80.0 * 60.0 / (W * H) as f64;
     assert!(
         f.moving_fraction() > 0.5 * patch_fraction && f.moving_fraction() < 2.0 * patch_fraction,
-        "moving fraction {:.4} vs patch {:.4}",
+        "{method}: moving fraction {:.4} vs patch {:.4}",
         f.moving_fraction(),
         patch_fraction
     );
-    assert!(f.u > 2.0 && f.u < 4.0, "u = {:.2} for a 3 px shift", f.u);
-    assert!(f.v.abs() < 0.5, "v = {:.2} for a horizontal shift", f.v);
+    // DIS ultrafast blends a small region's flow with the still background around it at its
+    // quarter-resolution scale, so it reads a patch's motion short (measured: 1.7 px for 3).
+    let low = match method {
+        FlowMethod::Farneback => 2.0,
+        FlowMethod::Dis => 1.2,
+    };
+    assert!(
+        f.u > low && f.u < 4.0,
+        "{method}: u = {:.2} for a 3 px shift",
+        f.u
+    );
+    assert!(
+        f.v.abs() < 0.5,
+        "{method}: v = {:.2} for a horizontal shift",
+        f.v
+    );
 
     // With no threshold the still background dilutes the mean.
-    let all = pair_flow(&a, &b, 0.0);
-    assert!(all.moving_pixels > f.moving_pixels);
-    assert!(all.u < 0.5 * f.u, "unthresholded mean {:.2}", all.u);
+    let all = pair_flow_by(method, &a, &b, 0.0);
+    assert!(all.moving_pixels > f.moving_pixels, "{method}");
+    // DIS leaves most of the still background at exactly zero, which even a zero threshold
+    // keeps out; Farneback gives it small non-zero vectors.
+    let dilution = match method {
+        FlowMethod::Farneback => 0.5,
+        FlowMethod::Dis => 0.9,
+    };
+    assert!(
+        all.u < dilution * f.u,
+        "{method}: unthresholded mean {:.2} against {:.2}",
+        all.u,
+        f.u
+    );
 
     // A threshold nothing passes: defined zero result, flagged.
-    let none = pair_flow(&a, &b, 1000.0);
+    let none = pair_flow_by(method, &a, &b, 1000.0);
     assert!(!none.moving());
     assert_eq!((none.u, none.v, none.moving_pixels), (0.0, 0.0, 0));
     assert_eq!(none.total_pixels, (W * H) as usize);
@@ -91,9 +147,11 @@ fn threshold_keeps_the_moving_patch_only() {
 fn still_frames_do_not_move() {
     let bg = Texture::random(3);
     let a = frame(PixelCode::BGR, &bg, (0.0, 0.0), None);
-    let f = pair_flow(&a, &a.clone(), 0.5);
-    assert!(!f.moving());
-    assert_eq!((f.u, f.v), (0.0, 0.0));
+    for method in FlowMethod::ALL {
+        let f = pair_flow_by(method, &a, &a.clone(), 0.5);
+        assert!(!f.moving(), "{method}");
+        assert_eq!((f.u, f.v), (0.0, 0.0), "{method}");
+    }
 }
 
 #[test]
@@ -366,4 +424,20 @@ fn flow_of_a_carried_patch_segments_into_its_phases() {
         "online ({s:.3}, {e:.3}) vs offline {:?}",
         seg.transport
     );
+}
+
+#[test]
+fn flow_methods_go_by_their_names() {
+    for method in FlowMethod::ALL {
+        assert_eq!(FlowMethod::parse(method.name()), Ok(method));
+    }
+    let e = FlowMethod::parse("lucas-kanade").unwrap_err();
+    assert!(e.contains("farneback") && e.contains("dis"), "{e}");
+    assert_eq!(FlowParams::default().method, FlowMethod::Farneback);
+}
+
+#[test]
+fn opencv_can_be_kept_on_the_calling_thread() {
+    careful::flow::run_opencv_on_one_thread().unwrap();
+    assert_eq!(opencv::core::get_num_threads().unwrap(), 1);
 }

@@ -10,6 +10,7 @@
 //! no library has been loaded yet).
 
 use careful::features::{InputLayout, ModelInput};
+use careful::flow::FlowMethod;
 use careful::infer::{card_files, CardError, InferError, Kind, ModelCard, Models, Runtime};
 use careful::kinematics::Features;
 use careful::pipeline::FeatureFrame;
@@ -29,6 +30,17 @@ fn models_dir() -> PathBuf {
 }
 
 /// The cards of the models folder; fails when there are none.
+/// The shipped cards a camera path computing `flow` loads: the MoCap ones and that flow's.
+fn cards_for(flow: FlowMethod) -> Vec<PathBuf> {
+    shipped_cards()
+        .into_iter()
+        .filter(|c| {
+            let card = ModelCard::from_json(&std::fs::read(c).unwrap()).unwrap();
+            card.flow_method().is_none_or(|m| m == flow)
+        })
+        .collect()
+}
+
 fn shipped_cards() -> Vec<PathBuf> {
     let dir = models_dir();
     let cards = card_files(&dir).unwrap_or_else(|e| panic!("{e}"));
@@ -128,12 +140,15 @@ fn service_inputs(kind: Kind, case: &Case) -> Vec<ModelInput> {
 fn every_shipped_model_gives_pytorchs_probabilities() {
     let cards = shipped_cards();
     let dir = models_dir();
-    let mut models = Models::load(&dir).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(models.len(), cards.len());
+    let mut sets = shipped_model_sets(&dir);
+    let mut seen = std::collections::BTreeSet::new();
     let mut worst = 0.0f64;
     let mut checked = 0usize;
-    for model in models.iter_mut() {
+    for model in sets.iter_mut().flat_map(|m| m.iter_mut()) {
         let card_path = model.card_path().to_path_buf();
+        if !seen.insert(card_path.clone()) {
+            continue; // a MoCap model, in the set of each flow
+        }
         let path = parity_path(&card_path);
         let text = std::fs::read(&path).unwrap_or_else(|e| {
             panic!(
@@ -206,10 +221,26 @@ fn every_shipped_model_gives_pytorchs_probabilities() {
             checked += 1;
         }
     }
+    assert_eq!(seen.len(), cards.len(), "every card's model was checked");
     println!(
         "{} models, {checked} parity cases, worst |ort − torch| {worst:e}",
-        models.len()
+        seen.len()
     );
+}
+
+/// The shipped models for each flow method the folder has flow models for (a camera path of
+/// one flow loads only that flow's models; the MoCap models come in every set).
+fn shipped_model_sets(dir: &Path) -> Vec<Models> {
+    let sets: Vec<Models> = FlowMethod::ALL
+        .into_iter()
+        .filter_map(|method| match Models::load_for(dir, method) {
+            Ok(m) => Some(m),
+            Err(InferError::NoFlowModels { .. }) => None,
+            Err(e) => panic!("{e}"),
+        })
+        .collect();
+    assert!(!sets.is_empty(), "no models in {}", dir.display());
+    sets
 }
 
 /// The LSTM's partial answers with the state carried from call to call (only the new frames fed)
@@ -220,10 +251,11 @@ fn every_shipped_model_gives_pytorchs_probabilities() {
 #[test]
 fn lstm_partials_with_carried_state_give_pytorchs_probabilities() {
     let dir = models_dir();
-    let mut models = Models::load(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let mut sets = shipped_model_sets(&dir);
+    let mut seen = std::collections::BTreeSet::new();
     let mut lstms = 0;
-    for model in models.iter_mut() {
-        if model.spec().kind != Kind::Lstm {
+    for model in sets.iter_mut().flat_map(|m| m.iter_mut()) {
+        if model.spec().kind != Kind::Lstm || !seen.insert(model.card_path().to_path_buf()) {
             continue;
         }
         lstms += 1;
@@ -342,8 +374,80 @@ fn refused_field(
 }
 
 #[test]
+fn flow_models_serve_only_the_flow_they_were_trained_on() {
+    let rt = runtime();
+    let card_of = |source: &str, kind: &str| {
+        shipped_cards().into_iter().find(|c| {
+            let card = ModelCard::from_json(&std::fs::read(c).unwrap()).unwrap();
+            card.source == source && card.kind == kind && card.input.flow_method.is_none()
+        })
+    };
+    let (Some(flow), Some(mocap)) = (card_of("flow", "cnn_lstm"), card_of("mocap", "cnn_lstm"))
+    else {
+        panic!("the shipped models have a flow and a MoCap CNN-LSTM");
+    };
+    let sources_and_flows = |models: &Models| -> Vec<(String, Option<FlowMethod>)> {
+        let mut v: Vec<_> = models
+            .iter()
+            .map(|m| (m.spec().source.to_string(), m.card().flow_method()))
+            .collect();
+        v.sort_by_key(|(s, _)| s.clone());
+        v
+    };
+
+    // A card without the field is Farneback's; one saying dis serves a DIS camera path only.
+    let tmp = tempfile::tempdir().unwrap();
+    copy_model(&mocap, tmp.path(), |_| {});
+    copy_model(&flow, tmp.path(), |v| {
+        v["input"]["flow_method"] = "dis".into();
+    });
+    let dis = Models::load_with_for(&rt, tmp.path(), FlowMethod::Dis).unwrap();
+    assert_eq!(
+        sources_and_flows(&dis),
+        [
+            ("flow".to_string(), Some(FlowMethod::Dis)),
+            ("mocap".to_string(), None)
+        ]
+    );
+    // For Farneback the folder has flow models of another flow only: refused, saying which.
+    let e = Models::load_with_for(&rt, tmp.path(), FlowMethod::Farneback).unwrap_err();
+    assert!(matches!(e, InferError::NoFlowModels { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("dis flow") && msg.contains("--flow"), "{msg}");
+
+    // Both sets in one folder: each camera path gets its own, no duplicate.
+    let both = tempfile::tempdir().unwrap();
+    copy_model(&mocap, both.path(), |_| {});
+    copy_model(&flow, both.path(), |_| {});
+    let dis_card = copy_model(&flow, tmp.path(), |v| {
+        v["input"]["flow_method"] = "dis".into();
+    });
+    std::fs::copy(&dis_card, both.path().join("dis-copy.json")).unwrap();
+    for method in FlowMethod::ALL {
+        let models = Models::load_with_for(&rt, both.path(), method).unwrap();
+        assert_eq!(
+            sources_and_flows(&models),
+            [
+                ("flow".to_string(), Some(method)),
+                ("mocap".to_string(), None)
+            ]
+        );
+    }
+
+    // An unknown flow, or a flow on a MoCap card, is refused naming the field.
+    let (field, msg) = refused_field(&rt, &flow, |v| {
+        v["input"]["flow_method"] = "lucas_kanade".into();
+    });
+    assert_eq!(field, "input.flow_method", "{msg}");
+    let (field, msg) = refused_field(&rt, &mocap, |v| {
+        v["input"]["flow_method"] = "dis".into();
+    });
+    assert_eq!(field, "input.flow_method", "{msg}");
+}
+
+#[test]
 fn a_card_that_does_not_match_the_input_is_refused_naming_the_field() {
-    let cards = shipped_cards();
+    let cards = cards_for(FlowMethod::Farneback);
     let rt = runtime();
     let by_kind = |kind: &str| {
         cards.iter().find(|c| {
@@ -592,10 +696,21 @@ mod engine {
 
     #[test]
     fn the_plan_comes_from_the_cards_and_each_task_runs_its_model() {
-        let cards = shipped_cards();
+        for method in FlowMethod::ALL {
+            if cards_for(method)
+                .iter()
+                .any(|c| card_of(c).source == "flow")
+            {
+                the_plan_comes_from_the_cards_for(method);
+            }
+        }
+    }
+
+    fn the_plan_comes_from_the_cards_for(method: FlowMethod) {
+        let cards = cards_for(method);
         let dir = models_dir();
-        let engine = ModelEngine::load(&dir).unwrap_or_else(|e| panic!("{e}"));
-        let mut models = Models::load(&dir).unwrap();
+        let engine = ModelEngine::load_for(&dir, method).unwrap_or_else(|e| panic!("{e}"));
+        let mut models = Models::load_for(&dir, method).unwrap();
         let plan = engine.plan();
         for (s, source) in Source::ALL.into_iter().enumerate() {
             for (t, task) in Task::ALL.into_iter().enumerate() {

@@ -6,7 +6,9 @@
 
 use careful::experiment::ports::{self, ServicePort, DEFAULT_PREFIX};
 use careful::experiment::protocol::Protocol;
+use careful::flow::{FlowMethod, FlowParams};
 use careful::infer::Models;
+use careful::pipeline::CameraParams;
 use careful::service::answers::{AnswerSource, Stage};
 use careful::service::engine::ModelEngine;
 use careful::service::serve::{ServeConfig, Service};
@@ -75,7 +77,8 @@ impl World {
         let server = NameServer::bind("127.0.0.1:0").await.unwrap();
         let addr = server.local_addr();
         let names = NameClient::new(addr.ip().to_string(), addr.port());
-        let models = Models::load(&models_dir()).expect("the shipped models load");
+        let models = Models::load_for(&models_dir(), config.camera.flow.method)
+            .expect("the shipped models load");
         let service = Service::start(
             config,
             names.clone(),
@@ -333,8 +336,29 @@ fn camera_only_and_both_sources_answer_with_fusion() {
         sink.close(Duration::from_secs(5)).await.unwrap();
         w.stop().await;
 
-        // Both: a final per source and a fused one when both have theirs.
-        let w = World::start(ServeConfig::default()).await;
+        // Both, the camera path computing DIS flow (and the DIS flow models answering): a
+        // final per source and a fused one when both have theirs.
+        let dis = ServeConfig {
+            camera: CameraParams {
+                flow: FlowParams {
+                    method: FlowMethod::Dis,
+                    ..FlowParams::default()
+                },
+                ..CameraParams::default()
+            },
+            ..ServeConfig::default()
+        };
+        let w = World::start(dis).await;
+        assert!(
+            w.service
+                .status
+                .lock()
+                .unwrap()
+                .models
+                .iter()
+                .any(|m| m.contains("flow-dis")),
+            "the DIS flow models are loaded"
+        );
         let (streams, sink) = w
             .sources(
                 &subject,

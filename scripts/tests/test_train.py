@@ -310,6 +310,10 @@ class QuickRun(unittest.TestCase):
             i = c["input"]
             self.assertEqual(i["features"], ["speed", "curvature", "radius", "angular_velocity"])
             self.assertEqual(i["rate_hz"], 22.0)
+            if source == "flow":
+                self.assertEqual(i["flow_method"], "farneback")
+            else:
+                self.assertNotIn("flow_method", i)
             if kind == "cnn_lstm":
                 self.assertEqual((i["layout"], i["frames"], i["names"], i["dynamic_time"]),
                                  ("fixed32", 32, ["features"], False))
@@ -492,6 +496,22 @@ class DatasetErrors(unittest.TestCase):
     def test_the_builder_output_loads(self):
         ds = T.load_dataset(self.write(self.arrays))
         self.assertGreater(ds.rows, 0)
+        # The builder says which flow its flow rows come from; the default is Farneback's.
+        self.assertEqual(self.meta["flow_method"], "farneback")
+        self.assertEqual(T.model_name("heavy", "flow", "lstm", ds), "heavy-flow-lstm")
+
+    def test_the_flow_method_names_the_flow_models(self):
+        ds = T.load_dataset(self.write(self.arrays, dict(self.meta, flow_method="dis")))
+        self.assertEqual(T.model_name("heavy", "flow", "lstm", ds), "heavy-flow-dis-lstm")
+        self.assertEqual(T.model_name("heavy", "mocap", "lstm", ds), "heavy-mocap-lstm")
+        old = dict(self.meta)
+        del old["flow_method"]
+        self.assertEqual(T.flow_method(T.load_dataset(self.write(self.arrays, old))), "farneback")
+
+    def test_an_unknown_flow_method_is_refused(self):
+        msg = self.error(self.write(self.arrays, dict(self.meta, flow_method="horn_schunck")))
+        self.assertIn("`flow_method`", msg)
+        self.assertIn("horn_schunck", msg)
 
     def test_missing_array(self):
         a = dict(self.arrays)

@@ -2,6 +2,8 @@
 //! the service runs ([`crate::dataset`]; the files: `docs/models.md`).
 
 use crate::dataset::{build, class_name, Bounds, DatasetParams};
+use crate::eval::EvalParams;
+use crate::flow::FlowMethod;
 use crate::pipeline::Source;
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
@@ -40,6 +42,11 @@ pub struct DatasetArgs {
     /// Sources each row must have (default: every source all sessions have).
     #[arg(long, value_enum, value_delimiter = ',')]
     pub sources: Option<Vec<SourceArg>>,
+    /// The optical flow the camera rows are computed with: `farneback` (the paper's) or `dis`
+    /// (about 13× cheaper, for a service that answers within 2 ms); models trained on the rows
+    /// serve with the same flow only.
+    #[arg(long, default_value = "farneback", value_parser = FlowMethod::parse)]
+    pub flow: FlowMethod,
     /// Keep the familiarisation trials (1–16).
     #[arg(long)]
     pub include_familiarization: bool,
@@ -57,6 +64,9 @@ pub struct DatasetArgs {
 /// Runs `careful dataset`.
 pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
     let began = Instant::now();
+    let mut eval = EvalParams::default();
+    eval.camera.flow.method = args.flow;
+    eval.rule.flow_stage.method = args.flow;
     let params = DatasetParams {
         bounds: match args.bounds {
             BoundsArg::Offline => Bounds::Offline,
@@ -73,7 +83,7 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
                 })
                 .collect()
         }),
-        ..DatasetParams::default()
+        eval,
     };
     let ds = build(&args.sessions, &params)?;
     let sha = ds.write(&args.out)?;

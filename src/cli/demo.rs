@@ -14,7 +14,9 @@
 
 use crate::experiment::ports::ServicePort;
 use crate::experiment::protocol::Protocol;
+use crate::flow::{FlowMethod, FlowParams};
 use crate::infer::Models;
+use crate::pipeline::CameraParams;
 use crate::segment::compare::quantile;
 use crate::service::answers::{AnswerSource, Stage};
 use crate::service::cpus::{self, CameraCpus, CpuPlan};
@@ -68,6 +70,10 @@ pub struct DemoArgs {
     /// ~14 ms a frame: keep --speed at 2 or less on a small machine).
     #[arg(long)]
     pub camera: bool,
+    /// The optical flow of the camera path: `farneback` (the paper's) or `dis` (~1 ms a frame
+    /// instead of ~12; its own flow models, see `careful serve --help`).
+    #[arg(long, default_value = "farneback", value_parser = FlowMethod::parse, value_name = "farneback|dis")]
+    pub flow: FlowMethod,
 }
 
 /// Runs the demo.
@@ -367,7 +373,7 @@ async fn live_session(
         bail!("--speed {}: expected a positive number", args.speed);
     }
     let models = models_dir(&args.models);
-    let loaded = Models::load(&models).with_context(|| {
+    let loaded = Models::load_for(&models, args.flow).with_context(|| {
         format!(
             "loading the models in {} (the repository ships them in models/; --models DIR names another folder)",
             models.display()
@@ -392,6 +398,13 @@ async fn live_session(
     let service = Service::start(
         ServeConfig {
             cpus,
+            camera: CameraParams {
+                flow: FlowParams {
+                    method: args.flow,
+                    ..FlowParams::default()
+                },
+                ..CameraParams::default()
+            },
             ..ServeConfig::default()
         },
         names.clone(),

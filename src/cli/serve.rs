@@ -6,6 +6,7 @@
 //! `true`/`false`. The command line overrides the file, as ResourceFinder does.
 
 use crate::experiment::ports::{self, ServicePort};
+use crate::flow::{FlowMethod, FlowParams};
 use crate::pipeline::{AlignParams, CameraParams, MocapParams};
 use crate::service::cpus::{self, CameraCpus};
 use crate::service::serve::{Control, ServeConfig, Service};
@@ -33,6 +34,11 @@ pub struct ServeArgs {
     /// `#` and `//` comments); the command line overrides it.
     #[arg(long, value_name = "FILE.ini")]
     pub from: Option<PathBuf>,
+    /// The optical flow the camera path computes: `farneback` (the paper's, ~12 ms an image on
+    /// one core) or `dis` (~1 ms, for flow answers within 2 ms). The flow models used are those
+    /// trained on it (their card's `input.flow_method`).
+    #[arg(long, default_value = "farneback", value_parser = FlowMethod::parse, value_name = "farneback|dis")]
+    pub flow: FlowMethod,
     /// Connects the usual sources (--source-mocap, --source-camera, --source-keys) to the
     /// service's inputs, retrying until each exists.
     #[arg(long)]
@@ -246,7 +252,13 @@ impl ServeArgs {
                 ..AlignParams::default()
             },
             mocap: MocapParams::default(),
-            camera: CameraParams::default(),
+            camera: CameraParams {
+                flow: FlowParams {
+                    method: self.flow,
+                    ..FlowParams::default()
+                },
+                ..CameraParams::default()
+            },
             first_trial: self.first_trial,
             mocap_queue: self.mocap_queue.max(1),
             check_registration: Duration::from_secs_f64(positive(
@@ -272,7 +284,7 @@ fn own_argv() -> Vec<OsString> {
 pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     let args = resolve(args, &own_argv())?;
     let config = args.config()?;
-    let engine = crate::service::engine::ModelEngine::load(&args.models)
+    let engine = crate::service::engine::ModelEngine::load_for(&args.models, args.flow)
         .with_context(|| format!("loading the models in {}", args.models.display()))?;
     if let Some(plan) = &config.cpus {
         // Before the runtime starts, so its workers inherit the mask.
@@ -453,6 +465,16 @@ mod tests {
     }
 
     #[test]
+    fn the_flow_defaults_to_farneback_and_reaches_the_camera_path() {
+        let config = parse(&[]).config().unwrap();
+        assert_eq!(config.camera.flow.method, FlowMethod::Farneback);
+        let config = parse(&["--flow", "dis"]).config().unwrap();
+        assert_eq!(config.camera.flow.method, FlowMethod::Dis);
+        let e = ServeCli::try_parse_from(["careful serve", "--flow", "horn"]).unwrap_err();
+        assert!(e.to_string().contains("farneback or dis"), "{e}");
+    }
+
+    #[test]
     fn every_option_can_come_from_a_file() {
         // Each long option but --help/--from maps back from its ini key.
         let cmd = ServeCli::command();
@@ -466,6 +488,8 @@ mod tests {
             let value = if a.get_action().takes_values() {
                 if long.starts_with("source") || long == "name" {
                     "/p"
+                } else if long == "flow" {
+                    "dis"
                 } else {
                     "3"
                 }

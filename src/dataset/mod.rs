@@ -530,6 +530,7 @@ impl Dataset {
             "sessions": self.sessions.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
             "sources": self.sources,
             "bounds": self.params.bounds,
+            "flow_method": self.params.eval.camera.flow.method,
             "familiarization_included": self.params.include_familiarization,
             "balanced": self.params.balance,
             "balance_seed": self.params.seed,

@@ -8,6 +8,7 @@
 //! field rather than a parse failure.
 
 use crate::features::{InputLayout, FEATURES, FEATURE_NAMES, FRAME_RATE_HZ};
+use crate::flow::FlowMethod;
 use crate::pipeline::Source;
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
@@ -179,6 +180,10 @@ pub struct CardInput {
     pub names: Vec<String>,
     /// Whether the time axis is dynamic (the LSTM).
     pub dynamic_time: bool,
+    /// Flow models: the optical flow their features come from (`farneback` or `dis`; absent on
+    /// cards written before the field, which were all Farneback's). MoCap models: absent.
+    #[serde(default)]
+    pub flow_method: Option<String>,
 }
 
 /// The card's `output`.
@@ -533,12 +538,37 @@ impl ModelCard {
         if !plain {
             return Err(mismatch("file", &self.file, "a file name next to the card"));
         }
+        match (source, &self.input.flow_method) {
+            (Source::Flow, Some(m)) => {
+                FlowMethod::parse(m).map_err(|e| mismatch("input.flow_method", m, e))?;
+            }
+            (Source::Mocap, Some(m)) => {
+                return Err(mismatch(
+                    "input.flow_method",
+                    m,
+                    "absent (a MoCap model has no optical flow)",
+                ));
+            }
+            _ => {}
+        }
         if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
             if !(0.5..=1.0).contains(&t) {
                 return Err(mismatch("early.threshold", t, "a confidence in [0.5, 1]"));
             }
         }
         Ok(ModelSpec { task, source, kind })
+    }
+
+    /// The optical flow a flow model was trained on (Farneback when the card does not say);
+    /// `None` for a MoCap model or a name [`ModelCard::check`] refuses.
+    pub fn flow_method(&self) -> Option<FlowMethod> {
+        if self.source != Source::Flow.name() {
+            return None;
+        }
+        match &self.input.flow_method {
+            None => Some(FlowMethod::Farneback),
+            Some(m) => FlowMethod::parse(m).ok(),
+        }
     }
 
     /// Checks `onnx` (the bytes of [`ModelCard::file`]) against `onnx_sha256`.

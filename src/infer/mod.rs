@@ -15,6 +15,7 @@ pub mod card;
 pub use card::{CardError, Kind, ModelCard, ModelSpec, Task};
 
 use crate::features::{InputLayout, ModelInput, FEATURES};
+use crate::flow::FlowMethod;
 use crate::pipeline::Source;
 use ort::environment::Environment;
 use ort::session::Session;
@@ -83,6 +84,20 @@ pub enum InferError {
     NoModels {
         /// The folder.
         dir: PathBuf,
+    },
+    /// Flow models only for flows other than the one the camera path computes.
+    #[error(
+        "{}: the flow models here are for {} flow, the camera path computes {wanted} (choose it with --flow, or train models for {wanted}: docs/models.md)",
+        dir.display(),
+        found.iter().map(|m| m.name()).collect::<Vec<_>>().join(" and ")
+    )]
+    NoFlowModels {
+        /// The folder.
+        dir: PathBuf,
+        /// The flow the camera path computes.
+        wanted: FlowMethod,
+        /// The flows the folder's flow models were trained on.
+        found: Vec<FlowMethod>,
     },
     /// Two cards for the same task, source and kind.
     #[error("{} and {}: both are {spec} (one model per task, source and kind)", first.display(), second.display())]
@@ -642,22 +657,42 @@ pub struct Models {
 }
 
 impl Models {
-    /// Loads every card of `dir` and its model, with ONNX Runtime from `ORT_DYLIB_PATH`. Every
+    /// Loads every card of `dir` and its model, with ONNX Runtime from `ORT_DYLIB_PATH`, for a
+    /// camera path computing Farneback flow (the default; [`Models::load_for`] chooses). Every
     /// card is checked before the library is loaded; the first problem is the error, naming its
     /// file. A folder without cards is an error.
     pub fn load(dir: &Path) -> Result<Models, InferError> {
-        let cards = Models::read_cards(dir)?;
+        Models::load_for(dir, FlowMethod::default())
+    }
+
+    /// [`Models::load`] for a camera path computing `flow`: flow models trained on another flow
+    /// are left out (their features would not be what the camera path computes); a folder whose
+    /// flow models are all for other flows is an error saying which it has.
+    pub fn load_for(dir: &Path, flow: FlowMethod) -> Result<Models, InferError> {
+        let cards = Models::read_cards(dir, flow)?;
         let runtime = Runtime::from_env()?;
         Models::from_cards(&runtime, dir, cards)
     }
 
     /// [`Models::load`] with a runtime already loaded.
     pub fn load_with(runtime: &Runtime, dir: &Path) -> Result<Models, InferError> {
-        let cards = Models::read_cards(dir)?;
+        Models::load_with_for(runtime, dir, FlowMethod::default())
+    }
+
+    /// [`Models::load_for`] with a runtime already loaded.
+    pub fn load_with_for(
+        runtime: &Runtime,
+        dir: &Path,
+        flow: FlowMethod,
+    ) -> Result<Models, InferError> {
+        let cards = Models::read_cards(dir, flow)?;
         Models::from_cards(runtime, dir, cards)
     }
 
-    fn read_cards(dir: &Path) -> Result<Vec<(PathBuf, ModelCard, ModelSpec)>, InferError> {
+    fn read_cards(
+        dir: &Path,
+        flow: FlowMethod,
+    ) -> Result<Vec<(PathBuf, ModelCard, ModelSpec)>, InferError> {
         let files = card_files(dir)?;
         if files.is_empty() {
             return Err(InferError::NoModels {
@@ -665,8 +700,15 @@ impl Models {
             });
         }
         let mut cards: Vec<(PathBuf, ModelCard, ModelSpec)> = Vec::with_capacity(files.len());
+        let mut other_flows: Vec<FlowMethod> = Vec::new();
         for path in files {
             let (card, spec) = read_card(&path)?;
+            if let Some(m) = card.flow_method().filter(|m| *m != flow) {
+                if !other_flows.contains(&m) {
+                    other_flows.push(m);
+                }
+                continue;
+            }
             if let Some((first, _, _)) = cards.iter().find(|(_, _, s)| *s == spec) {
                 return Err(InferError::Duplicate {
                     first: first.clone(),
@@ -675,6 +717,14 @@ impl Models {
                 });
             }
             cards.push((path, card, spec));
+        }
+        let has_flow = cards.iter().any(|(_, _, s)| s.source == Source::Flow);
+        if !has_flow && !other_flows.is_empty() {
+            return Err(InferError::NoFlowModels {
+                dir: dir.to_path_buf(),
+                wanted: flow,
+                found: other_flows,
+            });
         }
         Ok(cards)
     }

@@ -10,6 +10,7 @@
 use super::answers::{InferRequest, InferResult, ModelPlan, Purpose, Task};
 use super::serve::Engine;
 use crate::features::InputLayout;
+use crate::flow::FlowMethod;
 use crate::infer::{InferError, Kind, Model, Models};
 use crate::pipeline::Source;
 use std::path::Path;
@@ -50,6 +51,11 @@ impl ModelEngine {
         Models::load(dir).map(ModelEngine::new)
     }
 
+    /// An engine on the models of `dir` for a camera path computing `flow` ([`Models::load_for`]).
+    pub fn load_for(dir: &Path, flow: FlowMethod) -> Result<ModelEngine, InferError> {
+        Models::load_for(dir, flow).map(ModelEngine::new)
+    }
+
     /// The models.
     pub fn models(&self) -> &Models {
         &self.models
@@ -72,6 +78,9 @@ pub fn describe_model(m: &Model) -> String {
         pct(acc.std),
         c.scores.folds
     );
+    if let Some(flow) = c.flow_method() {
+        line.push_str(&format!(", {flow} flow"));
+    }
     if let Some(p) = &c.scores.paper {
         line.push_str(&format!(
             " (paper {:.2} ± {:.2} %, {})",

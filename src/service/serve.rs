@@ -593,6 +593,9 @@ fn camera_loop(
         Tick,
         Closed,
     }
+    if let Err(e) = crate::flow::run_opencv_on_one_thread() {
+        tracing::warn!("OpenCV keeps its thread pool ({e}); the flow may compete with the answers");
+    }
     let mut out = Vec::new();
     let mut warned = OncePerPeer::default();
     let mut undecodable = 0u64;

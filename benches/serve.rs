@@ -330,7 +330,7 @@ fn main() {
         match &mode {
             None => println!("== --flow {flow} --camera-cpus off: every thread on CPU {}", cpus::list_text(&all_cpus)),
             Some(p) => println!(
-                "== --flow {flow} --camera-cpus auto: the camera path on CPU {}, every other thread on CPU {}",
+                "== --flow {flow}, the camera path pinned (--camera-cpus auto with farneback): the camera path on CPU {}, every other thread on CPU {}",
                 cpus::list_text(&p.camera),
                 cpus::list_text(&p.rest)
             ),

@@ -85,10 +85,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             args.carrier
         ),
     };
-    // With the camera, as `careful serve --camera-cpus auto`: the flow on CPUs of its own, the
-    // rest (this runtime included, so before it starts) on the others.
+    // With the camera, as `careful serve --camera-cpus auto`: Farneback's flow on CPUs of its
+    // own, the rest (this runtime included, so before it starts) on the others.
     let cpus = if args.camera {
-        let plan = cpus::plan(&CameraCpus::Auto, &cpus::available()?)?;
+        let plan = cpus::plan(
+            &cpus::for_flow(&CameraCpus::Auto, args.flow),
+            &cpus::available()?,
+        )?;
         if let Some(p) = &plan {
             cpus::pin_current_thread(&p.rest)?;
         }

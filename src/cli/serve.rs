@@ -71,10 +71,11 @@ pub struct ServeArgs {
     /// How often the name server is asked whether the ports are still registered, seconds.
     #[arg(long, default_value_t = 2.0, value_name = "S")]
     pub check_registration_s: f64,
-    /// CPUs for the camera path (its ~14 ms of optical flow per image); every other thread of the
-    /// service runs on the other CPUs this process may use, so a MoCap answer never waits behind
-    /// the flow. `auto`: the upper half when there are two or more; `off`: no pinning; or a list
-    /// such as `3` or `2-3,6`.
+    /// CPUs for the camera path (its ~13 ms of Farneback flow per image); every other thread of
+    /// the service runs on the other CPUs this process may use, so a MoCap answer never waits
+    /// behind the flow. `auto`: the upper half when there are two or more, with Farneback flow
+    /// (DIS flow's ~1 ms an image runs unpinned: pinning only added a hop); `off`: no pinning; or
+    /// a list such as `3` or `2-3,6`.
     #[arg(long, default_value = "auto", value_name = "auto|off|LIST")]
     pub camera_cpus: CameraCpus,
 }
@@ -265,8 +266,11 @@ impl ServeArgs {
                 self.check_registration_s,
                 "--check-registration-s",
             )?),
-            cpus: cpus::plan(&self.camera_cpus, &cpus::available()?)
-                .with_context(|| format!("--camera-cpus {}", self.camera_cpus))?,
+            cpus: cpus::plan(
+                &cpus::for_flow(&self.camera_cpus, self.flow),
+                &cpus::available()?,
+            )
+            .with_context(|| format!("--camera-cpus {}", self.camera_cpus))?,
         })
     }
 }
@@ -462,6 +466,22 @@ mod tests {
         );
         let e = ServeCli::try_parse_from(["careful serve", "--camera-cpus", "two"]).unwrap_err();
         assert!(e.to_string().contains("auto, off or a CPU list"), "{e}");
+    }
+
+    #[test]
+    fn auto_pins_the_camera_path_for_farneback_flow_only() {
+        let available = cpus::available().unwrap();
+        let farneback = parse(&[]).config().unwrap();
+        assert_eq!(farneback.cpus.is_some(), available.len() >= 2);
+        assert_eq!(parse(&["--flow", "dis"]).config().unwrap().cpus, None);
+        // A list is a list, whatever the flow.
+        let last = available.last().unwrap().to_string();
+        if available.len() >= 2 {
+            let listed = parse(&["--flow", "dis", "--camera-cpus", &last])
+                .config()
+                .unwrap();
+            assert_eq!(listed.cpus.unwrap().camera, [*available.last().unwrap()]);
+        }
     }
 
     #[test]

@@ -136,6 +136,17 @@ impl fmt::Display for CameraCpus {
     }
 }
 
+/// What `choice` means for a camera path computing `flow`: `auto` pins only Farneback's flow,
+/// whose ~13 ms an image would hold the MoCap answers up; DIS's ~1 ms does not, and pinning it
+/// adds a hop between CPUs to every flow answer (`cargo bench --bench serve`, 2026-12-24: flow
+/// p99 1.91 ms unpinned, 2.64 ms pinned). `off` and a list mean what they say for either flow.
+pub fn for_flow(choice: &CameraCpus, flow: crate::flow::FlowMethod) -> CameraCpus {
+    match (choice, flow) {
+        (CameraCpus::Auto, crate::flow::FlowMethod::Dis) => CameraCpus::Off,
+        (c, _) => c.clone(),
+    }
+}
+
 /// The plan for `choice` given the CPUs this process may use (sorted); `None`: pin nothing.
 pub fn plan(choice: &CameraCpus, available: &[usize]) -> Result<Option<CpuPlan>, CpuError> {
     match choice {

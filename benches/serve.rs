@@ -24,7 +24,7 @@
 
 use careful::experiment::ports::{self, ServicePort};
 use careful::experiment::protocol::Protocol;
-use careful::flow::{FlowMethod, FlowParams};
+use careful::flow::FlowMethod;
 use careful::infer::Models;
 use careful::pipeline::CameraParams;
 use careful::service::answers::{AnswerSource, Stage};
@@ -177,13 +177,7 @@ async fn run_on(
         ServeConfig {
             prefix: name.to_string(),
             cpus,
-            camera: CameraParams {
-                flow: FlowParams {
-                    method: flow,
-                    ..FlowParams::default()
-                },
-                ..CameraParams::default()
-            },
+            camera: CameraParams::with_flow(flow),
             ..ServeConfig::default()
         },
         names.clone(),

@@ -6,7 +6,7 @@
 
 use careful::experiment::ports::{self, ServicePort, DEFAULT_PREFIX};
 use careful::experiment::protocol::Protocol;
-use careful::flow::{FlowMethod, FlowParams};
+use careful::flow::FlowMethod;
 use careful::infer::Models;
 use careful::pipeline::CameraParams;
 use careful::service::answers::{AnswerSource, Stage};
@@ -339,13 +339,7 @@ fn camera_only_and_both_sources_answer_with_fusion() {
         // Both, the camera path computing DIS flow (and the DIS flow models answering): a
         // final per source and a fused one when both have theirs.
         let dis = ServeConfig {
-            camera: CameraParams {
-                flow: FlowParams {
-                    method: FlowMethod::Dis,
-                    ..FlowParams::default()
-                },
-                ..CameraParams::default()
-            },
+            camera: CameraParams::with_flow(FlowMethod::Dis),
             ..ServeConfig::default()
         };
         let w = World::start(dis).await;

@@ -14,7 +14,7 @@
 
 use crate::experiment::ports::ServicePort;
 use crate::experiment::protocol::Protocol;
-use crate::flow::{FlowMethod, FlowParams};
+use crate::flow::FlowMethod;
 use crate::infer::Models;
 use crate::pipeline::CameraParams;
 use crate::segment::compare::quantile;
@@ -401,13 +401,7 @@ async fn live_session(
     let service = Service::start(
         ServeConfig {
             cpus,
-            camera: CameraParams {
-                flow: FlowParams {
-                    method: args.flow,
-                    ..FlowParams::default()
-                },
-                ..CameraParams::default()
-            },
+            camera: CameraParams::with_flow(args.flow),
             ..ServeConfig::default()
         },
         names.clone(),

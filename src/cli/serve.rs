@@ -6,7 +6,7 @@
 //! `true`/`false`. The command line overrides the file, as ResourceFinder does.
 
 use crate::experiment::ports::{self, ServicePort};
-use crate::flow::{FlowMethod, FlowParams};
+use crate::flow::FlowMethod;
 use crate::pipeline::{AlignParams, CameraParams, MocapParams};
 use crate::service::cpus::{self, CameraCpus};
 use crate::service::serve::{Control, ServeConfig, Service};
@@ -253,13 +253,7 @@ impl ServeArgs {
                 ..AlignParams::default()
             },
             mocap: MocapParams::default(),
-            camera: CameraParams {
-                flow: FlowParams {
-                    method: self.flow,
-                    ..FlowParams::default()
-                },
-                ..CameraParams::default()
-            },
+            camera: CameraParams::with_flow(self.flow),
             first_trial: self.first_trial,
             mocap_queue: self.mocap_queue.max(1),
             check_registration: Duration::from_secs_f64(positive(

@@ -9,7 +9,7 @@
 use super::transport::TrialTransport;
 use super::trial::TrialTracker;
 use super::{Event, FeatureFrame, InputError, SetupError, Source};
-use crate::flow::{FlowParams, FlowStage};
+use crate::flow::{FlowMethod, FlowParams, FlowStage};
 use crate::kinematics::{flow_velocity, FeatureStream};
 use crate::segment::OnlineParams;
 use crate::yarp::image::Image;
@@ -35,6 +35,15 @@ impl Default for CameraParams {
             record: false,
             max_recorded_samples: 2_640,
         }
+    }
+}
+
+impl CameraParams {
+    /// The default camera path computing the flow `method` (`careful serve --flow`).
+    pub fn with_flow(method: FlowMethod) -> CameraParams {
+        let mut p = CameraParams::default();
+        p.flow.method = method;
+        p
     }
 }
 

@@ -296,6 +296,14 @@ fn main() {
         let trials: Vec<u32> = (17..=28).collect();
         let (subject, truth) = session(&dir.path().join("live"), &trials, camera);
         let subject_again = subject.clone();
+        // Each flow the models folder has flow models for (SERVE_BENCH_FLOW picks), Farneback first.
+        let flows: Vec<FlowMethod> = match std::env::var("SERVE_BENCH_FLOW") {
+            Ok(v) => v.split(',').map(|m| FlowMethod::parse(m.trim()).unwrap()).collect(),
+            Err(_) => FlowMethod::ALL
+                .into_iter()
+                .filter(|m| Models::load_for(&models_dir(), *m).is_ok())
+                .collect(),
+        };
         if part("live") {
         // The camera path on CPUs of its own (careful serve's default, --camera-cpus auto) and,
         // before it in the same process, everything on every CPU (--camera-cpus off).
@@ -306,14 +314,6 @@ fn main() {
             Ok("auto") => vec![plan.clone()],
             _ if plan.is_some() => vec![None, plan.clone()],
             _ => vec![None],
-        };
-        // Each flow the models folder has flow models for (SERVE_BENCH_FLOW picks), Farneback first.
-        let flows: Vec<FlowMethod> = match std::env::var("SERVE_BENCH_FLOW") {
-            Ok(v) => v.split(',').map(|m| FlowMethod::parse(m.trim()).unwrap()).collect(),
-            Err(_) => FlowMethod::ALL
-                .into_iter()
-                .filter(|m| Models::load_for(&models_dir(), *m).is_ok())
-                .collect(),
         };
         let runs: Vec<(FlowMethod, Option<CpuPlan>)> = flows
             .iter()
@@ -407,13 +407,16 @@ fn main() {
         // 1b. Two live sessions at once, under different names, in one process.
         if part("two") {
         let twice = [subject_again];
+        // Unpinned (--camera-cpus off), for each flow.
+        for (k, flow) in flows.iter().copied().enumerate() {
+        let (name_a, name_b) = (format!("/bench{k}A"), format!("/bench{k}B"));
         let (a, b) = tokio::join!(
-            run(&names, "/benchA", &twice, 1.0),
-            run(&names, "/benchB", &twice, 1.0)
+            run_on(&names, &name_a, &twice, 1.0, None, flow),
+            run_on(&names, &name_b, &twice, 1.0, None, flow)
         );
         let finals = |r: &Run| r.answers.iter().filter(|x| x.0.stage == Stage::Final).count();
         println!(
-            "two live sessions at once (/benchA, /benchB): {:.2} cores in all ({:.1} s CPU over {:.1} s); finals {} and {} of {} trials each; camera images dropped {} and {}",
+            "--flow {flow}: two live sessions at once, unpinned: {:.2} cores in all ({:.1} s CPU over {:.1} s); finals {} and {} of {} trials each; camera images dropped {} and {}",
             a.cpu_s.max(b.cpu_s) / a.wall_s.max(b.wall_s),
             a.cpu_s.max(b.cpu_s),
             a.wall_s.max(b.wall_s),
@@ -423,7 +426,7 @@ fn main() {
             a.camera_dropped,
             b.camera_dropped
         );
-
+        }
         }
 
         // 2. Memory over an hour of MoCap session.

@@ -323,11 +323,16 @@ impl FrameFlow {
     }
 }
 
+/// The dense flow of a [`FlowMethod`], ready to run.
+enum DenseFlow {
+    Farneback(FarnebackParams),
+    /// DIS keeps its buffers between calls.
+    Dis(opencv::core::Ptr<opencv::video::DISOpticalFlow>),
+}
+
 /// Dense flow between consecutive frames, reduced to a [`FrameFlow`] each.
 pub struct FlowEstimator {
-    farneback: FarnebackParams,
-    /// The DIS instance when the method is [`FlowMethod::Dis`] (it keeps buffers between calls).
-    dis: Option<opencv::core::Ptr<opencv::video::DISOpticalFlow>>,
+    dense: DenseFlow,
     threshold: f32,
     prev: Mat,
     next: Mat,
@@ -349,15 +354,14 @@ impl FlowEstimator {
     /// An estimator for the method, Farneback parameters and threshold of `params`.
     pub fn for_params(params: &FlowParams) -> Result<Self, FlowError> {
         params.check()?;
-        let dis = match params.method {
-            FlowMethod::Farneback => None,
-            FlowMethod::Dis => Some(opencv::video::DISOpticalFlow::create(
+        let dense = match params.method {
+            FlowMethod::Farneback => DenseFlow::Farneback(params.farneback),
+            FlowMethod::Dis => DenseFlow::Dis(opencv::video::DISOpticalFlow::create(
                 opencv::video::DISOpticalFlow_PRESET_ULTRAFAST,
             )?),
         };
         Ok(FlowEstimator {
-            farneback: params.farneback,
-            dis,
+            dense,
             threshold: params.magnitude_threshold,
             prev: Mat::default(),
             next: Mat::default(),
@@ -413,11 +417,9 @@ impl FlowEstimator {
             self.have_prev = true;
             return Ok(None);
         }
-        match &mut self.dis {
-            None => self
-                .farneback
-                .calc(&self.prev, &self.next, &mut self.flow)?,
-            Some(dis) => {
+        match &mut self.dense {
+            DenseFlow::Farneback(p) => p.calc(&self.prev, &self.next, &mut self.flow)?,
+            DenseFlow::Dis(dis) => {
                 use opencv::video::DenseOpticalFlowTrait as _;
                 dis.calc(&self.prev, &self.next, &mut self.flow)?
             }
@@ -536,7 +538,6 @@ pub struct FlowStage {
 impl FlowStage {
     /// A stage with the given parameters.
     pub fn new(params: FlowParams) -> Result<Self, FlowError> {
-        params.check()?;
         Ok(FlowStage {
             params,
             estimator: FlowEstimator::for_params(&params)?,
@@ -635,9 +636,8 @@ pub fn flow_offline<'a, I>(frames: I, params: &FlowParams) -> Result<FlowTrack, 
 where
     I: IntoIterator<Item = (&'a Image, f64)>,
 {
-    params.check()?;
-    let sos = params.lowpass()?;
     let mut est = FlowEstimator::for_params(params)?;
+    let sos = params.lowpass()?;
     let (mut t, mut raw) = (Vec::new(), Vec::new());
     let mut last: Option<f64> = None;
     for (image, ti) in frames {

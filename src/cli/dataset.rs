@@ -4,7 +4,7 @@
 use crate::dataset::{build, class_name, Bounds, DatasetParams};
 use crate::eval::EvalParams;
 use crate::flow::FlowMethod;
-use crate::pipeline::Source;
+use crate::pipeline::{CameraParams, Source};
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -64,9 +64,6 @@ pub struct DatasetArgs {
 /// Runs `careful dataset`.
 pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
     let began = Instant::now();
-    let mut eval = EvalParams::default();
-    eval.camera.flow.method = args.flow;
-    eval.rule.flow_stage.method = args.flow;
     let params = DatasetParams {
         bounds: match args.bounds {
             BoundsArg::Offline => Bounds::Offline,
@@ -83,7 +80,10 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
                 })
                 .collect()
         }),
-        eval,
+        eval: EvalParams {
+            camera: CameraParams::with_flow(args.flow),
+            ..EvalParams::default()
+        },
     };
     let ds = build(&args.sessions, &params)?;
     let sha = ds.write(&args.out)?;

@@ -538,19 +538,7 @@ impl ModelCard {
         if !plain {
             return Err(mismatch("file", &self.file, "a file name next to the card"));
         }
-        match (source, &self.input.flow_method) {
-            (Source::Flow, Some(m)) => {
-                FlowMethod::parse(m).map_err(|e| mismatch("input.flow_method", m, e))?;
-            }
-            (Source::Mocap, Some(m)) => {
-                return Err(mismatch(
-                    "input.flow_method",
-                    m,
-                    "absent (a MoCap model has no optical flow)",
-                ));
-            }
-            _ => {}
-        }
+        self.checked_flow_method(source)?;
         if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
             if !(0.5..=1.0).contains(&t) {
                 return Err(mismatch("early.threshold", t, "a confidence in [0.5, 1]"));
@@ -560,14 +548,26 @@ impl ModelCard {
     }
 
     /// The optical flow a flow model was trained on (Farneback when the card does not say);
-    /// `None` for a MoCap model or a name [`ModelCard::check`] refuses.
+    /// `None` for a MoCap model or a card [`ModelCard::check`] refuses.
     pub fn flow_method(&self) -> Option<FlowMethod> {
-        if self.source != Source::Flow.name() {
-            return None;
-        }
-        match &self.input.flow_method {
-            None => Some(FlowMethod::Farneback),
-            Some(m) => FlowMethod::parse(m).ok(),
+        let source = parse_source(&self.source)?;
+        self.checked_flow_method(source).ok().flatten()
+    }
+
+    /// `input.flow_method` held against the card's source: a known name (or none, Farneback's)
+    /// for a flow model, none for a MoCap model.
+    fn checked_flow_method(&self, source: Source) -> Result<Option<FlowMethod>, CardError> {
+        match (source, &self.input.flow_method) {
+            (Source::Flow, None) => Ok(Some(FlowMethod::Farneback)),
+            (Source::Flow, Some(m)) => FlowMethod::parse(m)
+                .map(Some)
+                .map_err(|e| mismatch("input.flow_method", m, e)),
+            (Source::Mocap, None) => Ok(None),
+            (Source::Mocap, Some(m)) => Err(mismatch(
+                "input.flow_method",
+                m,
+                "absent (a MoCap model has no optical flow)",
+            )),
         }
     }
 

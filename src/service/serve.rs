@@ -171,6 +171,24 @@ pub struct Status {
     pub models: Vec<String>,
 }
 
+impl Status {
+    /// Takes the counts of the path on stream `stream` (1 MoCap, 2 camera) and the trials it
+    /// has started.
+    fn note_path<P>(&mut self, stream: usize, path: &AlignedPath<P>)
+    where
+        P: crate::pipeline::aligned::Path,
+        P::Sample: Clone,
+    {
+        let c = path.sample_counts();
+        let s = &mut self.streams[stream];
+        s.duplicates = c.duplicates;
+        s.absences = c.absences;
+        s.late = c.late + path.refed_keys();
+        s.present = matches!(path.presence(), crate::align::Presence::Present);
+        self.trials = self.trials.max(path.keys_applied() as u32);
+    }
+}
+
 /// Commands that reach the service from its RPC port or the process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Control {
@@ -405,16 +423,10 @@ impl Service {
                         _ = tokio::time::sleep(wait) => path.poll(now(), &mut out),
                     }
                     if !out.is_empty() {
-                        {
-                            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                            let c = path.sample_counts();
-                            let s = &mut st.streams[1];
-                            s.duplicates = c.duplicates;
-                            s.absences = c.absences;
-                            s.late = c.late + path.refed_keys();
-                            s.present = matches!(path.presence(), crate::align::Presence::Present);
-                            st.trials = st.trials.max(path.keys_applied() as u32);
-                        }
+                        status
+                            .lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .note_path(1, &path);
                         for ev in out.drain(..) {
                             let _ =
                                 events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
@@ -657,16 +669,10 @@ fn camera_loop(
             In::Closed => break,
         }
         if !out.is_empty() {
-            {
-                let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                let c = path.sample_counts();
-                let s = &mut st.streams[2];
-                s.duplicates = c.duplicates;
-                s.absences = c.absences;
-                s.late = c.late + path.refed_keys();
-                s.present = matches!(path.presence(), crate::align::Presence::Present);
-                st.trials = st.trials.max(path.keys_applied() as u32);
-            }
+            status
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .note_path(2, &path);
             for ev in out.drain(..) {
                 if events
                     .send(AnswerInput::Event(Source::Flow, ev, envelope_time))

@@ -8,12 +8,12 @@
 
 use careful::flow::texture::{render, Patch, Texture};
 use careful::flow::{FarnebackParams, FlowMethod, FlowParams, FlowStage};
-use careful::yarp::image::{Image, PixelCode};
 use opencv::core::{Mat, Scalar, CV_32FC2, CV_8UC1};
 use opencv::prelude::*;
 use std::io::Write as _;
 use std::path::Path;
 use std::time::Instant;
+use yarp_proto::image::{Image, PixelCode};
 
 const W: u32 = 320;
 const H: u32 = 240;

@@ -11,10 +11,10 @@
 mod attack;
 
 use attack::*;
-use careful::yarp::bottle::Bottle;
-use careful::yarp::carrier::{encode_connection_header, Carrier};
 use std::io::Write;
 use std::time::{Duration, Instant};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::carrier::{encode_connection_header, Carrier};
 
 fn settle() {
     std::thread::sleep(Duration::from_millis(500));

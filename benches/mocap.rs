@@ -7,9 +7,9 @@
 use careful::dsp::{butter_lowpass, CausalFilter, Sos};
 use careful::kinematics::{FeatureStream, Features, VelocityStream};
 use careful::mocap::{MarkerFrame, OnlineGapFiller, TimedSample};
-use careful::yarp::bottle::{Bottle, Value};
 use criterion::{black_box, criterion_group, Criterion, Throughput};
 use std::time::Instant;
+use yarp_proto::bottle::{Bottle, Value};
 
 const FS_HZ: f64 = 100.0;
 const SAMPLES: usize = 2000;

@@ -14,15 +14,15 @@ use careful::session::record::{RecordOptions, Recorder};
 use careful::session::replay::{
     play, Pace, PortMap, PortSink, ReplayOptions, ReplayReport, Schedule, StreamSource,
 };
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::carrier::Carrier;
-use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::nameserver::NameServer;
-use careful::yarp::net::port::NameClient;
-use careful::yarp::net::{InputPolicy, InputPort, PortOptions};
-use careful::yarp::stamp::Stamp;
 use std::path::Path;
 use std::time::{Duration, Instant};
+use yarp::nameserver::NameServer;
+use yarp::port::NameClient;
+use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 const T0: f64 = 1_700_000_000.0;
 

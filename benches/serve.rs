@@ -36,13 +36,13 @@ use careful::session::dumper::DumpType;
 use careful::session::format::SessionFile;
 use careful::session::replay::{play, Pace, PortSink, ReplayOptions, Schedule, StreamSource};
 use careful::synth::{self, SynthConfig};
-use careful::yarp::carrier::Carrier;
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::nameserver::NameServer;
-use careful::yarp::net::rpc;
-use careful::yarp::net::{InputPolicy, InputPort, PortOptions};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
+use yarp::nameserver::NameServer;
+use yarp::rpc;
+use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp_proto::carrier::Carrier;
 
 fn models_dir() -> PathBuf {
     std::env::var_os("CAREFUL_MODELS_DIR")

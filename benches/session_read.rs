@@ -26,13 +26,13 @@ use careful::session::dumper::{
 };
 use careful::session::replay::DataLogReader;
 use careful::synth::{subject_dir, synthesize, SynthConfig};
-use careful::yarp::bottle::Bottle;
-use careful::yarp::stamp::Stamp;
-use careful::yarp::text::reference;
 use std::hint::black_box;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
+use yarp_proto::bottle::Bottle;
+use yarp_proto::stamp::Stamp;
+use yarp_proto::text::reference;
 
 /// CPU time this thread has run, from `/proc/thread-self/schedstat` (ns on the CPU): on a
 /// machine shared with other jobs it leaves out the time the thread waited for a core.

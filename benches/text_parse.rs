@@ -12,13 +12,13 @@
 
 use careful::session::dumper::{DumpOptions, DumpType, DumpWriter, StampMode};
 use careful::session::replay::DataLogReader;
-use careful::yarp::bottle::Bottle;
-use careful::yarp::stamp::Stamp;
-use careful::yarp::text::reference;
 use std::hint::black_box;
 use std::io::BufRead;
 use std::path::Path;
 use std::time::{Duration, Instant};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::stamp::Stamp;
+use yarp_proto::text::reference;
 
 const VALUES: usize = 60;
 

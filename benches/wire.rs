@@ -9,8 +9,8 @@ use careful::service::answers::{Answer, AnswerSource, SkipCause, Stage};
 use careful::service::rpc;
 use careful::service::serve::Status;
 use careful::service::wire::{self, Prediction};
-use careful::yarp::bottle::Bottle;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use yarp_proto::bottle::Bottle;
 
 fn answer(skipped: bool) -> Answer {
     Answer {

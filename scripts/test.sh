@@ -25,8 +25,8 @@ if [ "${CAREFUL_SKIP_YARP:-0}" = 1 ]; then
   echo "[test] CAREFUL_SKIP_YARP=1: interop tests against real YARP will report themselves skipped" >&2
 fi
 
-echo "[test] cargo fmt --check" >&2
-cargo fmt --check
+echo "[test] cargo fmt --all --check" >&2
+cargo fmt --all --check
 echo "[test] cargo clippy --all-targets -- -D warnings" >&2
 cargo clippy --quiet --all-targets -- -D warnings
 echo "[test] tests" >&2

@@ -20,9 +20,9 @@
 //! from its API.)
 
 use crate::dsp::{butter_lowpass, sosfiltfilt, CausalFilter, DspError, Sos};
-use crate::yarp::image::{Image, PixelCode};
 use opencv::core::{Mat, Scalar, Vec2f, CV_32FC2, CV_8UC1};
 use opencv::prelude::*;
+use yarp_proto::image::{Image, PixelCode};
 
 pub mod texture;
 

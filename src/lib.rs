@@ -27,4 +27,3 @@ pub mod segment;
 pub mod service;
 pub mod session;
 pub mod synth;
-pub mod yarp;

@@ -11,7 +11,7 @@
 
 pub use crate::experiment::markers::{HAND_MARKERS, MARKERS, MISSING_ABOVE};
 use crate::resample::{interp1, Extrapolation, ResampleError};
-use crate::yarp::bottle::{Bottle, Value};
+use yarp_proto::bottle::{Bottle, Value};
 
 /// Default longest occlusion, in seconds, that [`OnlineGapFiller`] bridges.
 pub const DEFAULT_MAX_GAP_S: f64 = 0.1;
@@ -627,7 +627,7 @@ impl OnlineGapFiller {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::yarp::bottle::Vocab;
+    use yarp_proto::bottle::Vocab;
 
     /// 15 markers of `x y z visible`, marker i at (i, 10 i, 100 i), marker 2 occluded.
     fn flat60() -> Vec<f64> {

@@ -6,7 +6,7 @@ use careful::flow::{
     flow_offline, FarnebackParams, FlowError, FlowEstimator, FlowMethod, FlowParams, FlowStage,
     FrameFlow,
 };
-use careful::yarp::image::{Image, PixelCode};
+use yarp_proto::image::{Image, PixelCode};
 
 const W: u32 = 320;
 const H: u32 = 240;

@@ -9,14 +9,14 @@
 
 mod common;
 
-use careful::yarp::bottle::Bottle;
-use careful::yarp::carrier::{encode_connection_header, Carrier};
 use common::attack::{
     closed_within, dial, hold, name_list, name_server, nested, new_writer_gets_through,
     quote_flood, read_n, reader, tcp_writer,
 };
 use std::io::Write;
 use std::time::{Duration, Instant};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::carrier::{encode_connection_header, Carrier};
 
 /// Bound for "it answers": far above any normal answer (milliseconds), far below a lockout.
 const ANSWERS: Duration = Duration::from_secs(10);
@@ -40,7 +40,7 @@ fn deep_nesting_kills_neither_the_name_server_nor_a_reader() {
 
     // At the limit the message is data: 63 lists deep inside the top level arrive whole.
     let mut s = dial(r_port);
-    let deepest = careful::yarp::bottle::MAX_DEPTH - 1;
+    let deepest = yarp_proto::bottle::MAX_DEPTH - 1;
     s.write_all(format!("CONNECT /y\r\nd\r\n{}\r\n", nested(deepest)).as_bytes())
         .unwrap();
     assert!(

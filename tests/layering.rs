@@ -15,7 +15,6 @@ use std::path::{Path, PathBuf};
 /// The top-level modules from the bottom layer up. A module may import those before it.
 const LAYERS: &[&str] = &[
     "experiment",
-    "yarp",
     "dsp",
     "resample",
     "kinematics",

@@ -2,22 +2,22 @@
 //! the name-server traffic recorded from a real `yarpserver` (proto/vectors/nameserver/), our
 //! client against our server over all transports, conf discovery, and bad peers.
 
-#[path = "common/real_yarp.rs"]
+#[path = "../crates/yarp/tests/common/real_yarp.rs"]
 mod real_yarp;
 
 #[path = "common/attack.rs"]
 mod attack;
 
-use careful::yarp::bottle::Bottle;
-use careful::yarp::conf::{self, ConfEnv, ServerAddress};
-use careful::yarp::names::{LineReader, NameSerFilter, Registration};
-use careful::yarp::net::nameclient::{NameClient, NameClientError, Transport};
-use careful::yarp::net::nameserver::{NameServer, NameServerConfig, NameServerHandle};
 use proptest::prelude::*;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
+use yarp::nameclient::{NameClient, NameClientError, Transport};
+use yarp::nameserver::{NameServer, NameServerConfig, NameServerHandle};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::conf::{self, ConfEnv, ServerAddress};
+use yarp_proto::names::{LineReader, NameSerFilter, Registration};
 
 /// Generous bound for anything a test waits on, so that a bug fails instead of hanging.
 const BOUND: Duration = Duration::from_secs(20);
@@ -535,7 +535,7 @@ proptest! {
         if lines.push(&kept).is_ok() {
             while let Ok(Some(text)) = lines.pop_text_bottle() {
                 let cmd = Bottle::parse_text(&text);
-                let mut db = careful::yarp::names::NameDb::new("/root", "127.0.0.1", 10000);
+                let mut db = yarp_proto::names::NameDb::new("/root", "127.0.0.1", 10000);
                 let reply = db.apply(&cmd, Some("127.0.0.1")).unwrap();
                 let _ = reply.render(true);
                 let _ = reply.render(false);

@@ -18,14 +18,14 @@ use careful::session::format::SessionFile;
 use careful::session::replay::{
     play, MessageSink, Pace, PortMap, PortSink, ReplayOptions, Schedule, StreamSource,
 };
-use careful::yarp::net::nameserver::NameServer;
-use careful::yarp::net::port::NameClient;
-use careful::yarp::net::{self, PortOptions};
-use careful::yarp::stamp::Stamp;
 use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::sync::Mutex;
 use std::time::{Duration, Instant, SystemTime};
+use yarp::nameserver::NameServer;
+use yarp::port::NameClient;
+use yarp::PortOptions;
+use yarp_proto::stamp::Stamp;
 
 mod common;
 use common::attack::Victim;
@@ -52,7 +52,7 @@ struct LoggedSink<'a> {
 type Sent = (usize, Stamp, Instant, SystemTime);
 
 impl MessageSink for LoggedSink<'_> {
-    fn send(&self, stream: usize, payload: net::Payload, envelope: Option<Stamp>) {
+    fn send(&self, stream: usize, payload: yarp::Payload, envelope: Option<Stamp>) {
         self.inner.send(stream, payload, envelope);
         let stamp = envelope.unwrap_or(Stamp::INVALID);
         self.sent

@@ -12,16 +12,16 @@ use careful::session::replay::{
     play, schedule_time, DataLogReader, Pace, Pacer, PortMap, PortSink, ReplayError, ReplayOptions,
     Schedule, StreamSource,
 };
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::carrier::Carrier;
-use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
-use careful::yarp::net::port::NameClient;
-use careful::yarp::net::rpc::RpcClient;
-use careful::yarp::net::{InputPolicy, InputPort, PortOptions};
-use careful::yarp::stamp::Stamp;
 use std::path::Path;
 use std::time::{Duration, Instant};
+use yarp::nameserver::{NameServer, NameServerHandle};
+use yarp::port::NameClient;
+use yarp::rpc::RpcClient;
+use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 use std::os::unix::process::CommandExt;
 
@@ -889,7 +889,7 @@ async fn recorder_counts_messages_that_do_not_fit_the_stream_type() {
     // counted and reported, never dropped silently.
     let (ns, client) = names().await;
     let out = tempfile::tempdir().unwrap();
-    let sender = careful::yarp::net::OutputPort::open("/mixed:o", &client, PortOptions::default())
+    let sender = yarp::OutputPort::open("/mixed:o", &client, PortOptions::default())
         .await
         .unwrap();
     let recorder = Recorder::start(

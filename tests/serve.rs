@@ -17,16 +17,16 @@ use careful::session::dumper::DumpType;
 use careful::session::format::SessionFile;
 use careful::session::replay::{play, Pace, PortSink, ReplayOptions, Schedule, StreamSource};
 use careful::synth::{self, SynthConfig};
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::carrier::Carrier;
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
-use careful::yarp::net::rpc;
-use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tokio::sync::watch;
+use yarp::nameclient::NameClient;
+use yarp::nameserver::{NameServer, NameServerHandle};
+use yarp::rpc;
+use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::Carrier;
 
 fn models_dir() -> PathBuf {
     std::env::var_os("CAREFUL_MODELS_DIR")

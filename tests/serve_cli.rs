@@ -3,14 +3,14 @@
 //! and unregistering them.
 
 use careful::experiment::ports::ServicePort;
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::nameserver::NameServer;
-use careful::yarp::net::rpc::RpcClient;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
+use yarp::nameserver::NameServer;
+use yarp::rpc::RpcClient;
+use yarp_proto::bottle::{Bottle, Value};
 
 fn models_dir() -> PathBuf {
     std::env::var_os("CAREFUL_MODELS_DIR")

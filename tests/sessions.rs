@@ -2,10 +2,10 @@
 //! `session.toml` round trips and errors.
 
 use careful::session::dumper::{DumpFolder, DumpOptions, DumpType, DumpWriter, Payload, StampMode};
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::stamp::Stamp;
 use std::fs;
 use std::path::{Path, PathBuf};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::stamp::Stamp;
 
 fn capture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -332,7 +332,7 @@ fn real_dumps_in_other_modes_are_decoded() {
     let img = mono.load_image(&mono.entries[1]).unwrap();
     assert_eq!(
         (img.code, img.width, img.height),
-        (careful::yarp::image::PixelCode::MONO, 8, 2)
+        (yarp_proto::image::PixelCode::MONO, 8, 2)
     );
     assert_eq!(
         mono.entries[1].envelope(StampMode::Rx),
@@ -342,7 +342,7 @@ fn real_dumps_in_other_modes_are_decoded() {
     let Payload::Image { code, .. } = &bgr.entries[0].payload else {
         panic!()
     };
-    assert_eq!(*code, careful::yarp::image::PixelCode::BGR);
+    assert_eq!(*code, yarp_proto::image::PixelCode::BGR);
     // Stored as RGB: the first pixel's bytes in memory (frame 0) were b=0 g=7 r=200.
     let rgb = bgr.load_image(&bgr.entries[0]).unwrap().to_rgb8().unwrap();
     assert_eq!(&rgb[..3], &[200, 7, 0]);

@@ -14,12 +14,6 @@ use careful::service::answers::{Answer, AnswerSource, SkipCause, Stage};
 use careful::service::rpc;
 use careful::service::serve::{Control, Status};
 use careful::service::wire::{self, Prediction};
-use careful::yarp::bottle::Bottle;
-use careful::yarp::carrier::Carrier;
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::nameserver::{NameServer, NameServerConfig, NameServerHandle};
-use careful::yarp::net::{OutputPort, PortOptions};
-use careful::yarp::stamp::Stamp;
 use common::real_yarp::{
     close_stdin, free_port_block, require_yarp, send_line, wait_for_port, Lines, YarpWorld,
 };
@@ -27,6 +21,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
+use yarp::nameserver::{NameServer, NameServerConfig, NameServerHandle};
+use yarp::{OutputPort, PortOptions};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::carrier::Carrier;
+use yarp_proto::stamp::Stamp;
 
 fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()

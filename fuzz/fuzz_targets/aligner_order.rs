@@ -41,7 +41,10 @@ fuzz_target!(|data: &[u8]| {
             pushed[stream] += 1;
         }
         for s in 0..3 {
-            assert!(aligner.held(StreamId(s)) <= MAX_BUFFERED, "stream {s} over its bound");
+            assert!(
+                aligner.held(StreamId(s)) <= MAX_BUFFERED,
+                "stream {s} over its bound"
+            );
         }
         for o in out.drain(..) {
             if o.late {

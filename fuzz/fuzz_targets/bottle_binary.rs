@@ -3,8 +3,8 @@
 //! scanner (`BottleExtent`, fed the bytes in two pieces) finds the same end as the decoder and
 //! never asks for bytes past it.
 #![no_main]
-use careful::yarp::bottle::{Bottle, BottleExtent, BottleLimits};
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::bottle::{Bottle, BottleExtent, BottleLimits};
 
 fuzz_target!(|data: &[u8]| {
     let limits = BottleLimits {

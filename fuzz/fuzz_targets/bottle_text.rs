@@ -2,9 +2,9 @@
 //! on short input the fast parser equals YARP's tokenizer transcribed literally
 //! (`text::reference`); values whose text form is unambiguous survive print → parse.
 #![no_main]
-use careful::yarp::bottle::{Bottle, BottleLimits, Value, Vocab};
-use careful::yarp::text::reference;
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::bottle::{Bottle, BottleLimits, Value, Vocab};
+use yarp_proto::text::reference;
 
 /// Whether every vocab in `b` is plain letters and digits with no NUL between them (a vocab
 /// like `[a b]`, `[(x]` or `[\0l]` prints as text that YARP itself reads back differently:

@@ -3,12 +3,12 @@
 //! the same blocks; the text
 //! reader gives the same messages however the bytes are split.
 #![no_main]
-use careful::yarp::bottle::BottleLimits;
-use careful::yarp::carrier::{
+use libfuzzer_sys::fuzz_target;
+use yarp_proto::bottle::BottleLimits;
+use yarp_proto::carrier::{
     decode_connection_header, decode_index, decode_line, decode_message, decode_sender_name,
     decode_tcp_ack, decode_text_ack, encode_index, Limits, Progress, TextReader,
 };
-use libfuzzer_sys::fuzz_target;
 
 fn all_messages(mut reader: TextReader, chunks: &[&[u8]]) -> Result<Vec<String>, String> {
     let mut out = Vec::new();

@@ -1,8 +1,8 @@
 //! Images (`Image::decode`, header and pixels): never panics, never allocates from a length
 //! field beyond the input; a decoded image re-encodes to bytes that decode to it.
 #![no_main]
-use careful::yarp::image::Image;
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::image::Image;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok((img, used)) = Image::decode_prefix(data) {

@@ -1,8 +1,8 @@
 //! `.ini` configuration files (`yarp::ini::Ini::parse`, what `careful serve --from` reads):
 //! never panics; what parses writes back to text that parses to the same effective entries.
 #![no_main]
-use careful::yarp::ini::Ini;
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::ini::Ini;
 
 fn effective(ini: &Ini) -> Vec<(Option<String>, String, Vec<String>)> {
     let mut v: Vec<_> = ini

@@ -2,9 +2,9 @@
 //! arrive), classic replies, tcp replies and registration lines. Never panics; splitting is
 //! the same whole or in pieces; a registration line round-trips.
 #![no_main]
-use careful::yarp::names::Registration;
-use careful::yarp::net::nameclient::{classic_reply, tcp_reply_lines, ReplyLines};
 use libfuzzer_sys::fuzz_target;
+use yarp::nameclient::{classic_reply, tcp_reply_lines, ReplyLines};
+use yarp_proto::names::Registration;
 
 fn lines_of(chunks: &[&[u8]]) -> Vec<String> {
     let mut r = ReplyLines::default();

@@ -2,9 +2,9 @@
 //! Bottles) into the name database, as the embedded server runs it. Never panics; every reply
 //! renders in both forms; every listed name can be looked up without panicking.
 #![no_main]
-use careful::yarp::bottle::{Bottle, BottleLimits};
-use careful::yarp::names::{LineReader, NameDb, NameSerFilter};
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::bottle::{Bottle, BottleLimits};
+use yarp_proto::names::{LineReader, NameDb, NameSerFilter};
 
 fuzz_target!(|data: &[u8]| {
     let mut db = NameDb::new("/root", "127.0.0.1", 10000);

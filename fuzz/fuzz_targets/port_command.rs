@@ -1,8 +1,8 @@
 //! Port commands, binary and text: never panic; a decoded command re-encodes to one that
 //! decodes to itself.
 #![no_main]
-use careful::yarp::command::PortCommand;
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::command::PortCommand;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok((c, used)) = PortCommand::decode_binary(data) {

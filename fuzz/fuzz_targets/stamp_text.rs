@@ -1,8 +1,8 @@
 //! Stamp envelopes (`Stamp::parse`, YARP's `sscanf("%d %lg")`): never panics, linear in the
 //! input; a parsed Stamp prints to an envelope that parses back bit for bit.
 #![no_main]
-use careful::yarp::stamp::Stamp;
 use libfuzzer_sys::fuzz_target;
+use yarp_proto::stamp::Stamp;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {

@@ -1,9 +1,9 @@
 //! `yarp.conf` files (`conf::parse_conf`): never panics; what parses formats to a file that
 //! parses to the same address.
 #![no_main]
-use careful::yarp::conf::{format_conf, parse_conf};
 use libfuzzer_sys::fuzz_target;
 use std::path::Path;
+use yarp_proto::conf::{format_conf, parse_conf};
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {

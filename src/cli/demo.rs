@@ -28,19 +28,19 @@ use crate::session::dumper::DumpType;
 use crate::session::format::SessionFile;
 use crate::session::replay::{play, Pace, PortSink, ReplayOptions, Schedule, StreamSource};
 use crate::synth::{self, SynthConfig};
-use crate::yarp::bottle::{Bottle, Value};
-use crate::yarp::carrier::Carrier;
-use crate::yarp::image::{Image, PixelCode};
-use crate::yarp::net::nameclient::NameClient;
-use crate::yarp::net::nameserver::{NameServer, NameServerHandle};
-use crate::yarp::net::rpc::{self, RpcClient};
-use crate::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
-use crate::yarp::stamp::Stamp;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
+use yarp::nameclient::NameClient;
+use yarp::nameserver::{NameServer, NameServerHandle};
+use yarp::rpc::{self, RpcClient};
+use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 /// Options of `careful demo`.
 #[derive(Args, Debug, Clone)]

@@ -5,12 +5,12 @@
 use super::yarp_io::NameServerArg;
 use crate::session::dumper::DumpType;
 use crate::session::record::{RecordOptions, Recorder};
-use crate::yarp::carrier::Carrier;
 use anyhow::bail;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
+use yarp_proto::carrier::Carrier;
 
 /// `careful record` arguments.
 #[derive(Args, Debug)]

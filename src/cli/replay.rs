@@ -5,14 +5,14 @@ use super::yarp_io::NameServerArg;
 use crate::session::replay::{
     count_messages, play, Pace, PortMap, PortSink, ReplayOptions, Schedule, StreamSource,
 };
-use crate::yarp::carrier::Carrier;
-use crate::yarp::net::PortOptions;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
+use yarp::PortOptions;
+use yarp_proto::carrier::Carrier;
 
 /// `careful replay` arguments.
 #[derive(Args, Debug)]

@@ -10,15 +10,15 @@ use crate::flow::FlowMethod;
 use crate::pipeline::{AlignParams, CameraParams, MocapParams};
 use crate::service::cpus::{self, CameraCpus};
 use crate::service::serve::{Control, ServeConfig, Service};
-use crate::yarp::ini::{Ini, MAX_INI_BYTES};
-use crate::yarp::net::nameclient::NameClient;
-use crate::yarp::net::rpc;
 use anyhow::{bail, Context};
 use clap::{Args, CommandFactory, Parser};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
+use yarp::nameclient::NameClient;
+use yarp::rpc;
+use yarp_proto::ini::{Ini, MAX_INI_BYTES};
 
 /// Options of `careful serve`.
 #[derive(Args, Debug, Clone, PartialEq)]
@@ -105,7 +105,7 @@ pub enum ConfigError {
         /// The file.
         file: PathBuf,
         /// Where and why.
-        source: crate::yarp::ini::IniError,
+        source: yarp_proto::ini::IniError,
     },
     /// A key names no option.
     #[error("{file}: line {line}: {key:?} is not an option of careful serve (known: {known})")]
@@ -203,9 +203,9 @@ pub fn resolve(args: ServeArgs, argv: &[OsString]) -> Result<ServeArgs, ConfigEr
     if meta.len() > MAX_INI_BYTES as u64 {
         return Err(ConfigError::Parse {
             file,
-            source: crate::yarp::ini::IniError {
+            source: yarp_proto::ini::IniError {
                 line: 1,
-                kind: crate::yarp::ini::IniErrorKind::TooLarge(meta.len() as usize),
+                kind: yarp_proto::ini::IniErrorKind::TooLarge(meta.len() as usize),
             },
         });
     }

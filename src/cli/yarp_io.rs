@@ -1,16 +1,16 @@
 //! `careful yarp read|write|connect|disconnect|rpc`: the everyday `yarp` companion commands,
 //! over this crate's ports, printing what `yarp read` and `yarp rpc` print.
 
-use crate::yarp::bottle::{Bottle, Value};
-use crate::yarp::carrier::Carrier;
-use crate::yarp::net::nameclient::NameClient;
-use crate::yarp::net::rpc::{self, RpcClient};
-use crate::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
-use crate::yarp::stamp::Stamp;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::process::ExitCode;
 use std::time::{Duration, SystemTime};
+use yarp::nameclient::NameClient;
+use yarp::rpc::{self, RpcClient};
+use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::stamp::Stamp;
 
 /// Where the name server is: `--server HOST:PORT`, else the YARP conf file (shared by every
 /// `careful yarp` command that asks a name server).

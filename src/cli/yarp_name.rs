@@ -3,12 +3,12 @@
 //! `careful yarp server` (an embedded `yarpserver`) and `careful yarp name …` (like `yarp name`).
 
 use super::yarp_io::NameServerArg;
-use crate::yarp::conf::{self, ConfEnv, ServerAddress, ServerFlags};
-use crate::yarp::names::{Registration, END_OF_MESSAGE};
-use crate::yarp::net::nameserver::{NameServer, NameServerConfig};
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use std::process::ExitCode;
+use yarp::nameserver::{NameServer, NameServerConfig};
+use yarp_proto::conf::{self, ConfEnv, ServerAddress, ServerFlags};
+use yarp_proto::names::{Registration, END_OF_MESSAGE};
 
 /// The `careful yarp` sub-commands.
 #[derive(Subcommand, Debug)]
@@ -45,7 +45,7 @@ pub struct ServerArgs {
     #[arg(long)]
     pub write_conf: bool,
     /// Most connections served at once.
-    #[arg(long, default_value_t = crate::yarp::net::nameserver::DEFAULT_MAX_CONNECTIONS)]
+    #[arg(long, default_value_t = yarp::nameserver::DEFAULT_MAX_CONNECTIONS)]
     pub max_connections: usize,
 }
 

@@ -2,9 +2,9 @@
 //! smooth random textures (sums of sinusoids, so any sub-pixel shift is exact), a static
 //! background and an optional textured rectangle moving over it.
 
-use crate::yarp::image::{Image, ImageError, PixelCode};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use yarp_proto::image::{Image, ImageError, PixelCode};
 
 /// One plane wave of a texture channel.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -18,7 +18,7 @@
 use super::{CameraPath, Event, InputError, MocapPath, SetupError};
 use crate::align::{self, Aligner, AlignerConfig, Presence, StreamConfig, StreamCounts, StreamId};
 use crate::mocap::MarkerFrame;
-use crate::yarp::image::Image;
+use yarp_proto::image::Image;
 
 /// A path that takes key presses and samples in time order (the MoCap and camera paths).
 pub trait Path {
@@ -435,7 +435,7 @@ mod tests {
     /// after the images up to 10.65 s.
     fn camera_speeds(late: bool) -> Vec<(f64, f64)> {
         use crate::flow::texture::{render, Patch, Texture};
-        use crate::yarp::image::PixelCode;
+        use yarp_proto::image::PixelCode;
         let params = crate::pipeline::CameraParams {
             record: true,
             ..crate::pipeline::CameraParams::default()

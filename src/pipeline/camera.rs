@@ -12,7 +12,7 @@ use super::{Event, FeatureFrame, InputError, SetupError, Source};
 use crate::flow::{FlowMethod, FlowParams, FlowStage};
 use crate::kinematics::{flow_velocity, FeatureStream};
 use crate::segment::OnlineParams;
-use crate::yarp::image::Image;
+use yarp_proto::image::Image;
 
 /// Settings of the camera path.
 #[derive(Clone, Copy, Debug, PartialEq)]

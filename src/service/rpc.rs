@@ -18,9 +18,9 @@
 //! call matches, so `get_status`, `get status` and `[get] "status"` are the same call.
 
 use super::serve::{Control, RpcHook, Status};
-use crate::yarp::bottle::{Bottle, Value, Vocab};
-use crate::yarp::net::rpc::RpcServer;
-use crate::yarp::net::PortOptions;
+use yarp::rpc::RpcServer;
+use yarp::PortOptions;
+use yarp_proto::bottle::{Bottle, Value, Vocab};
 
 /// A call the port answers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -286,7 +286,7 @@ pub fn hook() -> RpcHook {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::yarp::bottle::Bottle;
+    use yarp_proto::bottle::Bottle;
 
     // YARP's own Bottle (3.5) writing each reply from its text form (tests/cpp/thrift_peer.cpp
     // `vectors`; proto/vectors/README.md).

@@ -33,15 +33,15 @@ use crate::mocap::MarkerFrame;
 use crate::pipeline::{
     AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath, PathEvent, Source,
 };
-use crate::yarp::bottle::Bottle;
-use crate::yarp::net::nameclient::NameClient;
-use crate::yarp::net::{Delivery, InputPolicy, InputPort, OutputPort, PortError, PortOptions};
-use crate::yarp::stamp::Stamp;
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime};
 use tokio::sync::mpsc;
+use yarp::nameclient::NameClient;
+use yarp::{Delivery, InputPolicy, InputPort, OutputPort, PortError, PortOptions};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::stamp::Stamp;
 
 /// What runs the models: the service's inference thread owns one.
 pub trait Engine: Send + 'static {
@@ -568,11 +568,7 @@ pub type RpcHook = Box<
             Arc<Mutex<Status>>,
             mpsc::UnboundedSender<Control>,
         ) -> std::pin::Pin<
-            Box<
-                dyn std::future::Future<
-                        Output = Result<crate::yarp::net::rpc::RpcServer, PortError>,
-                    > + Send,
-            >,
+            Box<dyn std::future::Future<Output = Result<yarp::rpc::RpcServer, PortError>> + Send>,
         > + Send,
 >;
 

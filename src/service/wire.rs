@@ -14,8 +14,8 @@
 
 use super::answers::{Answer, AnswerSource, Stage};
 use super::serve::Encoder;
-use crate::yarp::bottle::{Bottle, Value, Vocab};
 use std::sync::Arc;
+use yarp_proto::bottle::{Bottle, Value, Vocab};
 
 /// What `/careful/prediction:o` publishes: the thrift `Prediction`, field for field.
 #[derive(Debug, Clone, PartialEq)]

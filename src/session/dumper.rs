@@ -8,13 +8,13 @@
 
 use super::fsutil::{self, Durability};
 use super::pnm;
-use crate::yarp::bottle::{Bottle, Vocab};
-use crate::yarp::floattext::FloatText;
-use crate::yarp::image::{Image, PixelCode};
-use crate::yarp::stamp::Stamp;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use yarp_proto::bottle::{Bottle, Vocab};
+use yarp_proto::floattext::FloatText;
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 /// What a dumper folder stores, as named on `info.log`'s `Type:` line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -648,11 +648,11 @@ pub fn load_image_file(path: &Path) -> Result<Image, DumpError> {
 /// PNG and JPEG through OpenCV's imgcodecs.
 mod cv {
     use super::DumpError;
-    use crate::yarp::image::{Image, PixelCode};
     use opencv::core::{Mat, Vec3b, Vector};
     use opencv::imgcodecs;
     use opencv::prelude::*;
     use std::path::Path;
+    use yarp_proto::image::{Image, PixelCode};
 
     fn err(path: &Path, e: impl std::fmt::Display) -> DumpError {
         DumpError::Image {

@@ -4,8 +4,8 @@
 //! frame we store is byte for byte what YARP would store. Reading accepts any valid 8-bit binary
 //! PNM (comments, arbitrary whitespace, maxval ≤ 255), as other tools may have produced the file.
 
-use crate::yarp::image::{Image, ImageError, PixelCode, MAX_SIDE};
 use std::fmt;
+use yarp_proto::image::{Image, ImageError, PixelCode, MAX_SIDE};
 
 /// Why bytes are not a PPM/PGM image we can read.
 #[derive(Debug, Clone, PartialEq, Eq)]

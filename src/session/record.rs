@@ -20,16 +20,16 @@
 use super::dumper::{dump_dir, DumpError, DumpOptions, DumpType, DumpWriter};
 use super::format::{SessionFile, Source, StreamEntry, StreamKind, FORMAT_VERSION};
 use super::fsutil::{self, Durability};
-use crate::yarp::carrier::Carrier;
-use crate::yarp::image::Image;
-use crate::yarp::net::nameclient::NameClient;
-use crate::yarp::net::{rpc, Delivery, InputPolicy, InputPort, PortError, PortOptions};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 use tokio::sync::{mpsc, watch};
+use yarp::nameclient::NameClient;
+use yarp::{rpc, Delivery, InputPolicy, InputPort, PortError, PortOptions};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::image::Image;
 
 /// Why recording could not start or finish.
 #[derive(Debug, thiserror::Error)]
@@ -230,8 +230,7 @@ impl Recorder {
     pub async fn start(names: &NameClient, opts: RecordOptions) -> Result<Recorder, RecordError> {
         let mut seen = BTreeSet::new();
         for s in &opts.sources {
-            crate::yarp::net::port::validate_name(s)
-                .map_err(|e| RecordError::Source(e.to_string()))?;
+            yarp::port::validate_name(s).map_err(|e| RecordError::Source(e.to_string()))?;
             if !seen.insert(s.clone()) {
                 return Err(RecordError::Source(format!("{s} is given twice")));
             }

@@ -17,15 +17,15 @@ use super::dumper::{
     StampMode,
 };
 use super::format::SessionFile;
-use crate::yarp::net::nameclient::NameClient;
-use crate::yarp::net::{self, OutputPort, PortError, PortOptions};
-use crate::yarp::stamp::Stamp;
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 use std::fs::{self, File};
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
+use yarp::{OutputPort, PortError, PortOptions};
+use yarp_proto::stamp::Stamp;
 
 /// Longest `data.log` line accepted (a Bottle line of a 320×240 float image is ~2 MB).
 pub const MAX_LINE_BYTES: u64 = 64 << 20;
@@ -365,7 +365,7 @@ impl PortMap {
     pub fn names_for(&self, streams: &[StreamSource]) -> Result<Vec<String>, ReplayError> {
         let names: Vec<String> = streams.iter().map(|s| self.name_for(s)).collect();
         for (i, n) in names.iter().enumerate() {
-            net::port::validate_name(n)
+            yarp::port::validate_name(n)
                 .map_err(|e| ReplayError::Names(format!("stream {}: {e}", streams[i].folder)))?;
             if let Some(j) = names[..i].iter().position(|m| m == n) {
                 return Err(ReplayError::Names(format!(
@@ -658,13 +658,13 @@ pub struct Prepared {
     /// Envelope to attach (an invalid Stamp for messages recorded without one).
     pub envelope: Option<Stamp>,
     /// The body.
-    pub payload: net::Payload,
+    pub payload: yarp::Payload,
 }
 
 /// Where replayed messages go: one output per stream.
 pub trait MessageSink: Sync {
     /// Sends one message on stream `stream`'s output.
-    fn send(&self, stream: usize, payload: net::Payload, envelope: Option<Stamp>);
+    fn send(&self, stream: usize, payload: yarp::Payload, envelope: Option<Stamp>);
 
     /// Resolves when stream `stream`'s readers can take another message without any being
     /// dropped (for [`Pace::Readers`]).
@@ -676,9 +676,9 @@ pub trait MessageSink: Sync {
 /// the envelope made explicit.
 pub fn prepare(item: Scheduled, folders: &[DumpFolder]) -> Result<Prepared, DumpError> {
     let payload = match &item.entry.payload {
-        Payload::Bottle(b) => net::Payload::from(b),
+        Payload::Bottle(b) => yarp::Payload::from(b),
         Payload::Image { .. } => {
-            net::Payload::from(folders[item.stream].load_image_as_received(&item.entry)?)
+            yarp::Payload::from(folders[item.stream].load_image_as_received(&item.entry)?)
         }
     };
     Ok(Prepared {
@@ -851,7 +851,7 @@ impl PortSink {
 }
 
 impl MessageSink for PortSink {
-    fn send(&self, stream: usize, payload: net::Payload, envelope: Option<Stamp>) {
+    fn send(&self, stream: usize, payload: yarp::Payload, envelope: Option<Stamp>) {
         self.ports[stream].write(payload, envelope);
     }
 

@@ -7,7 +7,7 @@
 //! allocation per frame.
 
 use super::motion::{rotate, Attitude, GlassState, Scene, Vec3, TABLE_Z};
-use crate::yarp::image::{Image, PixelCode};
+use yarp_proto::image::{Image, PixelCode};
 
 /// Frame width in pixels.
 pub const WIDTH: u32 = 320;

@@ -30,14 +30,14 @@ use crate::session::dumper::{DumpError, DumpOptions, DumpType, DumpWriter};
 use crate::session::format::{
     SessionError, SessionFile, Source, StreamEntry, StreamKind, TrialEntry, FORMAT_VERSION,
 };
-use crate::yarp::bottle::{Bottle, Value};
-use crate::yarp::floattext::FloatText;
-use crate::yarp::stamp::Stamp;
 use motion::{MarkerSampler, SubjectTraits, Timeline};
 use params::SynthParams;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::floattext::FloatText;
+use yarp_proto::stamp::Stamp;
 
 /// What to synthesise.
 #[derive(Clone, Debug)]

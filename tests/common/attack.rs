@@ -7,15 +7,15 @@
 //! The binary is `$CAREFUL_ATTACK_BIN` when set (to measure an older build), else this build's.
 #![allow(dead_code)]
 
-use careful::yarp::bottle::Bottle;
-use careful::yarp::carrier::{encode_connection_header, encode_message, Carrier, TCP_ACK};
-use careful::yarp::command::PortCommand;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::carrier::{encode_connection_header, encode_message, Carrier, TCP_ACK};
+use yarp_proto::command::PortCommand;
 
 /// The `careful` binary under attack.
 pub fn careful_bin() -> PathBuf {

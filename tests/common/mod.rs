@@ -1,3 +1,5 @@
 pub mod attack;
+#[path = "../../crates/yarp/tests/common/real_yarp.rs"]
 pub mod real_yarp;
+#[path = "../../crates/yarp/tests/common/wire.rs"]
 pub mod wire;

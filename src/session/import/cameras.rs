@@ -6,12 +6,12 @@ use crate::session::dumper::{
     self, DumpFolder, DumpOptions, DumpType, DumpWriter, Payload, StampMode,
 };
 use crate::session::format::CameraLayout;
-use crate::yarp::image::PixelCode;
-use crate::yarp::stamp::Stamp;
 use std::collections::BTreeMap;
 use std::fs;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use yarp_proto::image::PixelCode;
+use yarp_proto::stamp::Stamp;
 
 /// Where one camera's frames of one subject come from.
 #[derive(Clone, Debug, PartialEq)]

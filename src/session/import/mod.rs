@@ -108,12 +108,12 @@ use super::format::{
 use crate::experiment::markers::MarkerLayout;
 use crate::experiment::ports::{KEYS_PORT, MOCAP_PORT};
 use crate::experiment::protocol::{Protocol, ProtocolError, Trial};
-use crate::yarp::bottle::{Bottle, Value};
-use crate::yarp::stamp::Stamp;
 use std::collections::BTreeMap;
 use std::fmt;
 use std::fs;
 use std::path::{Path, PathBuf};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::stamp::Stamp;
 
 /// Why an import failed.
 #[derive(Debug, thiserror::Error)]

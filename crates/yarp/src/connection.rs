@@ -1,23 +1,23 @@
 //! One YARP connection over TCP (tcp, fast_tcp, text, text_ack), either side: the acceptor reads
 //! the header and messages and writes replies and acks; the initiator writes the header and
-//! messages and reads replies and acks. Framing is the sans-IO [`crate::yarp::carrier`] code;
+//! messages and reads replies and acks. Framing is the sans-IO [`yarp_proto::carrier`] code;
 //! this file only moves bytes, buffered, with `TCP_NODELAY` on as YARP does.
 
-use crate::yarp::bottle::{Bottle, DecodeError};
-use crate::yarp::bottle::{BottleExtent, BottleLimits};
-use crate::yarp::carrier::{
-    self, decode_connection_header, decode_header_reply, decode_message, decode_tcp_ack,
-    decode_text_ack, encode_connection_header, encode_header_reply, encode_index, sender_port_name,
-    Carrier, ConnectionHeader, FrameError, Limits, Progress, TextMessage, TextReader,
-    PROTOCOL_NOT_FOUND, TCP_ACK, TEXT_ACK,
-};
-use crate::yarp::command::{CommandError, PortCommand};
 use bytes::{Buf, BufMut, Bytes, BytesMut};
 use std::io::IoSlice;
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
+use yarp_proto::bottle::{Bottle, DecodeError};
+use yarp_proto::bottle::{BottleExtent, BottleLimits};
+use yarp_proto::carrier::{
+    self, decode_connection_header, decode_header_reply, decode_message, decode_tcp_ack,
+    decode_text_ack, encode_connection_header, encode_header_reply, encode_index, sender_port_name,
+    Carrier, ConnectionHeader, FrameError, Limits, Progress, TextMessage, TextReader,
+    PROTOCOL_NOT_FOUND, TCP_ACK, TEXT_ACK,
+};
+use yarp_proto::command::{CommandError, PortCommand};
 
 /// Read buffer growth per read call while a frame's bytes arrive: at most what is missing, at
 /// most as much again as has already arrived, at least this; buffers grow with data that

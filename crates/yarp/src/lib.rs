@@ -1,12 +1,12 @@
 //! The tokio layer of the YARP protocol: connections, ports, RPC, the name-server client and
-//! the embedded name server, over the sans-IO codecs; `admin` is the pure admin dialogue every
-//! port answers.
+//! the embedded name server, over the sans-IO codecs of `yarp_proto`.
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
 //!
 //! Typical use: `OutputPort::open("/me/out:o", &names, PortOptions::default())`, then
 //! `port.write(&bottle, Some(stamp))`; `InputPort::open(…)` and `port.read().await`;
 //! `RpcServer::open(name, &names, opts, |req| reply)`; `RpcClient::connect(…).call(&req)`.
 
-pub mod admin;
 pub mod connection;
 pub mod nameclient;
 pub mod nameserver;

@@ -8,12 +8,12 @@ use super::port::{
     HandlerThread, NameClient, PortError, PortHandle, PortOptions, Role, RpcHandler,
 };
 pub use super::remote::{admin_call, admin_call_at, connect, disconnect, lookup};
-use crate::yarp::bottle::Bottle;
-use crate::yarp::carrier::{Carrier, Limits};
-use crate::yarp::command::PortCommand;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
+use yarp_proto::bottle::Bottle;
+use yarp_proto::carrier::{Carrier, Limits};
+use yarp_proto::command::PortCommand;
 
 /// A port that answers requests: each `d` message's Bottle goes to the handler, whose result is
 /// the reply (on every reply-capable carrier). Refuses `[add]`.

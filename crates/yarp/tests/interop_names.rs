@@ -6,8 +6,8 @@
 
 mod common;
 
-use careful::yarp::net::nameclient::NameClient;
 use common::real_yarp::{free_port_block, require_yarp, YarpWorld};
+use yarp::nameclient::NameClient;
 
 fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()

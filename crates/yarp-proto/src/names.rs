@@ -527,7 +527,7 @@ pub enum FramingError {
 #[derive(Clone, Debug)]
 pub struct LineReader {
     current: Vec<u8>,
-    rules: crate::yarp::carrier::LineRules,
+    rules: crate::carrier::LineRules,
     ready: std::collections::VecDeque<String>,
     /// The quote and bracket balance of `partial_message`, kept so no line is scanned twice.
     balance: super::text::TextBalance,

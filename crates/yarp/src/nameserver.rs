@@ -6,7 +6,7 @@
 //! the same bytes on the server side), and (C) the ordinary port protocol: the `CONNACK`/`CONNECT`
 //! text carriers and the `tcp`/`fast_tcp` binary carriers carrying a `d` data message. All
 //! decisions live in the sans-IO [`NameDb`], the framing in the shared sans-IO codecs
-//! ([`crate::yarp::carrier`], [`crate::yarp::command`], the text [`LineReader`]); this module
+//! ([`yarp_proto::carrier`], [`yarp_proto::command`], the text [`LineReader`]); this module
 //! only moves bytes and bounds them.
 //!
 //! Every read is bounded (line length, message size, what the parsed request may cost), a
@@ -18,16 +18,6 @@
 
 use super::connection::{parse_text_bottle, rejoin, PARSE_OFF_WORKER};
 use super::warnings::PeerWarnings;
-use crate::yarp::bottle::{Bottle, BottleLimits, DecodeError, Vocab};
-use crate::yarp::carrier::{
-    decode_message, decode_sender_name, encode_header_reply, sender_port_name, Carrier, FrameError,
-    Limits, Progress, TCP_ACK, TEXT_ACK,
-};
-use crate::yarp::command::{CommandError, PortCommand};
-use crate::yarp::names::{
-    FramingError, LineReader, NameDb, NameDbError, NameSerFilter, Registration, Reply,
-    DEFAULT_NAMESPACE,
-};
 use bytes::{Bytes, BytesMut};
 use std::io;
 use std::net::{IpAddr, SocketAddr};
@@ -39,6 +29,16 @@ use tokio::sync::{watch, Semaphore};
 use tokio::task::JoinSet;
 use tokio::time::Instant;
 use tracing::{debug, warn};
+use yarp_proto::bottle::{Bottle, BottleLimits, DecodeError, Vocab};
+use yarp_proto::carrier::{
+    decode_message, decode_sender_name, encode_header_reply, sender_port_name, Carrier, FrameError,
+    Limits, Progress, TCP_ACK, TEXT_ACK,
+};
+use yarp_proto::command::{CommandError, PortCommand};
+use yarp_proto::names::{
+    FramingError, LineReader, NameDb, NameDbError, NameSerFilter, Registration, Reply,
+    DEFAULT_NAMESPACE,
+};
 
 /// Largest read-buffer growth per read call on the tcp carriers.
 const READ_CHUNK: usize = 64 * 1024;
@@ -630,7 +630,7 @@ async fn serve_text(
 }
 
 /// Buffered binary input for the tcp carriers: bytes are read until a sans-IO decoder of
-/// [`crate::yarp::carrier`] completes a frame (the decoders check every length field against
+/// [`yarp_proto::carrier`] completes a frame (the decoders check every length field against
 /// the limits before the bytes it announces are awaited).
 struct FrameInput {
     buf: BytesMut,

@@ -2,9 +2,9 @@
 //! it, and FIFO readers.
 #![allow(dead_code)]
 
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::nameserver::{NameServer, NameServerHandle};
-use careful::yarp::net::{InputPolicy, InputPort, PortOptions};
+use yarp::nameclient::NameClient;
+use yarp::nameserver::{NameServer, NameServerHandle};
+use yarp::{InputPolicy, InputPort, PortOptions};
 
 /// The embedded name server on loopback port 0, and a client for it.
 pub async fn loopback_names() -> (NameServerHandle, NameClient) {

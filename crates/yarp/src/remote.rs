@@ -3,15 +3,15 @@
 //! `yarp connect`/`yarp disconnect`. Below both [`super::port`] and [`super::rpc`], which use
 //! it, so neither depends on the other for it.
 
-use super::admin::{self, AdminRequest, Direction};
 use super::connection::{Connection, ConnectionError};
 use super::nameclient::{NameClient, NameClientError};
-use crate::yarp::bottle::Bottle;
-use crate::yarp::carrier::{Carrier, Limits};
-use crate::yarp::command::PortCommand;
-use crate::yarp::names::Registration;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::Duration;
+use yarp_proto::admin::{self, AdminRequest, Direction};
+use yarp_proto::bottle::Bottle;
+use yarp_proto::carrier::{Carrier, Limits};
+use yarp_proto::command::PortCommand;
+use yarp_proto::names::Registration;
 
 /// Why a port operation failed.
 #[derive(Debug, thiserror::Error)]

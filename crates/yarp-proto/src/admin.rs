@@ -4,8 +4,8 @@
 //!
 //! Pure: parsing requests and building replies. The ports ([`super::port`]) decide what to do.
 
-use crate::yarp::bottle::{Bottle, Value, Vocab};
-use crate::yarp::carrier::Carrier;
+use crate::bottle::{Bottle, Value, Vocab};
+use crate::carrier::Carrier;
 
 /// Which side of a port a listing or route is about.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -7,17 +7,17 @@
 //! Transports (B) (`NAME_SER` carrier) and (C) (`CONNACK` text, or `tcp` binary with a `d`
 //! message) can be chosen with [`NameClient::with_transport`]; the reply is read in full on all.
 
-use crate::yarp::bottle::Bottle;
-use crate::yarp::conf::{self, ConfEnv, ConfError};
-use crate::yarp::names::{
-    is_final_reply_line, Command, Registration, RegistrationError, Request, END_OF_MESSAGE,
-    NAME_SER_MAGIC,
-};
 use std::io;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
+use yarp_proto::bottle::Bottle;
+use yarp_proto::conf::{self, ConfEnv, ConfError};
+use yarp_proto::names::{
+    is_final_reply_line, Command, Registration, RegistrationError, Request, END_OF_MESSAGE,
+    NAME_SER_MAGIC,
+};
 
 /// How long to wait for the TCP connection (YARP's name client uses 10 s).
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
@@ -111,7 +111,7 @@ impl NameClient {
             host: host.into(),
             port,
             origin: "given".into(),
-            namespace: crate::yarp::names::DEFAULT_NAMESPACE.into(),
+            namespace: yarp_proto::names::DEFAULT_NAMESPACE.into(),
             transport: Transport::Raw,
             connect_timeout: CONNECT_TIMEOUT,
             reply_timeout: CONNECT_TIMEOUT,

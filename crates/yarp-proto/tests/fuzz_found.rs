@@ -4,9 +4,9 @@
 //! the same thing. The tests pin those rules, so a change that breaks them is noticed here, and
 //! the fuzz targets check their round trips only where the format allows one.
 
-use careful::yarp::bottle::{Bottle, Value, Vocab};
-use careful::yarp::carrier::{decode_index, encode_index, FrameError, Limits, Progress};
-use careful::yarp::command::PortCommand;
+use yarp_proto::bottle::{Bottle, Value, Vocab};
+use yarp_proto::carrier::{decode_index, encode_index, FrameError, Limits, Progress};
+use yarp_proto::command::PortCommand;
 
 /// bottle_text, input `[\0\0\0l\0\0\0\0\0t] …`: a vocab's NUL bytes are packed into its code,
 /// and printing skips them (YARP's `Vocab32::decode`), so the printed `[l]` reads back as

@@ -5,19 +5,19 @@
 
 mod common;
 
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::carrier::{yarp_number, Carrier, Limits, TCP_ACK};
-use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::connection::Connection;
-use careful::yarp::net::nameserver::NameServerHandle;
-use careful::yarp::net::port::NameClient;
-use careful::yarp::net::rpc::{self, admin_call, RpcClient};
-use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions, RpcServer};
-use careful::yarp::stamp::Stamp;
 use common::wire::{fifo_reader, loopback_names};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
+use yarp::connection::Connection;
+use yarp::nameserver::NameServerHandle;
+use yarp::port::NameClient;
+use yarp::rpc::{self, admin_call, RpcClient};
+use yarp::{InputPolicy, InputPort, OutputPort, PortOptions, RpcServer};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::{yarp_number, Carrier, Limits, TCP_ACK};
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 const WAIT: Duration = Duration::from_secs(10);
 
@@ -208,7 +208,7 @@ async fn connection_pair(carrier: Carrier, sender: &str) -> (Connection, Connect
 /// the connection read them into. Both sides are our `Connection`, on real loopback TCP.
 #[tokio::test]
 async fn image_frames_are_read_without_copying_their_pixels() {
-    use careful::yarp::net::Payload;
+    use yarp::Payload;
     let packed: Vec<u8> = (0..320 * 240 * 3).map(|i| (i % 253) as u8).collect();
     let img = Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap();
     let payload = Payload::from(&img);
@@ -219,7 +219,7 @@ async fn image_frames_are_read_without_copying_their_pixels() {
         let send = async {
             for _ in 0..FRAMES {
                 writer
-                    .write_message(&careful::yarp::command::PortCommand::data(), &blocks)
+                    .write_message(&yarp_proto::command::PortCommand::data(), &blocks)
                     .await
                     .unwrap();
             }
@@ -256,7 +256,7 @@ async fn image_frames_are_read_without_copying_their_pixels() {
 /// the reply scanner could not say how much it lacked); so is a long line on a text carrier.
 #[tokio::test]
 async fn large_replies_and_text_lines_are_read_in_few_socket_reads() {
-    use careful::yarp::command::PortCommand;
+    use yarp_proto::command::PortCommand;
     let blob = Bottle::new()
         .with("a".repeat(320 * 240 * 3))
         .with(Bottle::new().with("b".repeat(100_000)).with(7));

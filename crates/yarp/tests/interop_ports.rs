@@ -7,17 +7,17 @@
 
 mod common;
 
-use careful::yarp::bottle::{Bottle, Value, Vocab};
-use careful::yarp::carrier::Carrier;
-use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::rpc::{self, RpcClient, RpcServer};
-use careful::yarp::net::{InputPolicy, InputPort, OutputPort, PortOptions};
-use careful::yarp::stamp::Stamp;
 use common::real_yarp::{
     close_stdin, free_port_block, require_yarp, send_line, wait_for_port, Lines, YarpWorld,
 };
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
+use yarp::rpc::{self, RpcClient, RpcServer};
+use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp_proto::bottle::{Bottle, Value, Vocab};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()

@@ -1165,7 +1165,7 @@ mod tests {
     #[test]
     fn nesting_at_the_limit_parses_and_past_it_is_refused() {
         let limits = BottleLimits::default();
-        let deepest = crate::yarp::bottle::MAX_DEPTH - 1;
+        let deepest = crate::bottle::MAX_DEPTH - 1;
         let b = Bottle::from_text(&nested(deepest), &limits).unwrap();
         assert_eq!(depth_of(&b), deepest);
         assert_eq!(

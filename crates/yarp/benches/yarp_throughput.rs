@@ -17,14 +17,14 @@
 //!
 //! Run: `cargo bench --bench yarp_throughput` (set `BENCH_QUICK=1` for a short run).
 
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::carrier::Carrier;
-use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::nameclient::NameClient;
-use careful::yarp::net::nameserver::NameServer;
-use careful::yarp::net::rpc::{RpcClient, RpcServer};
-use careful::yarp::net::{InputPolicy, InputPort, OutputPort, Payload, PortOptions};
 use std::process::{Command, Stdio};
+use yarp::nameclient::NameClient;
+use yarp::nameserver::NameServer;
+use yarp::rpc::{RpcClient, RpcServer};
+use yarp::{InputPolicy, InputPort, OutputPort, Payload, PortOptions};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::Carrier;
+use yarp_proto::image::{Image, PixelCode};
 
 #[path = "../tests/common/real_yarp.rs"]
 mod real_yarp;
@@ -244,7 +244,7 @@ impl RealYarp {
         c.env("YARP_QUIET", "1")
             .arg(concat!(
                 env!("CARGO_MANIFEST_DIR"),
-                "/scripts/bench_yarp.py"
+                "/../../scripts/bench_yarp.py"
             ))
             .args(args)
             .stderr(Stdio::null());

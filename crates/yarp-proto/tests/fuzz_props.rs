@@ -3,15 +3,15 @@
 //! decoder returns is never larger than its input; length fields above the limit are refused
 //! from the header alone, before any payload arrives.
 
-use careful::yarp::bottle::{Bottle, Value, Vocab};
-use careful::yarp::carrier::{
+use proptest::prelude::*;
+use yarp_proto::bottle::{Bottle, Value, Vocab};
+use yarp_proto::carrier::{
     decode_connection_header, decode_header_reply, decode_index, decode_line, decode_message,
     decode_sender_name, decode_tcp_ack, decode_text_ack, decode_text_bottle, decode_text_message,
     encode_index, encode_message, yarp_number, Carrier, FrameError, Limits, Progress,
 };
-use careful::yarp::command::PortCommand;
-use careful::yarp::image::Image;
-use proptest::prelude::*;
+use yarp_proto::command::PortCommand;
+use yarp_proto::image::Image;
 
 fn vocab_word() -> impl Strategy<Value = Vocab> {
     "[a-z]{1,4}".prop_map(|s| Vocab::new(&s))
@@ -173,7 +173,7 @@ proptest! {
         tail in proptest::collection::vec(any::<u8>(), 0..200),
     ) {
         // A valid connection header, then garbage: the decoders reject or wait, never panic.
-        let mut wire = careful::yarp::carrier::encode_connection_header(carrier, "/fuzz").unwrap();
+        let mut wire = yarp_proto::carrier::encode_connection_header(carrier, "/fuzz").unwrap();
         let head = wire.len();
         wire.extend_from_slice(&tail);
         let (_, used) = decode_connection_header(&wire).unwrap().done().unwrap();

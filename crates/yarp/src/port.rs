@@ -6,17 +6,10 @@
 //! Every connection runs in its own task; a connection that breaks the protocol is closed with
 //! one `tracing` line and the port keeps serving the others.
 
-use super::admin::{self, AdminRequest, Direction, Route};
 use super::connection::{Connection, ConnectionError, Incoming};
 pub use super::nameclient::{NameClient, NameClientError};
 pub use super::remote::{registration_addr, validate_name, PortError, RouteError};
 use super::warnings::PeerWarnings;
-use crate::yarp::bottle::{Bottle, DecodeError};
-use crate::yarp::carrier::{Carrier, Limits};
-use crate::yarp::command::PortCommand;
-use crate::yarp::image::{Image, ImageError};
-pub use crate::yarp::names::Registration;
-use crate::yarp::stamp::Stamp;
 use bytes::Bytes;
 use std::collections::VecDeque;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
@@ -26,6 +19,13 @@ use std::time::{Duration, SystemTime};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{watch, Notify, Semaphore};
 use tokio::task::JoinHandle;
+use yarp_proto::admin::{self, AdminRequest, Direction, Route};
+use yarp_proto::bottle::{Bottle, DecodeError};
+use yarp_proto::carrier::{Carrier, Limits};
+use yarp_proto::command::PortCommand;
+use yarp_proto::image::{Image, ImageError};
+pub use yarp_proto::names::Registration;
+use yarp_proto::stamp::Stamp;
 
 /// How an input port keeps messages its reader has not taken yet.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

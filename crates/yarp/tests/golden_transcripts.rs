@@ -13,19 +13,19 @@
 
 mod common;
 
-use careful::yarp::bottle::{Bottle, Value};
-use careful::yarp::carrier::{
+use std::collections::HashMap;
+use std::path::PathBuf;
+use yarp_proto::admin::{self, AdminRequest, Direction, Route};
+use yarp_proto::bottle::{Bottle, Value};
+use yarp_proto::carrier::{
     self, decode_connection_header, decode_header_reply, decode_index, decode_tcp_ack,
     decode_text_ack, decode_text_bottle, decode_text_message, encode_connection_header,
     encode_header_reply, encode_message, Carrier, ConnectionHeader, Limits, Progress, TCP_ACK,
     TEXT_ACK,
 };
-use careful::yarp::command::PortCommand;
-use careful::yarp::image::{Image, PixelCode};
-use careful::yarp::net::admin::{self, AdminRequest, Direction, Route};
-use careful::yarp::stamp::Stamp;
-use std::collections::HashMap;
-use std::path::PathBuf;
+use yarp_proto::command::PortCommand;
+use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
 // ---------------------------------------------------------------------------------------------
 // Transcript parser: `=== connection N: initiator port A -> acceptor port B`, then segments
@@ -105,7 +105,7 @@ fn parse_transcript(text: &str, file: &str) -> Vec<Connection> {
 }
 
 fn vectors_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("proto/vectors")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../proto/vectors")
 }
 
 fn load(name: &str) -> (Vec<Connection>, HashMap<String, String>) {
@@ -357,7 +357,7 @@ fn check_admin(ctx: &str, m: &Received, a: &Answer, c: &Connection, names: &Hash
         }
         AdminRequest::Del(dest) => admin::del_reply::<String, _>(
             Ok(admin::removed_output_text(me, dest)),
-            Err(careful::yarp::net::RouteError::NoSuchInput(dest.clone())),
+            Err(yarp::RouteError::NoSuchInput(dest.clone())),
         ),
         other => panic!("{ctx}: unexpected admin request {other:?}"),
     };
@@ -568,10 +568,10 @@ fn transcript_parser_sees_every_connection() {
 mod replay {
     use super::*;
     use crate::common::wire::{fifo_reader, loopback_names};
-    use careful::yarp::net::{OutputPort, PortOptions};
     use std::time::Duration;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio::net::TcpStream;
+    use yarp::{OutputPort, PortOptions};
 
     const WAIT: Duration = Duration::from_secs(10);
 
@@ -671,7 +671,7 @@ mod replay {
         let names_map = port_names(&conns);
         let (ns, names) = loopback_names().await;
         // The server of the scenario: replies `ack <first word>`, as the capture's RpcServer.
-        let srv = careful::yarp::net::RpcServer::open(
+        let srv = yarp::RpcServer::open(
             "/cap/rpc/srv",
             &names,
             PortOptions::default(),

@@ -1,0 +1,2 @@
+pub mod real_yarp;
+pub mod wire;

@@ -13,9 +13,9 @@ use careful::session::replay::{
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServer;
-use yarp::port::NameClient;
-use yarp::PortOptions;
+use yarp::port::PortOptions;
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::stamp::Stamp;
 

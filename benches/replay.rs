@@ -16,9 +16,10 @@ use careful::session::replay::{
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
+use yarp::input::InputPort;
+use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServer;
-use yarp::port::NameClient;
-use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp::port::{InputPolicy, PortOptions};
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};

@@ -38,10 +38,10 @@ use careful::session::replay::{play, Pace, PortSink, ReplayOptions, Schedule, St
 use careful::synth::{self, SynthConfig};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServer;
-use yarp::rpc;
-use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp::port::{InputPolicy, PortOptions};
 use yarp_proto::carrier::Carrier;
 
 fn models_dir() -> PathBuf {
@@ -190,7 +190,7 @@ async fn run_on(
     let watch = InputPort::open(&format!("{name}/bench/watch:i"), names, fifo())
         .await
         .unwrap();
-    rpc::connect(
+    yarp::remote::connect(
         names,
         &ServicePort::Prediction.name(name),
         watch.name(),
@@ -210,7 +210,7 @@ async fn run_on(
             ports::CAMERA_PORT => ServicePort::Camera,
             _ => ServicePort::Keys,
         };
-        rpc::connect(names, port.name(), &to.name(name), Some(Carrier::Tcp))
+        yarp::remote::connect(names, port.name(), &to.name(name), Some(Carrier::Tcp))
             .await
             .unwrap();
     }

@@ -290,7 +290,7 @@ async fn conf_discovery_leads_the_client_to_the_server() {
         port: h.local_addr().port(),
         mode: "yarp".into(),
     };
-    conf::write_conf(&env.conf_path(&env.namespace()), &addr).unwrap();
+    yarp::conf::write_conf(&env.conf_path(&yarp::conf::namespace(&env)), &addr).unwrap();
     let c = NameClient::from_conf(&env).unwrap();
     assert_eq!(c.conf_path(), Some(dir.path().join("yarp.conf")));
     let root = c
@@ -535,7 +535,7 @@ proptest! {
         if lines.push(&kept).is_ok() {
             while let Ok(Some(text)) = lines.pop_text_bottle() {
                 let cmd = Bottle::parse_text(&text);
-                let mut db = yarp_proto::names::NameDb::new("/root", "127.0.0.1", 10000);
+                let mut db = yarp_proto::name_db::NameDb::new("/root", "127.0.0.1", 10000);
                 let reply = db.apply(&cmd, Some("127.0.0.1")).unwrap();
                 let _ = reply.render(true);
                 let _ = reply.render(false);

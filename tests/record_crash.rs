@@ -22,9 +22,9 @@ use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::sync::Mutex;
 use std::time::{Duration, Instant, SystemTime};
+use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServer;
-use yarp::port::NameClient;
-use yarp::PortOptions;
+use yarp::port::PortOptions;
 use yarp_proto::stamp::Stamp;
 
 mod common;
@@ -52,7 +52,7 @@ struct LoggedSink<'a> {
 type Sent = (usize, Stamp, Instant, SystemTime);
 
 impl MessageSink for LoggedSink<'_> {
-    fn send(&self, stream: usize, payload: yarp::Payload, envelope: Option<Stamp>) {
+    fn send(&self, stream: usize, payload: yarp::message::Payload, envelope: Option<Stamp>) {
         self.inner.send(stream, payload, envelope);
         let stamp = envelope.unwrap_or(Stamp::INVALID);
         self.sent

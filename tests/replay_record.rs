@@ -14,10 +14,11 @@ use careful::session::replay::{
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
+use yarp::input::InputPort;
+use yarp::nameclient::NameClient;
 use yarp::nameserver::{NameServer, NameServerHandle};
-use yarp::port::NameClient;
+use yarp::port::{InputPolicy, PortOptions};
 use yarp::rpc::RpcClient;
-use yarp::{InputPolicy, InputPort, PortOptions};
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
@@ -889,7 +890,7 @@ async fn recorder_counts_messages_that_do_not_fit_the_stream_type() {
     // counted and reported, never dropped silently.
     let (ns, client) = names().await;
     let out = tempfile::tempdir().unwrap();
-    let sender = yarp::OutputPort::open("/mixed:o", &client, PortOptions::default())
+    let sender = yarp::output::OutputPort::open("/mixed:o", &client, PortOptions::default())
         .await
         .unwrap();
     let recorder = Recorder::start(

@@ -21,10 +21,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tokio::sync::watch;
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
 use yarp::nameserver::{NameServer, NameServerHandle};
-use yarp::rpc;
-use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 
@@ -91,7 +92,7 @@ impl World {
         let watch = InputPort::open("/test/watch:i", &names, fifo())
             .await
             .unwrap();
-        rpc::connect(
+        yarp::remote::connect(
             &names,
             &ServicePort::Prediction.name(DEFAULT_PREFIX),
             watch.name(),
@@ -121,7 +122,7 @@ impl World {
             .collect();
         let sink = PortSink::open(&names, &self.names, fifo()).await.unwrap();
         for (port, name) in sink.ports().iter().zip(&names) {
-            rpc::connect(
+            yarp::remote::connect(
                 &self.names,
                 port.name(),
                 &service_port(name).name(DEFAULT_PREFIX),
@@ -403,11 +404,11 @@ fn a_stream_lost_and_reconnected_mid_session_still_ends_every_trial() {
             // A trial lasts ~5.5 s, at 4× ~1.4 s: lose MoCap for 1 s in the second trial, so
             // the last trials run whole after the reconnection.
             tokio::time::sleep(Duration::from_millis(1500)).await;
-            rpc::disconnect(&w.names, &mocap_writer, &ours)
+            yarp::remote::disconnect(&w.names, &mocap_writer, &ours)
                 .await
                 .unwrap();
             tokio::time::sleep(Duration::from_millis(1000)).await;
-            rpc::connect(&w.names, &mocap_writer, &ours, Some(Carrier::Tcp))
+            yarp::remote::connect(&w.names, &mocap_writer, &ours, Some(Carrier::Tcp))
                 .await
                 .unwrap();
         };
@@ -473,7 +474,7 @@ fn floods_of_bad_messages_are_counted_and_skipped() {
             .await
             .unwrap();
         for p in [ServicePort::Mocap, ServicePort::Camera] {
-            rpc::connect(
+            yarp::remote::connect(
                 &w.names,
                 bad.name(),
                 &p.name(DEFAULT_PREFIX),

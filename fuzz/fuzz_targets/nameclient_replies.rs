@@ -3,8 +3,7 @@
 //! the same whole or in pieces; a registration line round-trips.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use yarp::nameclient::{classic_reply, tcp_reply_lines, ReplyLines};
-use yarp_proto::names::Registration;
+use yarp_proto::names::{classic_reply, tcp_reply_lines, Registration, ReplyLines};
 
 fn lines_of(chunks: &[&[u8]]) -> Vec<String> {
     let mut r = ReplyLines::default();

@@ -4,7 +4,8 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use yarp_proto::bottle::{Bottle, BottleLimits};
-use yarp_proto::names::{LineReader, NameDb, NameSerFilter};
+use yarp_proto::name_db::NameDb;
+use yarp_proto::names::{LineReader, NameSerFilter};
 
 fuzz_target!(|data: &[u8]| {
     let mut db = NameDb::new("/root", "127.0.0.1", 10000);

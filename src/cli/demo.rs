@@ -33,10 +33,12 @@ use clap::Args;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
 use yarp::nameserver::{NameServer, NameServerHandle};
-use yarp::rpc::{self, RpcClient};
-use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::rpc::RpcClient;
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
@@ -154,7 +156,7 @@ async fn demo(args: &DemoArgs, carrier: Carrier, cpus: Option<CpuPlan>) -> anyho
     };
     let out = OutputPort::open("/careful/demo/out:o", &names, opts.clone()).await?;
     let inp = InputPort::open("/careful/demo/in:i", &names, opts).await?;
-    rpc::connect(&names, out.name(), inp.name(), Some(carrier))
+    yarp::remote::connect(&names, out.name(), inp.name(), Some(carrier))
         .await
         .context("connecting the demo ports")?;
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -444,7 +446,7 @@ async fn live_session(
         ..PortOptions::default()
     };
     let watch = InputPort::open("/careful/demo/watch:i", names, opts.clone()).await?;
-    rpc::connect(
+    yarp::remote::connect(
         names,
         &ServicePort::Prediction.name(prefix),
         watch.name(),
@@ -460,7 +462,7 @@ async fn live_session(
             crate::experiment::ports::CAMERA_PORT => ServicePort::Camera,
             _ => continue,
         };
-        rpc::connect(names, port.name(), &to.name(prefix), Some(Carrier::Tcp)).await?;
+        yarp::remote::connect(names, port.name(), &to.name(prefix), Some(Carrier::Tcp)).await?;
     }
     sink.wait_for_readers(Duration::from_secs(5)).await;
     println!("the truth, then the service's answers as they arrive (✓ right, ✗ wrong):");

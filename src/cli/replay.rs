@@ -11,7 +11,7 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
-use yarp::PortOptions;
+use yarp::port::PortOptions;
 use yarp_proto::carrier::Carrier;
 
 /// `careful replay` arguments.

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 use yarp::nameclient::NameClient;
-use yarp::rpc;
+
 use yarp_proto::ini::{Ini, MAX_INI_BYTES};
 
 /// Options of `careful serve`.
@@ -358,7 +358,7 @@ async fn connect_sources(names: NameClient, mut pending: Vec<(String, String)>) 
     while !pending.is_empty() {
         let mut left = Vec::new();
         for (src, dst) in pending {
-            match rpc::connect(&names, &src, &dst, None).await {
+            match yarp::remote::connect(&names, &src, &dst, None).await {
                 Ok(()) => tracing::info!("connected {src} -> {dst}"),
                 Err(e) => {
                     if said.insert(src.clone()) {

@@ -5,9 +5,11 @@ use anyhow::{bail, Context};
 use clap::Args;
 use std::process::ExitCode;
 use std::time::{Duration, SystemTime};
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
-use yarp::rpc::{self, RpcClient};
-use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::rpc::RpcClient;
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::stamp::Stamp;
@@ -242,7 +244,7 @@ pub async fn write(args: WriteArgs) -> anyhow::Result<ExitCode> {
 pub async fn connect(args: ConnectArgs) -> anyhow::Result<ExitCode> {
     let names = args.names.client()?;
     let carrier = args.carrier.as_deref().map(parse_carrier).transpose()?;
-    rpc::connect(&names, &args.source, &args.destination, carrier).await?;
+    yarp::remote::connect(&names, &args.source, &args.destination, carrier).await?;
     println!(
         "Success: added connection from {} to {}",
         args.source, args.destination
@@ -253,7 +255,7 @@ pub async fn connect(args: ConnectArgs) -> anyhow::Result<ExitCode> {
 /// Runs `careful yarp disconnect`.
 pub async fn disconnect(args: DisconnectArgs) -> anyhow::Result<ExitCode> {
     let names = args.names.client()?;
-    rpc::disconnect(&names, &args.source, &args.destination).await?;
+    yarp::remote::disconnect(&names, &args.source, &args.destination).await?;
     println!(
         "Success: removed connection from {} to {}",
         args.source, args.destination

@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use std::process::ExitCode;
 use yarp::nameserver::{NameServer, NameServerConfig};
-use yarp_proto::conf::{self, ConfEnv, ServerAddress, ServerFlags};
+use yarp_proto::conf::{self, ServerAddress, ServerFlags};
 use yarp_proto::names::{Registration, END_OF_MESSAGE};
 
 /// The `careful yarp` sub-commands.
@@ -104,14 +104,14 @@ pub fn run(cmd: YarpCommand) -> anyhow::Result<ExitCode> {
 }
 
 async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
-    let env = ConfEnv::from_process();
-    let namespace = env.namespace();
+    let env = yarp::conf::process_env();
+    let namespace = yarp::conf::namespace(&env);
     let flags = ServerFlags {
         ip: args.ip,
         socket: args.socket,
         write_conf: args.write_conf,
     };
-    let listen = conf::choose_server_listen(&flags, &conf::locate(&env), is_local_host);
+    let listen = conf::choose_server_listen(&flags, &yarp::conf::locate(&env), is_local_host);
     for note in &listen.notes {
         eprintln!("{note}");
     }
@@ -137,7 +137,7 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
             port: addr.port(),
             mode: "yarp".into(),
         };
-        conf::write_conf(&path, &sa)?;
+        yarp::conf::write_conf(&path, &sa)?;
         eprintln!(
             "wrote {} ({})",
             path.display(),

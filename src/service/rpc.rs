@@ -18,8 +18,8 @@
 //! call matches, so `get_status`, `get status` and `[get] "status"` are the same call.
 
 use super::serve::{Control, RpcHook, Status};
+use yarp::port::PortOptions;
 use yarp::rpc::RpcServer;
-use yarp::PortOptions;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
 
 /// A call the port answers.

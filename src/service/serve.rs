@@ -38,8 +38,12 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime};
 use tokio::sync::mpsc;
+use yarp::input::InputPort;
+use yarp::message::Delivery;
 use yarp::nameclient::NameClient;
-use yarp::{Delivery, InputPolicy, InputPort, OutputPort, PortError, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::remote::PortError;
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
 

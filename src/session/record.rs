@@ -26,8 +26,12 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 use tokio::sync::{mpsc, watch};
+use yarp::input::InputPort;
+use yarp::message::Delivery;
 use yarp::nameclient::NameClient;
-use yarp::{rpc, Delivery, InputPolicy, InputPort, PortError, PortOptions};
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::remote::PortError;
+
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::Image;
 
@@ -230,7 +234,7 @@ impl Recorder {
     pub async fn start(names: &NameClient, opts: RecordOptions) -> Result<Recorder, RecordError> {
         let mut seen = BTreeSet::new();
         for s in &opts.sources {
-            yarp::port::validate_name(s).map_err(|e| RecordError::Source(e.to_string()))?;
+            yarp::remote::validate_name(s).map_err(|e| RecordError::Source(e.to_string()))?;
             if !seen.insert(s.clone()) {
                 return Err(RecordError::Source(format!("{s} is given twice")));
             }
@@ -491,7 +495,7 @@ impl Pump {
         for s in &known {
             let r = tokio::time::timeout(
                 self.close_timeout,
-                rpc::disconnect(&self.names, s, port.name()),
+                yarp::remote::disconnect(&self.names, s, port.name()),
             )
             .await;
             if !matches!(r, Ok(Ok(()))) {

@@ -24,7 +24,9 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use yarp::nameclient::NameClient;
-use yarp::{OutputPort, PortError, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::PortOptions;
+use yarp::remote::PortError;
 use yarp_proto::stamp::Stamp;
 
 /// Longest `data.log` line accepted (a Bottle line of a 320×240 float image is ~2 MB).
@@ -365,7 +367,7 @@ impl PortMap {
     pub fn names_for(&self, streams: &[StreamSource]) -> Result<Vec<String>, ReplayError> {
         let names: Vec<String> = streams.iter().map(|s| self.name_for(s)).collect();
         for (i, n) in names.iter().enumerate() {
-            yarp::port::validate_name(n)
+            yarp::remote::validate_name(n)
                 .map_err(|e| ReplayError::Names(format!("stream {}: {e}", streams[i].folder)))?;
             if let Some(j) = names[..i].iter().position(|m| m == n) {
                 return Err(ReplayError::Names(format!(
@@ -658,13 +660,13 @@ pub struct Prepared {
     /// Envelope to attach (an invalid Stamp for messages recorded without one).
     pub envelope: Option<Stamp>,
     /// The body.
-    pub payload: yarp::Payload,
+    pub payload: yarp::message::Payload,
 }
 
 /// Where replayed messages go: one output per stream.
 pub trait MessageSink: Sync {
     /// Sends one message on stream `stream`'s output.
-    fn send(&self, stream: usize, payload: yarp::Payload, envelope: Option<Stamp>);
+    fn send(&self, stream: usize, payload: yarp::message::Payload, envelope: Option<Stamp>);
 
     /// Resolves when stream `stream`'s readers can take another message without any being
     /// dropped (for [`Pace::Readers`]).
@@ -676,9 +678,9 @@ pub trait MessageSink: Sync {
 /// the envelope made explicit.
 pub fn prepare(item: Scheduled, folders: &[DumpFolder]) -> Result<Prepared, DumpError> {
     let payload = match &item.entry.payload {
-        Payload::Bottle(b) => yarp::Payload::from(b),
+        Payload::Bottle(b) => yarp::message::Payload::from(b),
         Payload::Image { .. } => {
-            yarp::Payload::from(folders[item.stream].load_image_as_received(&item.entry)?)
+            yarp::message::Payload::from(folders[item.stream].load_image_as_received(&item.entry)?)
         }
     };
     Ok(Prepared {
@@ -851,7 +853,7 @@ impl PortSink {
 }
 
 impl MessageSink for PortSink {
-    fn send(&self, stream: usize, payload: yarp::Payload, envelope: Option<Stamp>) {
+    fn send(&self, stream: usize, payload: yarp::message::Payload, envelope: Option<Stamp>) {
         self.ports[stream].write(payload, envelope);
     }
 

@@ -7,9 +7,9 @@
 //! namespace with every non-alphanumeric character turned into `_`, plus `.conf`. The file holds
 //! `HOST PORT [MODE]` (what servers write) or an ini `[name]` group with `host`, `port`, `mode`.
 //!
-//! The environment is passed in as a [`ConfEnv`] value so that callers (and tests) decide
-//! where it comes from; nothing here reads or changes the process environment except
-//! [`ConfEnv::from_process`].
+//! Pure: the environment comes in as a [`ConfEnv`] value and file contents as text, so callers
+//! (and tests) decide where they come from. Reading the process environment and the files is
+//! `yarp::conf`.
 
 use super::bottle::Bottle;
 use super::names::DEFAULT_NAMESPACE;
@@ -39,17 +39,6 @@ fn non_empty(v: &Option<String>) -> Option<&str> {
 }
 
 impl ConfEnv {
-    /// Reads the values from the process environment.
-    pub fn from_process() -> ConfEnv {
-        let get = |k: &str| std::env::var(k).ok();
-        ConfEnv {
-            yarp_namespace: get("YARP_NAMESPACE"),
-            yarp_config_home: get("YARP_CONFIG_HOME"),
-            xdg_config_home: get("XDG_CONFIG_HOME"),
-            home: get("HOME"),
-        }
-    }
-
     /// An environment where only `YARP_CONFIG_HOME` is set (handy for isolated set-ups).
     pub fn with_config_home(dir: impl AsRef<Path>) -> ConfEnv {
         ConfEnv {
@@ -78,14 +67,21 @@ impl ConfEnv {
         }
     }
 
-    /// The active namespace: first element of `YARP_NAMESPACE`, else of `yarp_namespace.conf`,
-    /// else `/root`. An unreadable namespace file counts as absent, as in YARP.
-    pub fn namespace(&self) -> String {
-        let text = match non_empty(&self.yarp_namespace) {
-            Some(s) => s.to_string(),
-            None => std::fs::read_to_string(self.config_file(NAMESPACE_FILE)).unwrap_or_default(),
-        };
-        match Bottle::parse_text(&text).get(0).and_then(|v| v.as_str()) {
+    /// The namespace file to read, or `None` when `YARP_NAMESPACE` names the namespace (the
+    /// file is then not consulted).
+    pub fn namespace_file(&self) -> Option<PathBuf> {
+        match non_empty(&self.yarp_namespace) {
+            Some(_) => None,
+            None => Some(self.config_file(NAMESPACE_FILE)),
+        }
+    }
+
+    /// The active namespace: first element of `YARP_NAMESPACE`, else of the namespace file's
+    /// text (`file`, what [`ConfEnv::namespace_file`] holds; `None` when it is absent or
+    /// unreadable, which YARP treats alike), else `/root`.
+    pub fn namespace_from(&self, file: Option<&str>) -> String {
+        let text = non_empty(&self.yarp_namespace).or(file).unwrap_or_default();
+        match Bottle::parse_text(text).get(0).and_then(|v| v.as_str()) {
             Some(s) if !s.is_empty() => s.to_string(),
             _ => DEFAULT_NAMESPACE.to_string(),
         }
@@ -130,7 +126,7 @@ impl fmt::Display for ServerAddress {
 /// Why a conf file could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfError {
-    /// The file could not be read.
+    /// The file could not be read (by `yarp::conf`).
     #[error("cannot read {path}: {cause}")]
     Read {
         /// The file.
@@ -138,7 +134,7 @@ pub enum ConfError {
         /// The cause (shown in the message, so not chained as a source).
         cause: std::io::Error,
     },
-    /// The file could not be written.
+    /// The file could not be written (by `yarp::conf`).
     #[error("cannot write {path}: {cause}")]
     Write {
         /// The file.
@@ -254,7 +250,7 @@ pub fn format_conf(addr: &ServerAddress) -> String {
     format!("{} {} {}\n", addr.host, addr.port, mode)
 }
 
-/// A conf file found and read.
+/// A conf file found and read (what `yarp::conf::locate` returns).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct LocatedServer {
     /// The namespace (the server's port name).
@@ -263,36 +259,6 @@ pub struct LocatedServer {
     pub path: PathBuf,
     /// What the file says.
     pub address: ServerAddress,
-}
-
-/// Finds and reads the conf file of the active namespace.
-pub fn locate(env: &ConfEnv) -> Result<LocatedServer, ConfError> {
-    let namespace = env.namespace();
-    let path = env.conf_path(&namespace);
-    let text = std::fs::read_to_string(&path).map_err(|cause| ConfError::Read {
-        path: path.clone(),
-        cause,
-    })?;
-    let address = parse_conf(&text, &path)?;
-    Ok(LocatedServer {
-        namespace,
-        path,
-        address,
-    })
-}
-
-/// Writes the plain form to `path`, creating its directory.
-pub fn write_conf(path: &Path, addr: &ServerAddress) -> Result<(), ConfError> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|cause| ConfError::Write {
-            path: path.to_path_buf(),
-            cause,
-        })?;
-    }
-    std::fs::write(path, format_conf(addr)).map_err(|cause| ConfError::Write {
-        path: path.to_path_buf(),
-        cause,
-    })
 }
 
 /// The address a name server listens on when the command line does not say: loopback.
@@ -324,7 +290,7 @@ pub struct ServerListen {
 /// start: a flag wins; without one, the conf file of the namespace gives the port, and its host
 /// when `is_local(host)` (an address of this machine, so we can listen on it); otherwise
 /// `127.0.0.1:10000`. Every time the flags and the file disagree a note says which won and
-/// what clients that read the file will do. `found` is what [`locate`] returned.
+/// what clients that read the file will do. `found` is what `yarp::conf::locate` returned.
 pub fn choose_server_listen(
     flags: &ServerFlags,
     found: &Result<LocatedServer, ConfError>,
@@ -453,19 +419,24 @@ mod tests {
 
     #[test]
     fn namespace_sources() {
-        let dir = tempfile::tempdir().unwrap();
-        let d = dir.path().to_str().unwrap();
-        assert_eq!(env(None, Some(d), None, None).namespace(), "/root");
-        std::fs::write(dir.path().join(NAMESPACE_FILE), "/from/file\n").unwrap();
-        assert_eq!(env(None, Some(d), None, None).namespace(), "/from/file");
+        let e = env(None, Some("/c"), None, None);
         assert_eq!(
-            env(Some("/env/ns /extra"), Some(d), None, None).namespace(),
-            "/env/ns"
+            e.namespace_file(),
+            Some(PathBuf::from("/c/yarp_namespace.conf"))
         );
-        assert_eq!(env(Some(""), Some(d), None, None).namespace(), "/from/file");
+        assert_eq!(e.namespace_from(None), "/root");
+        assert_eq!(e.namespace_from(Some("")), "/root");
+        assert_eq!(e.namespace_from(Some("/from/file\n")), "/from/file");
+        let named = env(Some("/env/ns /extra"), Some("/c"), None, None);
+        assert_eq!(named.namespace_file(), None);
+        assert_eq!(named.namespace_from(Some("/from/file\n")), "/env/ns");
+        // An empty YARP_NAMESPACE counts as unset.
+        let empty = env(Some(""), Some("/c"), None, None);
+        assert!(empty.namespace_file().is_some());
+        assert_eq!(empty.namespace_from(Some("/from/file")), "/from/file");
         assert_eq!(
-            env(None, Some(d), None, None).conf_path("/from/file"),
-            dir.path().join("_from_file.conf")
+            e.conf_path("/from/file"),
+            PathBuf::from("/c/_from_file.conf")
         );
     }
 
@@ -498,27 +469,6 @@ mod tests {
             let e = parse_conf(bad, p).unwrap_err().to_string();
             assert!(e.starts_with("t.conf: "), "{bad:?} → {e}");
         }
-    }
-
-    #[test]
-    fn write_then_locate() {
-        let dir = tempfile::tempdir().unwrap();
-        let e = ConfEnv::with_config_home(dir.path().join("sub"));
-        let addr = ServerAddress {
-            host: "127.0.0.1".into(),
-            port: 10123,
-            mode: "yarp".into(),
-        };
-        write_conf(&e.conf_path("/root"), &addr).unwrap();
-        assert_eq!(
-            std::fs::read_to_string(dir.path().join("sub/yarp.conf")).unwrap(),
-            "127.0.0.1 10123 yarp\n"
-        );
-        let found = locate(&e).unwrap();
-        assert_eq!(found.address, addr);
-        assert_eq!(found.namespace, "/root");
-        let missing = locate(&ConfEnv::with_config_home(dir.path().join("none"))).unwrap_err();
-        assert!(matches!(missing, ConfError::Read { .. }));
     }
 
     fn located(text: &str) -> Result<LocatedServer, ConfError> {

@@ -12,6 +12,7 @@ pub mod conf;
 pub mod floattext;
 pub mod image;
 pub mod ini;
+pub mod name_db;
 pub mod names;
 pub mod stamp;
 pub mod text;

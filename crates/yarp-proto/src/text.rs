@@ -16,8 +16,6 @@ use super::bottle::{Bottle, BottleLimits, Budget, DecodeError, Value, Vocab};
 use super::floattext::{format_float, parse_float};
 use std::fmt::{self, Write};
 
-pub use super::floattext::{format_float_exact, format_g};
-
 impl Bottle {
     /// Parses the text form, as `yarp write` does with each line it reads, for text this program
     /// made or a person typed: no limit on size, and lists nested deeper than
@@ -1101,7 +1099,10 @@ mod tests {
         assert_eq!(format_float(1e22), "1e+22");
         assert_eq!(format_float(1e-5), "1.0000000000000000818e-05");
         assert_eq!(format_float(f64::INFINITY), "inf");
-        assert_eq!(format_g(1600000000.123456, 15), "1600000000.12346");
+        assert_eq!(
+            crate::floattext::format_g(1600000000.123456, 15),
+            "1600000000.12346"
+        );
     }
 
     #[test]

@@ -18,10 +18,13 @@
 //! Run: `cargo bench --bench yarp_throughput` (set `BENCH_QUICK=1` for a short run).
 
 use std::process::{Command, Stdio};
+use yarp::input::InputPort;
+use yarp::message::Payload;
 use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServer;
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
 use yarp::rpc::{RpcClient, RpcServer};
-use yarp::{InputPolicy, InputPort, OutputPort, Payload, PortOptions};
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};

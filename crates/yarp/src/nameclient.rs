@@ -12,11 +12,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
-use yarp_proto::bottle::Bottle;
-use yarp_proto::conf::{self, ConfEnv, ConfError};
+use yarp_proto::carrier::TCP_ACK;
+use yarp_proto::conf::{ConfEnv, ConfError};
 use yarp_proto::names::{
-    is_final_reply_line, Command, Registration, RegistrationError, Request, END_OF_MESSAGE,
-    NAME_SER_MAGIC,
+    is_final_reply_line, name_ser_request, property_values, tcp_reply_lines, tcp_request, Command,
+    Registration, RegistrationError, ReplyLines, Request, END_OF_MESSAGE,
 };
 
 /// How long to wait for the TCP connection (YARP's name client uses 10 s).
@@ -120,7 +120,7 @@ impl NameClient {
 
     /// A client for the server named by the conf file that `env` leads to.
     pub fn from_conf(env: &ConfEnv) -> Result<NameClient> {
-        let found = conf::locate(env).map_err(NameClientError::Conf)?;
+        let found = crate::conf::locate(env).map_err(NameClientError::Conf)?;
         let mut c = NameClient::new(found.address.host, found.address.port);
         c.origin = format!("from {}", found.path.display());
         c.namespace = found.namespace;
@@ -129,7 +129,7 @@ impl NameClient {
 
     /// A client for the server named by the process environment's conf file.
     pub fn locate() -> Result<NameClient> {
-        NameClient::from_conf(&ConfEnv::from_process())
+        NameClient::from_conf(&crate::conf::process_env())
     }
 
     /// Uses another transport.
@@ -217,12 +217,10 @@ impl NameClient {
                 reader.classic_lines(stream).await.map_err(io_err)
             }
             Transport::NameSer => {
-                let mut out = NAME_SER_MAGIC.to_vec();
-                out.extend(b"VER ");
-                // The name_ser carrier strips double quotes before sending.
-                out.extend(words.replace('"', "").as_bytes());
-                out.extend(b"\r\n");
-                stream.write_all(&out).await.map_err(io_err)?;
+                stream
+                    .write_all(&name_ser_request(&words))
+                    .await
+                    .map_err(io_err)?;
                 reader.classic_lines(stream).await.map_err(io_err)
             }
             Transport::TextAck => {
@@ -263,28 +261,17 @@ impl NameClient {
             addr: addr.clone(),
             cause,
         };
-        let sender = b"admin\0";
-        let mut out = vec![b'Y', b'A', 0xE4, 0x1E, 0, 0, b'R', b'P'];
-        out.extend((sender.len() as i32).to_le_bytes());
-        out.extend(sender);
-        let body = Bottle::parse_text(words).to_bytes();
-        let command = [2, 0, 0, 0, b'~', 0, 0, 1, b'd', 0];
-        out.extend([b'Y', b'A', 10, 0, 0, 0, b'R', b'P', 2, 1]);
-        out.extend([0xFF; 8]);
-        out.extend((command.len() as i32).to_le_bytes());
-        out.extend((body.len() as i32).to_le_bytes());
-        out.extend(0i32.to_le_bytes());
-        out.extend(command);
-        out.extend(&body);
-        stream.write_all(&out).await.map_err(io_err)?;
+        stream
+            .write_all(&tcp_request(words))
+            .await
+            .map_err(io_err)?;
         let mut header = [0u8; 8];
         stream.read_exact(&mut header).await.map_err(io_err)?;
         // Reply (classic lines or a binary Bottle), then the 8-byte ack.
-        const ACK: [u8; 8] = [b'Y', b'A', 0, 0, 0, 0, b'R', b'P'];
         let mut buf = Vec::new();
         let mut chunk = [0u8; 4096];
         loop {
-            if buf.len() >= 8 && buf[buf.len() - 8..] == ACK {
+            if buf.len() >= 8 && buf[buf.len() - 8..] == TCP_ACK {
                 if let Some(lines) = tcp_reply_lines(&buf[..buf.len() - 8]) {
                     return Ok(lines);
                 }
@@ -417,7 +404,7 @@ impl NameClient {
             },
         };
         let lines = self.request(&cmd).await?;
-        Ok(self.property_values(&lines, name, key))
+        Ok(property_values(&lines, name, key))
     }
 
     /// The values of property `key` of `name`, or `None` if the port is not registered.
@@ -430,18 +417,7 @@ impl NameClient {
             },
         };
         let lines = self.request(&cmd).await?;
-        Ok(self.property_values(&lines, name, key))
-    }
-
-    fn property_values(&self, lines: &[String], name: &str, key: &str) -> Option<Vec<String>> {
-        let head = format!("port {name} property {key} =");
-        let line = lines.iter().find(|l| l.starts_with(&head))?;
-        Some(
-            line[head.len()..]
-                .split_whitespace()
-                .map(str::to_string)
-                .collect(),
-        )
+        Ok(property_values(&lines, name, key))
     }
 
     /// Tells the server a port is up (reply `[ok]`).
@@ -469,82 +445,6 @@ impl NameClient {
     pub fn conf_path(&self) -> Option<PathBuf> {
         self.origin.strip_prefix("from ").map(PathBuf::from)
     }
-}
-
-/// What a reply over tcp holds, given its bytes before the ack: classic lines (ending with
-/// `*** end of message`) or one binary Bottle in its text form; `None` while incomplete.
-pub fn tcp_reply_lines(reply: &[u8]) -> Option<Vec<String>> {
-    let end = format!("{END_OF_MESSAGE}\r\n");
-    if reply.ends_with(end.as_bytes()) {
-        let text = String::from_utf8_lossy(reply);
-        return Some(
-            text.lines()
-                .filter(|l| *l != END_OF_MESSAGE)
-                .map(str::to_string)
-                .collect(),
-        );
-    }
-    match Bottle::decode_prefix(reply) {
-        Ok((b, used)) if used == reply.len() => Some(vec![b.to_text()]),
-        _ => None,
-    }
-}
-
-/// Splits reply bytes into lines as the name-server client reads them: up to LF, with CR, LF
-/// and NUL removed, invalid UTF-8 replaced. Sans-IO and linear: each byte is scanned once.
-#[derive(Debug, Default)]
-pub struct ReplyLines {
-    buf: Vec<u8>,
-    /// Bytes of `buf` already known to hold no LF.
-    scanned: usize,
-}
-
-impl ReplyLines {
-    /// Appends received bytes.
-    pub fn push(&mut self, data: &[u8]) {
-        self.buf.extend_from_slice(data);
-    }
-
-    /// The next complete line, if one is there.
-    pub fn next_line(&mut self) -> Option<String> {
-        let at = self.buf[self.scanned..].iter().position(|&b| b == b'\n');
-        let Some(at) = at else {
-            self.scanned = self.buf.len();
-            return None;
-        };
-        let raw: Vec<u8> = self.buf.drain(..=self.scanned + at).collect();
-        self.scanned = 0;
-        Some(clean_line(&raw))
-    }
-
-    /// What is left when the stream ends (a last line without LF), if anything.
-    pub fn finish(&mut self) -> Option<String> {
-        self.scanned = 0;
-        (!self.buf.is_empty()).then(|| clean_line(&std::mem::take(&mut self.buf)))
-    }
-}
-
-fn clean_line(raw: &[u8]) -> String {
-    String::from_utf8_lossy(raw)
-        .chars()
-        .filter(|c| !matches!(c, '\r' | '\n' | '\0'))
-        .collect()
-}
-
-/// The lines of a classic reply up to (not including) its final `*…`/`[…` line; a final line
-/// other than `*** end of message` (`[ok]`, `[fail]`) is kept. `None` until the final line.
-pub fn classic_reply(lines: &mut impl Iterator<Item = String>) -> Option<Vec<String>> {
-    let mut out = Vec::new();
-    for l in lines {
-        if is_final_reply_line(&l) {
-            if l != END_OF_MESSAGE {
-                out.push(l);
-            }
-            return Some(out);
-        }
-        out.push(l);
-    }
-    None
 }
 
 /// Reads CR LF / LF terminated reply lines from a socket, bounded in total size.

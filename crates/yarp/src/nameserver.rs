@@ -16,8 +16,8 @@
 //! number of concurrent connections is capped high ([`DEFAULT_MAX_CONNECTIONS`]): an idle
 //! established connection is legitimate (a client between requests) and costs a few KiB.
 
-use super::connection::{parse_text_bottle, rejoin, PARSE_OFF_WORKER};
-use super::warnings::PeerWarnings;
+use crate::connection::{parse_text_bottle, rejoin, PARSE_OFF_WORKER};
+use crate::warnings::PeerWarnings;
 use bytes::{Bytes, BytesMut};
 use std::io;
 use std::net::{IpAddr, SocketAddr};
@@ -35,9 +35,9 @@ use yarp_proto::carrier::{
     Limits, Progress, TCP_ACK, TEXT_ACK,
 };
 use yarp_proto::command::{CommandError, PortCommand};
+use yarp_proto::name_db::{NameDb, NameDbError};
 use yarp_proto::names::{
-    FramingError, LineReader, NameDb, NameDbError, NameSerFilter, Registration, Reply,
-    DEFAULT_NAMESPACE,
+    FramingError, LineReader, NameSerFilter, Registration, Reply, DEFAULT_NAMESPACE,
 };
 
 /// Largest read-buffer growth per read call on the tcp carriers.

@@ -1,10 +1,10 @@
 //! Talking to other ports by name, the way YARP's tools do: checking names, finding a port's
 //! address at the name server, one-shot admin calls (`[list]`, `[add]`, `[del]`), and
-//! `yarp connect`/`yarp disconnect`. Below both [`super::port`] and [`super::rpc`], which use
+//! `yarp connect`/`yarp disconnect`. Below both the ports and [`crate::rpc`], which use
 //! it, so neither depends on the other for it.
 
-use super::connection::{Connection, ConnectionError};
-use super::nameclient::{NameClient, NameClientError};
+use crate::connection::{Connection, ConnectionError};
+use crate::nameclient::{NameClient, NameClientError};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::Duration;
 use yarp_proto::admin::{self, AdminRequest, Direction};
@@ -43,7 +43,7 @@ pub enum PortError {
 }
 
 /// Why a port could not add or remove one of its connections (`[add]`, `[del]`, `/NAME`,
-/// `!/NAME`, `~/NAME`, [`super::port::OutputPort::connect`]). Its text is what YARP answers.
+/// `!/NAME`, `~/NAME`, [`crate::output::OutputPort::connect`]). Its text is what YARP answers.
 #[derive(Debug, thiserror::Error)]
 pub enum RouteError {
     /// This kind of port has no outputs (input ports and RPC servers refuse `[add]`).
@@ -193,4 +193,17 @@ fn reply_text(reply: &Bottle) -> String {
         .find_map(|v| v.as_str())
         .map(|s| s.trim_end().to_string())
         .unwrap_or_else(|| reply.to_text())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names() {
+        assert!(validate_name("/a/b").is_ok());
+        assert!(validate_name("a").is_err());
+        assert!(validate_name("/a/").is_err());
+        assert!(validate_name("/a b").is_err());
+    }
 }

@@ -1,13 +1,13 @@
 //! Request/reply over YARP: [`RpcServer`] (a port whose handler turns each request Bottle into
 //! a reply) and [`RpcClient`] (`call` with a timeout, what `yarp rpc /target` does). The
-//! one-shot admin dialogue YARP tools use ([`admin_call`], [`connect`], [`disconnect`]) lives in
-//! [`super::remote`] and is re-exported here.
+//! one-shot admin dialogue YARP tools use (`admin_call`, `connect`, `disconnect`) is
+//! [`crate::remote`].
 
-use super::connection::Connection;
-use super::port::{
-    HandlerThread, NameClient, PortError, PortHandle, PortOptions, Role, RpcHandler,
-};
-pub use super::remote::{admin_call, admin_call_at, connect, disconnect, lookup};
+use crate::connection::Connection;
+use crate::nameclient::NameClient;
+use crate::port::core::{HandlerThread, PortHandle, Role, RpcHandler};
+use crate::port::PortOptions;
+use crate::remote::{lookup, PortError};
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;

@@ -357,7 +357,7 @@ fn check_admin(ctx: &str, m: &Received, a: &Answer, c: &Connection, names: &Hash
         }
         AdminRequest::Del(dest) => admin::del_reply::<String, _>(
             Ok(admin::removed_output_text(me, dest)),
-            Err(yarp::RouteError::NoSuchInput(dest.clone())),
+            Err(yarp::remote::RouteError::NoSuchInput(dest.clone())),
         ),
         other => panic!("{ctx}: unexpected admin request {other:?}"),
     };
@@ -571,7 +571,8 @@ mod replay {
     use std::time::Duration;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio::net::TcpStream;
-    use yarp::{OutputPort, PortOptions};
+    use yarp::output::OutputPort;
+    use yarp::port::PortOptions;
 
     const WAIT: Duration = Duration::from_secs(10);
 
@@ -671,7 +672,7 @@ mod replay {
         let names_map = port_names(&conns);
         let (ns, names) = loopback_names().await;
         // The server of the scenario: replies `ack <first word>`, as the capture's RpcServer.
-        let srv = yarp::RpcServer::open(
+        let srv = yarp::rpc::RpcServer::open(
             "/cap/rpc/srv",
             &names,
             PortOptions::default(),

@@ -11,9 +11,11 @@ use common::real_yarp::{
     close_stdin, free_port_block, require_yarp, send_line, wait_for_port, Lines, YarpWorld,
 };
 use std::time::{Duration, Instant};
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
-use yarp::rpc::{self, RpcClient, RpcServer};
-use yarp::{InputPolicy, InputPort, OutputPort, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::rpc::{RpcClient, RpcServer};
 use yarp_proto::bottle::{Bottle, Value, Vocab};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
@@ -287,7 +289,7 @@ fn our_images_reach_a_real_yarp_reader() {
     lines
         .until(Duration::from_secs(30), |l| l == "ready")
         .expect("peer ready");
-    rt.block_on(rpc::connect(
+    rt.block_on(yarp::remote::connect(
         &names,
         "/itest/ours/imgw",
         "/itest/yimgr",

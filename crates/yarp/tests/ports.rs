@@ -10,10 +10,14 @@ use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use yarp::connection::Connection;
+use yarp::input::InputPort;
+use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServerHandle;
-use yarp::port::NameClient;
-use yarp::rpc::{self, admin_call, RpcClient};
-use yarp::{InputPolicy, InputPort, OutputPort, PortOptions, RpcServer};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::remote::admin_call;
+use yarp::rpc::RpcClient;
+use yarp::rpc::RpcServer;
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::{yarp_number, Carrier, Limits, TCP_ACK};
 use yarp_proto::image::{Image, PixelCode};
@@ -127,7 +131,7 @@ async fn our_writer_to_our_reader_on_every_carrier() {
             .await
             .unwrap();
         // As `yarp connect /t/w /t/r CARRIER`: admin to the source.
-        rpc::connect(&names, "/t/w", "/t/r", Some(carrier))
+        yarp::remote::connect(&names, "/t/w", "/t/r", Some(carrier))
             .await
             .unwrap();
         let stamp = Stamp::new(7, 1600000000.123456);
@@ -208,7 +212,7 @@ async fn connection_pair(carrier: Carrier, sender: &str) -> (Connection, Connect
 /// the connection read them into. Both sides are our `Connection`, on real loopback TCP.
 #[tokio::test]
 async fn image_frames_are_read_without_copying_their_pixels() {
-    use yarp::Payload;
+    use yarp::message::Payload;
     let packed: Vec<u8> = (0..320 * 240 * 3).map(|i| (i % 253) as u8).collect();
     let img = Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap();
     let payload = Payload::from(&img);

@@ -2,9 +2,10 @@
 //! it, and FIFO readers.
 #![allow(dead_code)]
 
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
 use yarp::nameserver::{NameServer, NameServerHandle};
-use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp::port::{InputPolicy, PortOptions};
 
 /// The embedded name server on loopback port 0, and a client for it.
 pub async fn loopback_names() -> (NameServerHandle, NameClient) {

@@ -32,7 +32,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
-use yarp_proto::text::reference;
+#[path = "../crates/yarp-proto/tests/oracle/mod.rs"]
+mod oracle;
 
 /// CPU time this thread has run, from `/proc/thread-self/schedstat` (ns on the CPU): on a
 /// machine shared with other jobs it leaves out the time the thread waited for a core.
@@ -86,7 +87,8 @@ fn read_old(path: &Path) -> usize {
 }
 
 /// The reader as it was when issue 10 was filed: the same lines, each payload through YARP's
-/// tokenizer transcribed literally (`text::reference`, what `Bottle::parse_text` was then).
+/// tokenizer transcribed literally (the test oracle `crates/yarp-proto/tests/oracle/`, what
+/// `Bottle::parse_text` was then).
 fn read_literal(path: &Path) -> usize {
     let f = std::io::BufReader::with_capacity(64 << 10, std::fs::File::open(path).unwrap());
     let mut values = 0;
@@ -97,7 +99,7 @@ fn read_literal(path: &Path) -> usize {
         let tx: f64 = it.next().unwrap().parse().unwrap();
         let rx: f64 = it.next().unwrap().parse().unwrap();
         black_box((seq, tx, rx));
-        values += reference::parse_text(it.next().unwrap_or("")).len();
+        values += oracle::parse_text(it.next().unwrap_or("")).len();
     }
     values
 }

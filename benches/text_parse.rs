@@ -1,6 +1,7 @@
 //! Reading a recorded session: the text Bottle parser per value, and a whole MoCap `data.log`
 //! read through the dumper's reader, against the old path (YARP's tokenizer transcribed
-//! literally, `text::reference`, as `Bottle::parse_text` was) and against bare `f64` parsing of
+//! literally, as `Bottle::parse_text` was: now the test oracle `crates/yarp-proto/tests/oracle/`,
+//! whose per-token rule is a specification rather than YARP's loop) and against bare `f64` parsing of
 //! the same numbers, in the same run.
 //!
 //! The stream is what `careful synth` writes for the Optotrak: 100 Hz, 15 markers × (x y z
@@ -18,7 +19,9 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
-use yarp_proto::text::reference;
+
+#[path = "../crates/yarp-proto/tests/oracle/mod.rs"]
+mod oracle;
 
 const VALUES: usize = 60;
 
@@ -50,7 +53,8 @@ fn median(reps: usize, mut f: impl FnMut()) -> Duration {
 }
 
 /// The old way of reading a `data.log`: line by line, the sequence and time fields split off,
-/// the payload through YARP's literal tokenizer (what `Bottle::parse_text` was).
+/// the payload through YARP's tokenizer transcribed (the test oracle; what `Bottle::parse_text`
+/// was).
 fn read_old_path(path: &Path) -> usize {
     let f = std::io::BufReader::with_capacity(64 << 10, std::fs::File::open(path).unwrap());
     let mut values = 0;
@@ -59,7 +63,7 @@ fn read_old_path(path: &Path) -> usize {
         let mut it = line.splitn(3, ' ');
         let seq: i32 = it.next().unwrap().parse().unwrap();
         let time: f64 = it.next().unwrap().parse().unwrap();
-        let b = reference::parse_text(it.next().unwrap_or(""));
+        let b = oracle::parse_text(it.next().unwrap_or(""));
         black_box((seq, time));
         values += b.len();
     }
@@ -109,12 +113,12 @@ fn main() {
         // The same parse results, old and new.
         assert_eq!(
             Bottle::parse_text(&payloads[7]).to_bytes(),
-            reference::parse_text(&payloads[7]).to_bytes()
+            oracle::parse_text(&payloads[7]).to_bytes()
         );
         let n = (lines * VALUES) as f64;
         let old = median(reps, || {
             for p in &payloads {
-                black_box(reference::parse_text(p));
+                black_box(oracle::parse_text(p));
             }
         });
         let new = median(reps, || {

@@ -123,14 +123,15 @@ impl Budget {
 pub struct Vocab(pub i32);
 
 impl Vocab {
-    /// Packs up to four characters as YARP's `Vocab32::encode` does (extra characters are dropped).
+    /// Packs the first four bytes as YARP's `Vocab32::encode` does (extra ones are dropped):
+    /// `a + (b << 8) + (c << 16) + (d << 24)` of C `char`s, which are signed where YARP runs, so
+    /// a byte over 127 counts negative (`[é]` is -22333, as real YARP reads it:
+    /// `proto/vectors/text-parse.json`). ASCII words pack the same either way.
     pub fn new(s: &str) -> Vocab {
-        let b = s.as_bytes();
-        let mut v: u32 = 0;
-        for (i, &c) in b.iter().take(4).enumerate() {
-            v |= (c as u32) << (8 * i);
-        }
-        Vocab(v as i32)
+        let code = s.bytes().take(4).enumerate().fold(0i32, |code, (i, c)| {
+            code.wrapping_add(i32::from(c as i8) << (8 * i))
+        });
+        Vocab(code)
     }
 
     /// The characters of the vocab, skipping zero bytes as YARP's `Vocab32::decode` does.
@@ -859,6 +860,14 @@ mod tests {
         let b = Bottle::new().with(Vocab::new("ok"));
         assert_eq!(b.to_bytes(), hex("09 01 00 00 01 00 00 00 6F 6B 00 00"));
         assert_eq!(Bottle::new().to_bytes(), hex("00 01 00 00 00 00 00 00"));
+    }
+
+    #[test]
+    fn vocabs_pack_bytes_as_signed_chars() {
+        // What real YARP 3.5 made of `[é]`, `[ok]` and `[abcde]` (proto/vectors/text-parse.json).
+        assert_eq!(Vocab::new("é").0, -22333);
+        assert_eq!(Vocab::new("ok").0, 27503);
+        assert_eq!(Vocab::new("abcde").0, 1684234849);
     }
 
     #[test]

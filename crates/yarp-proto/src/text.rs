@@ -3,8 +3,9 @@
 //!
 //! The parser follows YARP's tokenizer rule for rule, including its oddities (a lone `-` is the
 //! integer 0, a leading `0` means octal), so a line typed at `yarp write` becomes the same values
-//! here; [`mod@reference`] is that tokenizer transcribed literally, and the property tests hold the
-//! two equal. As in YARP, anything that is not a number, list, vocab or blob is a string.
+//! here: `tests/text_vectors.rs` holds it to what real YARP 3.5 made of 1,516 lines, and
+//! `tests/text_oracle.rs` to an independent oracle on random text. As in YARP, anything that is
+//! not a number, list, vocab or blob is a string.
 //!
 //! Unlike YARP's, this parser is safe on hostile text: it works on byte slices of the input (no
 //! `String` per token, numbers parsed in place), recursion is bounded by
@@ -844,242 +845,6 @@ fn write_value(w: &mut impl Write, v: &Value) -> fmt::Result {
     }
 }
 
-/// YARP's tokenizer transcribed line for line (`BottleImpl::fromString` and `smartAdd`):
-/// recursive, re-scanning each list's text, one `String` per token. Kept as the oracle the fast
-/// parser is property-tested against and as the baseline of its benchmark; it has no limits, so
-/// use it only on small, trusted text (deep nesting exhausts the stack).
-pub mod reference {
-    use super::super::bottle::{Bottle, Value, Vocab};
-    use super::super::floattext::parse_float;
-
-    /// Parses the text form exactly as YARP does, with no limits.
-    pub fn parse_text(line: &str) -> Bottle {
-        let mut out = Bottle::new();
-        for tok in tokenize(line) {
-            if tok == "null" {
-                out.push(Value::Vocab(Vocab::new("null")));
-            } else {
-                out.push(smart_value(&tok));
-            }
-        }
-        out
-    }
-
-    /// What YARP's text scanner makes of one character (see [`Scanner::step`]).
-    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-    enum Step {
-        /// Part of the current token (escaped characters and backslashes included).
-        Keep,
-        /// Ends the current token (a separator at top level).
-        Split,
-        /// Whitespace before a token begins.
-        Skip,
-    }
-
-    /// YARP's text scanner (`BottleImpl::fromString`): tracks quotes, `(…)`/`{…}` nesting and
-    /// backslash escapes. Tokenizing and the completeness check of the text carriers run it alike.
-    #[derive(Default)]
-    struct Scanner {
-        quoted: bool,
-        back: bool,
-        begun: bool,
-        nested: i64,
-        nested_alt: i64,
-    }
-
-    impl Scanner {
-        /// Feeds one character: separators are space, tab, CR, LF and comma outside quotes and
-        /// outside `(…)`/`{…}`; a backslash keeps the next character (and itself) in the token.
-        fn step(&mut self, ch: char) -> Step {
-            if self.back {
-                self.back = false;
-                return Step::Keep;
-            }
-            if !self.begun && !matches!(ch, ' ' | '\t' | '\n' | '\r') {
-                self.begun = true;
-            }
-            if !self.begun {
-                return Step::Skip;
-            }
-            if ch == '"' {
-                self.quoted = !self.quoted;
-            }
-            if !self.quoted {
-                match ch {
-                    '(' => self.nested += 1,
-                    ')' => self.nested -= 1,
-                    '{' => self.nested_alt += 1,
-                    '}' => self.nested_alt -= 1,
-                    _ => {}
-                }
-            }
-            if ch == '\\' {
-                self.back = true;
-                Step::Keep
-            } else if !self.quoted
-                && matches!(ch, ',' | ' ' | '\t' | '\n' | '\r')
-                && self.nested_alt == 0
-                && self.nested == 0
-            {
-                self.begun = false;
-                Step::Split
-            } else {
-                Step::Keep
-            }
-        }
-    }
-
-    /// Splits a line into top-level tokens (YARP `BottleImpl::fromString`), as `Scanner` says.
-    pub fn tokenize(line: &str) -> Vec<String> {
-        let mut toks = Vec::new();
-        let mut arg = String::new();
-        let mut scanner = Scanner::default();
-        for ch in line.chars().chain(std::iter::once(' ')) {
-            match scanner.step(ch) {
-                Step::Keep => arg.push(ch),
-                Step::Split if !arg.is_empty() => toks.push(std::mem::take(&mut arg)),
-                Step::Split | Step::Skip => {}
-            }
-        }
-        toks
-    }
-
-    /// Classifies one token as YARP's `smartAdd` does.
-    pub fn smart_value(tok: &str) -> Value {
-        let b = tok.as_bytes();
-        let first = b[0];
-        let mut number_like = true;
-        let mut preamble = true;
-        let mut hex_active = false;
-        let mut hex_start = 0usize;
-        let mut periods = 0;
-        let mut signs = 0;
-        let mut period_or_e = false;
-        if tok == "inf" || tok == "-inf" || tok == "nan" {
-            period_or_e = true;
-        } else {
-            for (i, &c) in b.iter().enumerate() {
-                if c == b'.' {
-                    period_or_e = true;
-                    periods += 1;
-                    if periods > 1 {
-                        number_like = false;
-                    }
-                }
-                if !hex_active && (c == b'e' || c == b'E') {
-                    period_or_e = true;
-                }
-                if preamble && (c == b'x' || c == b'X') {
-                    hex_active = true;
-                    hex_start = i;
-                    continue;
-                }
-                if preamble && matches!(c, b'0' | b'+' | b'-') {
-                    if c != b'0' {
-                        signs += 1;
-                        if signs > 1 {
-                            number_like = false;
-                        }
-                    }
-                    continue;
-                }
-                preamble = false;
-                let ok = c.is_ascii_digit()
-                    || matches!(c, b'.' | b'e' | b'E' | b'+' | b'-')
-                    || (hex_active && c.is_ascii_hexdigit());
-                if !ok {
-                    number_like = false;
-                    break;
-                }
-            }
-        }
-        if hex_active && b.len() as i64 - (hex_start as i64 + 1) > 8 {
-            number_like = false;
-        }
-        let numeric_start =
-            first.is_ascii_digit() || matches!(first, b'+' | b'-' | b'.' | b'i' | b'n');
-        if number_like && numeric_start && (first != b'.' || b.len() > 1) {
-            if !period_or_e {
-                let v = super::strtoll_base0(tok);
-                return match i32::try_from(v) {
-                    Ok(v32) => Value::Int32(v32),
-                    Err(_) => Value::Int64(v),
-                };
-            }
-            return Value::Float64(parse_float(tok));
-        }
-        match first {
-            b'(' => Value::List(parse_text(strip_ends(tok))),
-            b'[' => Value::Vocab(Vocab::new(strip_ends(tok))),
-            b'{' => {
-                let inner = parse_text(strip_ends(tok));
-                // YARP keeps the low byte of each element's int32 value.
-                Value::Blob(inner.iter().map(|v| v.as_i32_like_yarp() as u8).collect())
-            }
-            _ => {
-                let s = unquote(tok);
-                if first != b'"' {
-                    if s == "true" {
-                        return Value::Vocab(Vocab(b'1' as i32));
-                    }
-                    if s == "false" {
-                        return Value::Vocab(Vocab(0));
-                    }
-                }
-                Value::String(s)
-            }
-        }
-    }
-
-    /// Drops the first and the last character (YARP's `substr(1, len - 2)` on `(…)`, `[…]`, `{…}`).
-    fn strip_ends(tok: &str) -> &str {
-        let mut it = tok.char_indices();
-        it.next();
-        let start = it.next().map(|(i, _)| i).unwrap_or(tok.len());
-        let end = tok.char_indices().last().map(|(i, _)| i).unwrap_or(0);
-        if start <= end {
-            &tok[start..end]
-        } else {
-            ""
-        }
-    }
-
-    /// YARP's `StoreString::fromStringNested`: drops the enclosing quotes and resolves escapes.
-    fn unquote(tok: &str) -> String {
-        let chars: Vec<char> = tok.chars().collect();
-        let skip = chars.first() == Some(&'"');
-        let n = chars.len();
-        let mut out = String::with_capacity(tok.len());
-        let mut back = false;
-        for (i, &ch) in chars.iter().enumerate() {
-            if skip && (i == 0 || i == n - 1) {
-                continue;
-            }
-            if ch == '\\' {
-                if back {
-                    out.push('\\');
-                    back = false;
-                } else {
-                    back = true;
-                }
-                continue;
-            }
-            if back {
-                out.push(match ch {
-                    'n' => '\n',
-                    'r' => '\r',
-                    '0' => '\0',
-                    c => c,
-                });
-            } else {
-                out.push(ch);
-            }
-            back = false;
-        }
-        out
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::approx_constant)] // 3.14159 is the value in the real YARP capture
 mod tests {
@@ -1225,24 +990,6 @@ mod tests {
         ));
     }
 
-    proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(4000))]
-        /// The fast parser gives what YARP's tokenizer, transcribed literally, gives, bit for
-        /// bit, on text full of its special characters.
-        #[test]
-        fn same_values_as_the_literal_tokenizer(s in "[0-9a-fxXeEinul.+\\- \"(){}\\[\\],\t\n\\\\é]{0,40}") {
-            let fast = Bottle::parse_text(&s);
-            let literal = reference::parse_text(&s);
-            proptest::prop_assert_eq!(fast.to_bytes(), literal.to_bytes(), "{:?}", s);
-        }
-
-        #[test]
-        fn same_values_for_number_and_word_soup(words in proptest::collection::vec("[-+]?(0x[0-9a-f]{1,10}|[0-9]{0,22}(\\.[0-9]{0,22})?([eE][-+]?[0-9]{1,3})?|inf|nan|null|true|false|[a-z]{1,5}|\\[[a-z]{0,5}\\])", 0..12)) {
-            let s = words.join(" ");
-            proptest::prop_assert_eq!(Bottle::parse_text(&s).to_bytes(), reference::parse_text(&s).to_bytes(), "{:?}", s);
-        }
-    }
-
     use proptest::prelude::{any, prop_oneof, Just, Strategy};
 
     /// A flat line's value, in the spellings writers use: YARP's `%.21g`, the shortest form,
@@ -1315,22 +1062,6 @@ mod tests {
             let back: Vec<u64> = fast.iter().map(|v| v.as_f64().unwrap().to_bits()).collect();
             let want: Vec<u64> = xs.iter().map(|x| x.to_bits()).collect();
             proptest::prop_assert_eq!(back, want, "{:?}", line);
-        }
-
-        /// The shortest spelling reads back, through YARP's tokenizer as transcribed, as a float
-        /// with the same bits (a NaN as a NaN).
-        #[test]
-        fn shortest_floats_read_back_bit_exactly(bits in any::<u64>()) {
-            let x = f64::from_bits(bits);
-            let mut s = String::new();
-            super::super::floattext::push_shortest(&mut s, x);
-            let literal = reference::parse_text(&s);
-            proptest::prop_assert_eq!(literal.len(), 1);
-            match literal.get(0) {
-                Some(Value::Float64(y)) if x.is_nan() => proptest::prop_assert!(y.is_nan()),
-                Some(Value::Float64(y)) => proptest::prop_assert_eq!(y.to_bits(), bits, "{}", s),
-                other => proptest::prop_assert!(false, "{s:?} read as {other:?}"),
-            }
         }
 
         /// The conversion of gathered digits is what `str::parse` gives, bit for bit (mantissas

@@ -1,4 +1,5 @@
-//! What coverage-guided fuzzing (`fuzz/`, `scripts/fuzz.sh`) found, kept as regression tests.
+//! What coverage-guided fuzzing (`crates/yarp-proto/fuzz/`, `scripts/fuzz.sh`) found, kept as
+//! regression tests.
 //! None of the findings so far was a crash of the library: each was a case where a target's
 //! round trip does not hold because the wire format (YARP's own rule) makes two inputs mean
 //! the same thing. The tests pin those rules, so a change that breaks them is noticed here, and

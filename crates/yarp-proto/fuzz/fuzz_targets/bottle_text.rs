@@ -1,10 +1,13 @@
 //! Text Bottles (`Bottle::from_text`, `Bottle::parse_text`): never panic or overflow the stack;
-//! on short input the fast parser equals YARP's tokenizer transcribed literally
-//! (`text::reference`); values whose text form is unambiguous survive print → parse.
+//! on short input the fast parser equals the test oracle (`tests/oracle/`: YARP's tokenizer
+//! transcribed, token values by a specification); values whose text form is unambiguous survive
+//! print → parse.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use yarp_proto::bottle::{Bottle, BottleLimits, Value, Vocab};
-use yarp_proto::text::reference;
+
+#[path = "../../tests/oracle/mod.rs"]
+mod oracle;
 
 /// Whether every vocab in `b` is plain letters and digits with no NUL between them (a vocab
 /// like `[a b]`, `[(x]` or `[\0l]` prints as text that YARP itself reads back differently:
@@ -36,11 +39,11 @@ fuzz_target!(|data: &[u8]| {
     let parsed = Bottle::from_text(text, &limits);
     let lenient = Bottle::parse_text(text);
     if text.len() <= 512 && text.matches(['(', '{']).count() < 48 {
-        let literal = reference::parse_text(text);
+        let expected = oracle::parse_text(text);
         assert_eq!(
             lenient.to_bytes(),
-            literal.to_bytes(),
-            "fast != literal for {text:?}"
+            expected.to_bytes(),
+            "parser != oracle for {text:?}"
         );
     }
     if let Ok(b) = parsed {

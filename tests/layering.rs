@@ -8,6 +8,11 @@
 //!
 //! To see the graph: `cargo test --test layering -- --nocapture` prints every module's imports,
 //! layer by layer.
+//!
+//! The crates below `careful` are checked too: `yarp-proto` is sans-IO (no tokio, files,
+//! environment or clock, in its code and in what Cargo links into it), `yarp` links neither
+//! OpenCV nor ONNX Runtime; and so are careful's pure modules ([`PURE`]), which take time as a
+//! parameter and do no I/O.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -328,4 +333,263 @@ fn print_the_module_graph() {
     }
     // The check itself is in the two tests above; this one only shows the graph.
     assert!(!g.modules.is_empty());
+}
+
+// ---------------------------------------------------------------------------------------------
+// What a crate or a module may use
+
+/// What sans-IO code never names: the async runtime, files, the environment, the clocks.
+const IO_AND_CLOCKS: &[&str] = &[
+    "tokio",
+    "std::fs",
+    "std::env",
+    "SystemTime::now",
+    "Instant::now",
+];
+
+/// careful's modules that are pure state machines (time comes in as a parameter).
+const PURE: &[&str] = &[
+    "src/align",
+    "src/pipeline",
+    "src/segment",
+    "src/features",
+    "src/service/answers.rs",
+];
+
+fn is_ident(c: char) -> bool {
+    c.is_alphanumeric() || c == '_'
+}
+
+/// Every path spelled in `code` (`a::b::c`, brace groups `a::{b, c::d}` expanded), as segments,
+/// with its line.
+fn spelled_paths(code: &str) -> Vec<(usize, Vec<String>)> {
+    let chars: Vec<char> = code.chars().collect();
+    let mut out = Vec::new();
+    spelled_paths_in(&chars, 0, &[], &mut out);
+    out
+}
+
+fn spelled_paths_in(
+    b: &[char],
+    first_line: usize,
+    prefix: &[String],
+    out: &mut Vec<(usize, Vec<String>)>,
+) {
+    let mut line = first_line;
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == '\n' {
+            line += 1;
+        }
+        if !is_ident(b[i]) || (i > 0 && is_ident(b[i - 1])) {
+            i += 1;
+            continue;
+        }
+        let mut segs = prefix.to_vec();
+        let mut j = i;
+        let mut grouped = false;
+        loop {
+            let start = j;
+            while j < b.len() && is_ident(b[j]) {
+                j += 1;
+            }
+            segs.push(b[start..j].iter().collect());
+            if !(j + 1 < b.len() && b[j] == ':' && b[j + 1] == ':') {
+                break;
+            }
+            j += 2;
+            if b.get(j) == Some(&'{') {
+                let mut depth = 0;
+                let mut close = j;
+                for (k, &c) in b.iter().enumerate().skip(j) {
+                    depth += i32::from(c == '{') - i32::from(c == '}');
+                    if depth == 0 {
+                        close = k;
+                        break;
+                    }
+                }
+                for item in split_top_level(&b[j + 1..close]) {
+                    spelled_paths_in(item, line, &segs, out);
+                }
+                line += b[j..close].iter().filter(|&&c| c == '\n').count();
+                j = close + 1;
+                grouped = true;
+                break;
+            }
+            if !b.get(j).is_some_and(|&c| is_ident(c)) {
+                break;
+            }
+        }
+        if !grouped {
+            out.push((line + 1, segs));
+        }
+        i = j;
+    }
+}
+
+/// The comma-separated items of a brace group, nested groups kept whole.
+fn split_top_level(b: &[char]) -> Vec<&[char]> {
+    let mut items = Vec::new();
+    let (mut depth, mut start) = (0, 0);
+    for (k, &c) in b.iter().enumerate() {
+        match c {
+            '{' => depth += 1,
+            '}' => depth -= 1,
+            ',' if depth == 0 => {
+                items.push(&b[start..k]);
+                start = k + 1;
+            }
+            _ => {}
+        }
+    }
+    items.push(&b[start..]);
+    items
+}
+
+/// Where the Rust files under `dir` (a folder or one file) name one of `forbidden` (a path whose
+/// segments appear, in order and together, in a spelled path: `std::fs` in `std::fs::read`,
+/// `Instant::now` in `std::time::Instant::now`, `tokio` in `tokio::spawn`).
+fn forbidden_uses(dir: &Path, forbidden: &[&str]) -> Vec<String> {
+    let mut files = Vec::new();
+    if dir.is_dir() {
+        rust_files(dir, &mut files);
+    } else {
+        files.push(dir.to_path_buf());
+    }
+    files.sort();
+    let mut found = Vec::new();
+    for file in files {
+        let code = code_only(&std::fs::read_to_string(&file).unwrap());
+        for (line, path) in spelled_paths(&code) {
+            for f in forbidden {
+                let want: Vec<&str> = f.split("::").collect();
+                if path
+                    .windows(want.len())
+                    .any(|w| w.iter().zip(&want).all(|(a, b)| a == b))
+                {
+                    found.push(format!(
+                        "{}:{line}: {} names {f}",
+                        file.display(),
+                        path.join("::")
+                    ));
+                }
+            }
+        }
+    }
+    found
+}
+
+/// The packages Cargo.lock says `root` depends on, directly or not (dev-dependencies included),
+/// by name.
+fn lock_closure(root: &str) -> BTreeSet<String> {
+    let lock_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.lock");
+    let lock: toml::Value = toml::from_str(&std::fs::read_to_string(lock_path).unwrap()).unwrap();
+    let mut deps: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for p in lock["package"].as_array().unwrap() {
+        let name = p["name"].as_str().unwrap().to_string();
+        let entry = deps.entry(name).or_default();
+        for d in p
+            .get("dependencies")
+            .and_then(|d| d.as_array())
+            .into_iter()
+            .flatten()
+        {
+            let d = d.as_str().unwrap();
+            entry.insert(d.split(' ').next().unwrap().to_string());
+        }
+    }
+    let mut seen = BTreeSet::new();
+    let mut todo = vec![root.to_string()];
+    while let Some(p) = todo.pop() {
+        for d in deps.get(&p).into_iter().flatten() {
+            if seen.insert(d.clone()) {
+                todo.push(d.clone());
+            }
+        }
+    }
+    assert!(deps.contains_key(root), "no package {root} in Cargo.lock");
+    seen
+}
+
+#[test]
+fn yarp_proto_does_no_io_and_reads_no_clock() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let found = forbidden_uses(&root.join("crates/yarp-proto/src"), IO_AND_CLOCKS);
+    assert!(found.is_empty(), "\n{}", found.join("\n"));
+    let linked = lock_closure("yarp-proto");
+    for c in ["tokio", "mio", "opencv", "ort"] {
+        assert!(
+            !linked.contains(c),
+            "yarp-proto depends on {c} (Cargo.lock)"
+        );
+    }
+}
+
+#[test]
+fn yarp_links_neither_opencv_nor_onnx_runtime() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let found = forbidden_uses(&root.join("crates/yarp/src"), &["opencv", "ort"]);
+    assert!(found.is_empty(), "\n{}", found.join("\n"));
+    let linked = lock_closure("yarp");
+    assert!(linked.contains("yarp-proto") && linked.contains("tokio"));
+    for c in ["opencv", "ort", "careful"] {
+        assert!(!linked.contains(c), "yarp depends on {c} (Cargo.lock)");
+    }
+}
+
+#[test]
+fn carefuls_pure_modules_do_no_io_and_read_no_clock() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut found = Vec::new();
+    for m in PURE {
+        let path = root.join(m);
+        assert!(path.exists(), "{m} (tests/layering.rs PURE) does not exist");
+        found.extend(forbidden_uses(&path, IO_AND_CLOCKS));
+    }
+    assert!(found.is_empty(), "\n{}", found.join("\n"));
+}
+
+#[test]
+fn every_crate_forbids_unsafe_code() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for lib in [
+        "src/lib.rs",
+        "crates/yarp-proto/src/lib.rs",
+        "crates/yarp/src/lib.rs",
+    ] {
+        let text = std::fs::read_to_string(root.join(lib)).unwrap();
+        assert!(
+            text.contains("#![forbid(unsafe_code)]"),
+            "{lib} lacks #![forbid(unsafe_code)]"
+        );
+    }
+}
+
+#[test]
+fn the_path_reader_sees_groups_and_full_paths() {
+    let code = "use std::{env, fs::File};\nlet t = std::time::Instant::now();\nuse tokio::{\n    net::TcpStream,\n};";
+    let found = |f: &str| -> Vec<usize> {
+        spelled_paths(code)
+            .into_iter()
+            .filter(|(_, p)| p.join("::").contains(f))
+            .map(|(l, _)| l)
+            .collect()
+    };
+    assert_eq!(found("std::env"), [1]);
+    assert_eq!(found("std::fs::File"), [1]);
+    assert_eq!(found("Instant::now"), [2]);
+    assert_eq!(found("tokio::net::TcpStream"), [4]);
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("x.rs");
+    std::fs::write(
+        &f,
+        format!("// std::fs in a comment\nlet s = \"std::env\";\n{code}"),
+    )
+    .unwrap();
+    let hits = forbidden_uses(&f, IO_AND_CLOCKS);
+    assert_eq!(hits.len(), 4, "{hits:?}");
+    assert!(
+        forbidden_uses(&f, &["ort"]).is_empty(),
+        "`sort`-like words are not `ort`"
+    );
 }

@@ -276,20 +276,14 @@ where
         self.feed(released, out);
     }
 
-    /// End of input: everything held goes to the path, then the path ends its trial.
-    pub fn finish(&mut self, out: &mut Vec<PathEvent>) {
+    /// End of input at `now` (the caller's arrival clock): everything held goes to the path,
+    /// then the path ends its trial; what that ending emits is tagged as arriving at `now`.
+    pub fn finish(&mut self, now: f64, out: &mut Vec<PathEvent>) {
         let mut released = std::mem::take(&mut self.released);
         self.aligner.flush(&mut released);
         self.feed(released, out);
         self.path.finish(&mut self.scratch);
-        let arrival = self.last_arrival();
-        Self::tag(&mut self.scratch, arrival, out);
-    }
-
-    fn last_arrival(&self) -> f64 {
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64())
+        Self::tag(&mut self.scratch, now, out);
     }
 
     fn tag(events: &mut Vec<Event>, arrival: f64, out: &mut Vec<PathEvent>) {
@@ -464,7 +458,7 @@ mod tests {
             a.key(Some(key), 10.7, &mut ev);
             assert_eq!(a.refed_keys(), 1);
         }
-        a.finish(&mut ev);
+        a.finish(11.0, &mut ev);
         ev.iter()
             .rev()
             .find_map(|e| match &e.event {

@@ -437,7 +437,7 @@ impl Service {
                         }
                     }
                 }
-                path.finish(&mut out);
+                path.finish(now(), &mut out);
                 for ev in out.drain(..) {
                     let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
                 }
@@ -683,7 +683,7 @@ fn camera_loop(
             }
         }
     }
-    path.finish(&mut out);
+    path.finish(now(), &mut out);
     for ev in out.drain(..) {
         let _ = events.send(AnswerInput::Event(Source::Flow, ev, f64::NAN));
     }

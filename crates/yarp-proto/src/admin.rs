@@ -2,7 +2,7 @@
 //! (`[list] [out] "/r"`, `[add] "tcp://r"`, `[del] "/r"`, `[ver]`, `[help]`, …) and the replies a
 //! YARP port gives, byte for byte as the captures in `proto/vectors/` show.
 //!
-//! Pure: parsing requests and building replies. The ports ([`super::port`]) decide what to do.
+//! Pure: parsing requests and building replies. The ports (the `yarp` crate) decide what to do.
 
 use crate::bottle::{Bottle, Value, Vocab};
 use crate::carrier::Carrier;

@@ -1,6 +1,7 @@
 //! The name-server text dialogue (`docs/yarp-protocol.md` §1), sans-IO: request words, the
-//! `registration` line, reply rendering, the `NAME_SER` input framing, and [`NameDb`], the state
-//! machine of a name server (registrations, port-number allocation, properties) with no I/O at all.
+//! `registration` line, reply rendering, the `NAME_SER` input framing on the server's side, and
+//! on the client's the request bytes of each transport and the reading of replies. The server's
+//! decisions are [`crate::name_db::NameDb`].
 //!
 //! Replies are built the way `yarpserver` builds them, as a Bottle whose first element is the
 //! string `old` for a "classic" reply; [`Reply::render`] then turns that into the exact bytes the

@@ -14,7 +14,7 @@ use yarp_proto::admin::Direction;
 use yarp_proto::carrier::Carrier;
 
 /// A port that receives from any number of writers, with BufferedPort semantics
-/// ([`InputPolicy`]). Refuses `[add]` (`Outputs not allowed`), replies to `d` with an empty
+/// ([`crate::port::InputPolicy`]). Refuses `[add]` (`Outputs not allowed`), replies to `d` with an empty
 /// Bottle, and replaces an input when the same source connects again.
 pub struct InputPort {
     handle: PortHandle,

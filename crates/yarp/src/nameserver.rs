@@ -47,9 +47,9 @@ const READ_CHUNK: usize = 64 * 1024;
 /// so an idle connection holds none).
 const TEXT_READ: usize = 8 * 1024;
 
-/// Default most connections served at once: an idle one costs a few KiB (see
-/// `benches/idle_connections.rs`), so thousands cost little, and clients that keep a
-/// connection open between requests never lock the others out.
+/// Default most connections served at once: an idle one costs a few KiB (the repository's
+/// `benches/hostile_peers.rs` measures it, "idle connections"), so thousands cost little, and
+/// clients that keep a connection open between requests never lock the others out.
 pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
 
 /// Settings of an embedded name server.

@@ -231,37 +231,13 @@ impl NameDb {
             }
             Request::List { prefix } => {
                 reply.push(if bot { "ports" } else { "old" });
-                let names: Vec<String> = self
-                    .ports
-                    .keys()
-                    .filter(|n| match prefix {
-                        None => true,
-                        Some(p) => {
-                            n.starts_with(p.as_str())
-                                && (n.len() == p.len()
-                                    || n.as_bytes()[p.len()] == b'/'
-                                    || p.ends_with('/'))
-                        }
-                    })
-                    .cloned()
-                    .collect();
-                for n in names {
+                for n in self.names_under(prefix.as_deref()) {
                     self.query_into(&mut reply, bot, true, &n);
                 }
             }
             Request::Runners => {
                 reply.push(if bot { "ports" } else { "old" });
-                let names: Vec<String> = self
-                    .ports
-                    .iter()
-                    .filter(|(_, props)| {
-                        props
-                            .get("yarprun")
-                            .is_some_and(|v| v.iter().any(|x| x == "true"))
-                    })
-                    .map(|(n, _)| n.clone())
-                    .collect();
-                for n in names {
+                for n in self.runner_names() {
                     self.query_into(&mut reply, bot, true, &n);
                 }
             }
@@ -269,14 +245,7 @@ impl NameDb {
                 if !bot {
                     reply.push("old");
                 }
-                if let Some(props) = self.ports.get_mut(name) {
-                    let mut v = values.clone();
-                    v.sort();
-                    if v.is_empty() {
-                        props.remove(key);
-                    } else {
-                        props.insert(key.clone(), v);
-                    }
+                if self.set_property(name, key, values) {
                     self.get_into(&mut reply, bot, name, key);
                 }
             }
@@ -288,38 +257,19 @@ impl NameDb {
             }
             Request::Check { name, key, value } => {
                 reply.push("old");
-                if let Some(props) = self.ports.get(name) {
-                    let present = props.get(key).is_some_and(|v| v.iter().any(|x| x == value));
-                    let mut q = Bottle::new();
-                    for w in ["port", name, "property", key, "value", value, "present"] {
-                        q.push(w);
-                    }
-                    q.push(if present { "true" } else { "false" });
-                    reply.push(q);
+                if let Some(line) = self.check_line(name, key, value) {
+                    reply.push(line);
                 }
             }
             Request::Route { from, to } => {
                 reply.push("old");
-                let mut q = Bottle::new();
-                for w in ["port", from.as_str(), "route", to.as_str(), "="] {
-                    q.push(w);
-                }
-                q.push(format!("tcp:/{to}"));
-                reply.push(q);
+                reply.push(route_line(from, to));
             }
             Request::Gc => {
                 reply.push("old");
                 reply.push(Bottle::new().with("garbage collection done."));
             }
-            Request::Help => {
-                if !bot {
-                    reply.push("old");
-                    reply.push("Here are some ways to use the name server:");
-                }
-                for line in HELP_LINES {
-                    reply.push(*line);
-                }
-            }
+            Request::Help => help_into(&mut reply, bot),
             // yarpserver's subscriber part answers `announce`; with `bot` in front it never sees
             // the word and the name service does not know it.
             Request::Announce { .. } if bot => reply.push("old"),
@@ -327,6 +277,63 @@ impl NameDb {
             Request::Other(_) => reply.push("old"),
         }
         Ok(Reply(reply))
+    }
+
+    /// The registered names `list PREFIX` shows: all, or those at or below `prefix`.
+    fn names_under(&self, prefix: Option<&str>) -> Vec<String> {
+        self.ports
+            .keys()
+            .filter(|n| match prefix {
+                None => true,
+                Some(p) => {
+                    n.starts_with(p)
+                        && (n.len() == p.len() || n.as_bytes()[p.len()] == b'/' || p.ends_with('/'))
+                }
+            })
+            .cloned()
+            .collect()
+    }
+
+    /// The names whose `yarprun` property is `true` (what `runners` lists).
+    fn runner_names(&self) -> Vec<String> {
+        self.ports
+            .iter()
+            .filter(|(_, props)| {
+                props
+                    .get("yarprun")
+                    .is_some_and(|v| v.iter().any(|x| x == "true"))
+            })
+            .map(|(n, _)| n.clone())
+            .collect()
+    }
+
+    /// Sets (or, with no values, removes) property `key` of `name`, values sorted as the
+    /// server stores them; false when `name` is not registered.
+    fn set_property(&mut self, name: &str, key: &str, values: &[String]) -> bool {
+        let Some(props) = self.ports.get_mut(name) else {
+            return false;
+        };
+        let mut v = values.to_vec();
+        v.sort();
+        if v.is_empty() {
+            props.remove(key);
+        } else {
+            props.insert(key.to_string(), v);
+        }
+        true
+    }
+
+    /// The `check` answer line (`port N property K value V present true|false`), or `None` when
+    /// `name` is not registered.
+    fn check_line(&self, name: &str, key: &str, value: &str) -> Option<Bottle> {
+        let props = self.ports.get(name)?;
+        let present = props.get(key).is_some_and(|v| v.iter().any(|x| x == value));
+        let mut q = Bottle::new();
+        for w in ["port", name, "property", key, "value", value, "present"] {
+            q.push(w);
+        }
+        q.push(if present { "true" } else { "false" });
+        Some(q)
     }
 
     fn contact(&self, name: &str, net_choice: &str) -> Option<Contact> {
@@ -544,6 +551,27 @@ impl NameDb {
         self.numbers.take(&n);
         self.preferred.insert(n.clone(), name.to_string());
         Ok(atoi(&n))
+    }
+}
+
+/// The `route` answer line: yarpserver always names a tcp route.
+fn route_line(from: &str, to: &str) -> Bottle {
+    let mut q = Bottle::new();
+    for w in ["port", from, "route", to, "="] {
+        q.push(w);
+    }
+    q.push(format!("tcp:/{to}"));
+    q
+}
+
+/// The `help` answer: yarpserver's lines, with its heading in the classic form.
+fn help_into(reply: &mut Bottle, bot: bool) {
+    if !bot {
+        reply.push("old");
+        reply.push("Here are some ways to use the name server:");
+    }
+    for line in HELP_LINES {
+        reply.push(*line);
     }
 }
 

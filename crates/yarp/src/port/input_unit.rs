@@ -2,9 +2,11 @@
 //! the port's role (an input port's inbox, an RPC handler, an output port's acks), its reply or
 //! ack, and the text commands a person types over `telnet`.
 
-use super::core::{Core, HandlerThread, Role};
+use super::core::{Core, HandlerThread, Role, RpcHandler};
 use crate::connection::{Connection, ConnectionError, Incoming};
 use crate::message::Delivery;
+use crate::remote::RouteError;
+use bytes::Bytes;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::SystemTime;
@@ -112,54 +114,16 @@ async fn handle(
     source: &str,
     msg: Incoming,
 ) -> Result<bool, ConnectionError> {
-    let text = conn.carrier().is_text();
-    match msg.command {
+    let (told, keep_open) = match msg.command {
         PortCommand::Data { reply, envelope } => {
-            let answer = match &core.role {
-                Role::Input(inbox) => {
-                    let stamp = envelope
-                        .as_deref()
-                        .and_then(Stamp::parse)
-                        .filter(Stamp::is_valid);
-                    inbox
-                        .push(Delivery {
-                            body: msg.body,
-                            envelope,
-                            stamp,
-                            source: source.to_string(),
-                            carrier: conn.carrier(),
-                            arrival: SystemTime::now(),
-                        })
-                        .await;
-                    Bottle::new()
-                }
-                Role::Rpc(handler, thread) => {
-                    let request =
-                        crate::connection::decode_bottle(msg.body, core.opts.limits.bottle).await?;
-                    let panicked = || Bottle::new().with("error").with("rpc handler panicked");
-                    match thread {
-                        HandlerThread::Inline => {
-                            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                                handler(request)
-                            }))
-                            .unwrap_or_else(|_| panicked())
-                        }
-                        HandlerThread::Blocking => {
-                            let h = handler.clone();
-                            tokio::task::spawn_blocking(move || h(request))
-                                .await
-                                .unwrap_or_else(|_| panicked())
-                        }
-                    }
-                }
-                Role::Output => Bottle::new(),
-            };
+            let answer = data_answer(core, conn.carrier(), source, envelope, msg.body).await?;
             // Always answer a `d` on a reply-capable carrier, so the sender never waits.
             if reply {
                 conn.write_reply_and_ack(&answer).await?;
             } else {
                 conn.write_ack().await?;
             }
+            return Ok(true);
         }
         PortCommand::Admin => {
             let request = crate::connection::decode_bottle(msg.body, core.opts.limits.bottle).await;
@@ -168,61 +132,82 @@ async fn handle(
                 Err(_) => admin::unknown_reply(),
             };
             conn.write_reply_and_ack(&reply).await?;
+            return Ok(true);
         }
-        PortCommand::Quit => {
-            conn.write_ack().await?;
-            return Ok(false);
+        PortCommand::Quit => (None, false),
+        PortCommand::Reverse => (
+            Some("Reverse connections are not supported by this port.\r\n".to_string()),
+            false,
+        ),
+        PortCommand::AddOutput(dest) => (Some(outcome(core.add_output(&dest, None).await)), true),
+        PortCommand::RemoveOutput(dest) => (Some(outcome(core.remove_output(&dest).await)), true),
+        PortCommand::RemoveInput(src) => (Some(outcome(core.remove_input(&src))), true),
+        PortCommand::Describe => (Some(core.describe()), true),
+        PortCommand::Help => (Some(TEXT_HELP.to_string()), true),
+        PortCommand::Unknown(_) => (Some("Port command not understood.\r\n".to_string()), true),
+    };
+    // The legacy commands answer in words only on the text carriers (a person at `telnet`).
+    if let Some(words) = told.filter(|_| conn.carrier().is_text()) {
+        conn.write_text(&words).await?;
+    }
+    conn.write_ack().await?;
+    Ok(keep_open)
+}
+
+/// A route change's text for the person who asked: YARP's success line or the error's.
+fn outcome(r: Result<String, RouteError>) -> String {
+    format!("{}\r\n", r.unwrap_or_else(|e| e.to_string()))
+}
+
+/// What a data message gets: an input port queues it (the reply is empty), an RPC server's
+/// handler answers it, an output port ignores it.
+async fn data_answer(
+    core: &Arc<Core>,
+    carrier: Carrier,
+    source: &str,
+    envelope: Option<String>,
+    body: Bytes,
+) -> Result<Bottle, ConnectionError> {
+    match &core.role {
+        Role::Input(inbox) => {
+            let stamp = envelope
+                .as_deref()
+                .and_then(Stamp::parse)
+                .filter(Stamp::is_valid);
+            inbox
+                .push(Delivery {
+                    body,
+                    envelope,
+                    stamp,
+                    source: source.to_string(),
+                    carrier,
+                    arrival: SystemTime::now(),
+                })
+                .await;
+            Ok(Bottle::new())
         }
-        PortCommand::Reverse => {
-            if text {
-                conn.write_text("Reverse connections are not supported by this port.\r\n")
-                    .await?;
-            }
-            conn.write_ack().await?;
-            return Ok(false);
+        Role::Rpc(handler, thread) => {
+            let request = crate::connection::decode_bottle(body, core.opts.limits.bottle).await?;
+            Ok(call_handler(handler, *thread, request).await)
         }
-        PortCommand::AddOutput(dest) => {
-            let r = core.add_output(&dest, None).await;
-            if text {
-                conn.write_text(&format!("{}\r\n", r.unwrap_or_else(|e| e.to_string())))
-                    .await?;
-            }
-            conn.write_ack().await?;
+        Role::Output => Ok(Bottle::new()),
+    }
+}
+
+/// Runs an RPC handler where it asked to run; a panic in it is the reply `error "rpc handler
+/// panicked"`, and the port carries on.
+async fn call_handler(handler: &RpcHandler, thread: HandlerThread, request: Bottle) -> Bottle {
+    let panicked = || Bottle::new().with("error").with("rpc handler panicked");
+    match thread {
+        HandlerThread::Inline => {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handler(request)))
+                .unwrap_or_else(|_| panicked())
         }
-        PortCommand::RemoveOutput(dest) => {
-            let r = core.remove_output(&dest).await;
-            if text {
-                conn.write_text(&format!("{}\r\n", r.unwrap_or_else(|e| e.to_string())))
-                    .await?;
-            }
-            conn.write_ack().await?;
-        }
-        PortCommand::RemoveInput(src) => {
-            let r = core.remove_input(&src);
-            if text {
-                conn.write_text(&format!("{}\r\n", r.unwrap_or_else(|e| e.to_string())))
-                    .await?;
-            }
-            conn.write_ack().await?;
-        }
-        PortCommand::Describe => {
-            if text {
-                conn.write_text(&core.describe()).await?;
-            }
-            conn.write_ack().await?;
-        }
-        PortCommand::Help => {
-            if text {
-                conn.write_text(TEXT_HELP).await?;
-            }
-            conn.write_ack().await?;
-        }
-        PortCommand::Unknown(_) => {
-            if text {
-                conn.write_text("Port command not understood.\r\n").await?;
-            }
-            conn.write_ack().await?;
+        HandlerThread::Blocking => {
+            let h = handler.clone();
+            tokio::task::spawn_blocking(move || h(request))
+                .await
+                .unwrap_or_else(|_| panicked())
         }
     }
-    Ok(true)
 }

@@ -42,37 +42,52 @@ pub(crate) async fn run_output(
     queue: Arc<SendQueue>,
 ) {
     let port = core.upgrade().map(|c| c.name.clone()).unwrap_or_default();
-    let result: Result<(), ConnectionError> = async {
-        loop {
-            let waiter = queue.notify.notified();
-            if let Some(m) = queue.pop() {
-                let r = if conn.carrier().requires_ack() {
-                    // One message, then its ack: YARP's only flow control.
-                    let blocks: Vec<&[u8]> =
-                        m.payload.blocks().iter().map(|b| b.as_ref()).collect();
-                    async {
-                        conn.write_message(&m.command, &blocks).await?;
-                        conn.read_ack().await
-                    }
-                    .await
-                } else {
-                    // No acks: whatever else is queued goes out in the same write.
-                    send_batch(&mut conn, &queue, m).await
-                };
-                queue.sent();
-                r?;
-                continue;
-            }
-            if queue.closing.load(Ordering::SeqCst) {
-                return Ok(());
-            }
-            tokio::select! {
-                _ = waiter => {}
-                r = conn.readable() => r?,
-            }
+    let result = send_queue(&mut conn, &queue).await;
+    report_end(&port, &to, conn, result).await;
+    let dropped = queue.dropped.load(Ordering::Relaxed);
+    if dropped > 0 {
+        tracing::info!(port = %port, "output to {to} dropped {dropped} messages for a slow reader");
+    }
+    if let Some(c) = core.upgrade() {
+        c.forget_output(id);
+    }
+}
+
+/// Sends the queue's messages as they come until it is closed and empty (`Ok`), or the
+/// connection fails.
+async fn send_queue(conn: &mut Connection, queue: &SendQueue) -> Result<(), ConnectionError> {
+    loop {
+        let waiter = queue.notify.notified();
+        if let Some(m) = queue.pop() {
+            let r = if conn.carrier().requires_ack() {
+                // One message, then its ack: YARP's only flow control.
+                let blocks: Vec<&[u8]> = m.payload.blocks().iter().map(|b| b.as_ref()).collect();
+                async {
+                    conn.write_message(&m.command, &blocks).await?;
+                    conn.read_ack().await
+                }
+                .await
+            } else {
+                // No acks: whatever else is queued goes out in the same write.
+                send_batch(conn, queue, m).await
+            };
+            queue.sent();
+            r?;
+            continue;
+        }
+        if queue.closing.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        tokio::select! {
+            _ = waiter => {}
+            r = conn.readable() => r?,
         }
     }
-    .await;
+}
+
+/// Ends the connection after [`send_queue`]: `q` on a clean close, else one line saying what
+/// happened to the reader.
+async fn report_end(port: &str, to: &str, conn: Connection, result: Result<(), ConnectionError>) {
     match result {
         Ok(()) => {
             if let Err(e) = conn.close().await {
@@ -103,16 +118,9 @@ pub(crate) async fn run_output(
             tracing::warn!(
                 port = %port,
                 "dropping output to {to}: {e}; other readers are not affected; connect it again \
-                 (`careful yarp connect`) once the reader is fixed"
+                 (`yarp connect`) once the reader is fixed"
             );
         }
-    }
-    let dropped = queue.dropped.load(Ordering::Relaxed);
-    if dropped > 0 {
-        tracing::info!(port = %port, "output to {to} dropped {dropped} messages for a slow reader");
-    }
-    if let Some(c) = core.upgrade() {
-        c.forget_output(id);
     }
 }
 

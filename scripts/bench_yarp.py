@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Real YARP 3.5 baseline for `benches/yarp_throughput.rs`, run with the YARP venv's python.
+"""Real YARP 3.5 baseline for `crates/yarp/benches/yarp_throughput.rs`, run with the YARP venv's python.
 
 Two roles, each its own process so the GIL does not serialise sender and receiver:
 

@@ -42,10 +42,10 @@ const WRITE_AS_IS: usize = 16 * 1024;
 
 /// Text Bottles longer than this are parsed on a blocking-pool thread, so one connection's
 /// large message never holds up the other connections on the same async worker.
-pub const PARSE_OFF_WORKER: usize = 64 * 1024;
+pub(crate) const PARSE_OFF_WORKER: usize = 64 * 1024;
 
 /// Parses a text Bottle within `limits`, off the async worker when it is large.
-pub async fn parse_text_bottle(
+pub(crate) async fn parse_text_bottle(
     text: String,
     limits: BottleLimits,
 ) -> std::result::Result<Bottle, DecodeError> {
@@ -57,12 +57,12 @@ pub async fn parse_text_bottle(
 
 /// The result of a blocking-pool task; a panic there (a bug, never input) carries on in the
 /// calling task, which tokio contains to that one connection.
-pub fn rejoin<T>(joined: std::result::Result<T, tokio::task::JoinError>) -> T {
+pub(crate) fn rejoin<T>(joined: std::result::Result<T, tokio::task::JoinError>) -> T {
     joined.unwrap_or_else(|e| std::panic::resume_unwind(e.into_panic()))
 }
 
 /// Decodes a binary Bottle within `limits`, off the async worker when it is large.
-pub async fn decode_bottle(
+pub(crate) async fn decode_bottle(
     bytes: Bytes,
     limits: BottleLimits,
 ) -> std::result::Result<Bottle, DecodeError> {
@@ -665,7 +665,7 @@ impl Connection {
 
 /// The carrier an address or admin destination asks for, defaulting to tcp; `None` when the
 /// name is not a carrier this crate speaks.
-pub fn carrier_or_tcp(name: Option<&str>) -> Option<Carrier> {
+pub(crate) fn carrier_or_tcp(name: Option<&str>) -> Option<Carrier> {
     match name {
         None | Some("") => Some(Carrier::Tcp),
         Some(n) => carrier::Carrier::from_name(n).filter(Carrier::is_supported),

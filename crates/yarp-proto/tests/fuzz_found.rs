@@ -1,9 +1,9 @@
-//! What coverage-guided fuzzing (`crates/yarp-proto/fuzz/`, `scripts/fuzz.sh`) found, kept as
-//! regression tests.
-//! None of the findings so far was a crash of the library: each was a case where a target's
-//! round trip does not hold because the wire format (YARP's own rule) makes two inputs mean
-//! the same thing. The tests pin those rules, so a change that breaks them is noticed here, and
-//! the fuzz targets check their round trips only where the format allows one.
+//! What coverage-guided fuzzing (`fuzz/` here, run by the repository's `scripts/fuzz.sh`) found,
+//! kept as regression tests. None of the findings so far was a crash of the library: each was a
+//! case where a target's round trip does not hold because the wire format (YARP's own rule)
+//! makes two inputs mean the same thing. The tests pin those rules, so a change that breaks them
+//! is noticed here, and the fuzz targets check their round trips only where the format allows
+//! one.
 
 use yarp_proto::bottle::{Bottle, Value, Vocab};
 use yarp_proto::carrier::{decode_index, encode_index, FrameError, Limits, Progress};

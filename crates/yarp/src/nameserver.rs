@@ -14,7 +14,8 @@
 //! request) within [`NameServerConfig::handshake_timeout`], a peer that sends something
 //! malformed loses only its own connection (with a rate-limited `tracing` warning), and the
 //! number of concurrent connections is capped high ([`DEFAULT_MAX_CONNECTIONS`]): an idle
-//! established connection is legitimate (a client between requests) and costs a few KiB.
+//! established connection is legitimate (a client between requests) and costs little
+//! ([`DEFAULT_MAX_CONNECTIONS`] says how much).
 
 use crate::connection::{parse_text_bottle, rejoin, PARSE_OFF_WORKER};
 use crate::warnings::PeerWarnings;
@@ -47,9 +48,10 @@ const READ_CHUNK: usize = 64 * 1024;
 /// so an idle connection holds none).
 const TEXT_READ: usize = 8 * 1024;
 
-/// Default most connections served at once: an idle one costs a few KiB (the repository's
-/// `benches/hostile_peers.rs` measures it, "idle connections"), so thousands cost little, and
-/// clients that keep a connection open between requests never lock the others out.
+/// Default most connections served at once: an idle one costs about 2.6 KB (1,000 held open on
+/// `careful yarp server`: the repository's `benches/hostile_peers.rs`, "idle connections"), so
+/// thousands cost little, and clients that keep a connection open between requests never lock
+/// the others out.
 pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
 
 /// Settings of an embedded name server.

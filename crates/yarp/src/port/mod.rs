@@ -35,10 +35,10 @@ pub enum InputPolicy {
     },
 }
 
-/// Default most connections a port serves at once: an idle connection costs a few KiB (the
-/// repository's `benches/hostile_peers.rs` measures it, "idle connections"), so thousands cost
-/// little, and idle writers (a key-press source, an RPC client between calls) never lock the
-/// others out.
+/// Default most connections a port serves at once: an idle connection costs about 11 KB (1,000
+/// held open on `careful yarp read` grew its RSS by 11.1 KB each: the repository's
+/// `benches/hostile_peers.rs`, "idle connections"), so thousands cost little, and idle writers (a
+/// key-press source, an RPC client between calls) never lock the others out.
 pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
 
 /// Settings shared by every port kind.

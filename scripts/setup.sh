@@ -32,8 +32,9 @@ die() { echo "[setup] error: $*" >&2; exit 1; }
 mkdir -p "$CACHE"
 
 # --- Debian packages -------------------------------------------------------
+# fonts-dejavu-core: the font `careful plot` measures and draws its text with (src/plot/figure.rs).
 APT_PKGS=(clang libclang-dev pkg-config cmake libopencv-video-dev libopencv-dnn-dev
-          libopencv-imgcodecs-dev libace-dev swig unzip)
+          libopencv-imgcodecs-dev libace-dev swig unzip fonts-dejavu-core)
 missing=()
 for p in "${APT_PKGS[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -40,7 +40,8 @@ pub enum Command {
     Replay(replay::ReplayArgs),
     /// Records YARP ports into a session folder (yarpdatadumper's layout).
     Record(record::RecordArgs),
-    /// Draws a trial (speed profiles, phases, transport bounds) to SVG or PNG.
+    /// Draws a trial (speed profiles, phases, transport bounds), or the service's answers read
+    /// back from a recording of its prediction port, to SVG or PNG.
     Plot(plot::PlotArgs),
     /// Writes synthetic sessions that follow the real protocol.
     Synth(synth::SynthArgs),

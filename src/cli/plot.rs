@@ -1,16 +1,26 @@
-//! `careful plot`: draws recordings. `careful plot trial <file.csv> --out trial.svg` draws one
-//! trial as the paper's Fig. 3 (format of the CSV in [`crate::plot`]);
-//! `careful plot trial --session DIR --trial N [--subject K] --out x.svg` draws a trial of a
-//! session folder, run through the pipeline (MoCap, and flow when it has a camera;
-//! [`crate::eval::trial_series`]). What is printed and what is drawn come from the same plot.
+//! `careful plot`: draws recordings, with `plotters`, to SVG or PNG by the output's extension.
+//!
+//! - `careful plot trial <file.csv> --out trial.svg` draws one trial as the paper's Fig. 3
+//!   (format of the CSV in [`crate::plot::trial`]); `careful plot trial --session DIR --trial N
+//!   [--subject K] --out x.svg` draws a trial of a session folder, run through the pipeline
+//!   (MoCap, and flow when it has a camera; [`crate::eval::trial_series`]).
+//! - `careful plot answers RECORDING [--session DIR] [--trial N | --trials SEL] --out x.svg`
+//!   draws what the service answered ([`crate::plot::answers`]): P(careful) and P(heavy) over
+//!   time per source from a recording of `/careful/prediction:o`, with the session's true
+//!   transport beside the online one.
+//!
+//! What is printed and what is drawn come from the same plot.
 
-use crate::eval::{trial_series, EvalParams};
+use crate::eval::{subject_folders, trial_series, EvalParams};
+use crate::experiment::parse_selection;
 use crate::pipeline::offline::OfflineSegmentation;
+use crate::plot::answers::{self, AnswersPlot};
 use crate::plot::{read_trial_csv, SourcePlot, SpeedSeries, TrialPlot};
 use crate::segment::offline::{filter_and_segment, OfflineParams};
-use anyhow::Context as _;
+use crate::session::format::SessionFile;
+use anyhow::{bail, Context as _};
 use clap::{Args, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Arguments of `careful plot`.
 #[derive(Args, Debug)]
@@ -25,6 +35,66 @@ pub struct PlotArgs {
 pub enum PlotWhat {
     /// One trial: MoCap and flow speed, phases shaded, transport bounds marked.
     Trial(TrialArgs),
+    /// The service's answers during one trial or several (a grid, one row a trial), from a
+    /// recording of its prediction port: P(careful) and P(heavy) over time per source (MoCap,
+    /// flow, fused), partials as a line, early (triangle) and final (circle) answers, the true
+    /// transport (from --session) shaded between solid lines, the online one dashed.
+    Answers(AnswersArgs),
+}
+
+/// Arguments of `careful plot answers`.
+#[derive(Args, Debug)]
+#[command(
+    after_help = "Example, with the service running and a session replayed into it:\n  \
+    careful record --ports /careful/prediction:o --out rec --duration 60 &\n  \
+    careful replay subject_01\n  \
+    careful plot answers rec --session subject_01 --trial 17 --out t17.svg\n\n\
+    The font of the text is DejaVu Sans (Debian's fonts-dejavu-core, which scripts/setup.sh \
+    installs) or the .ttf file CAREFUL_PLOT_FONT names."
+)]
+pub struct AnswersArgs {
+    /// The recording: a session folder made by `careful record` (or yarpdatadumper) holding the
+    /// prediction port's stream, or that stream's dumper folder itself.
+    pub recording: PathBuf,
+    /// The session replayed into the service (a `session.toml` folder, or a folder of
+    /// `subject_*` ones with --subject): trial numbers, labels and the true transport bounds.
+    #[arg(long)]
+    pub session: Option<PathBuf>,
+    /// Subject number, when the session folder holds several.
+    #[arg(long, requires = "session")]
+    pub subject: Option<u32>,
+    /// One trial, by its protocol number (the session's, or the service's `protocol_trial`);
+    /// with neither, by the service's 0-based count of key presses.
+    #[arg(long, conflicts_with = "trials")]
+    pub trial: Option<u32>,
+    /// Several trials as a grid, e.g. `17-20,25` (default: every trial of the recording).
+    #[arg(long)]
+    pub trials: Option<String>,
+    /// The port whose stream to draw, when the recording holds several.
+    #[arg(long, default_value = "/careful/prediction:o")]
+    pub port: String,
+    /// Output file, `.svg` or `.png`.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Size in pixels, WIDTHxHEIGHT (default: 1000 wide, 300 high per trial plus 84).
+    #[arg(long, value_parser = parse_size, value_name = "WxH")]
+    pub size: Option<(u32, u32)>,
+    /// Title (default: names the recording).
+    #[arg(long)]
+    pub title: Option<String>,
+}
+
+/// `WIDTHxHEIGHT` in pixels.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("{s:?}: expected WIDTHxHEIGHT, e.g. 1000x400"))?;
+    let px = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|_| format!("{s:?}: {v:?} is not a number of pixels"))
+    };
+    Ok((px(w)?, px(h)?))
 }
 
 /// Arguments of `careful plot trial`.
@@ -62,7 +132,96 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
             println!("wrote {}", a.out.display());
             Ok(())
         }
+        PlotWhat::Answers(a) => {
+            let plot = load_answers(a)?;
+            plot.save(&a.out)?;
+            for line in plot.summary() {
+                println!("{line}");
+            }
+            println!("wrote {}", a.out.display());
+            Ok(())
+        }
     }
+}
+
+/// The session folder for the truth: `dir` itself, or its subject `subject`.
+fn session_file(dir: &Path, subject: Option<u32>) -> anyhow::Result<SessionFile> {
+    let folders = subject_folders(dir)?;
+    let pick = match (subject, folders.as_slice()) {
+        (None, [one]) => one.clone(),
+        (None, many) => bail!(
+            "{}: {} subject folders: choose one with --subject",
+            dir.display(),
+            many.len()
+        ),
+        (Some(s), _) => {
+            let mut found = None;
+            for f in &folders {
+                if SessionFile::read(f)?.subject == Some(s) {
+                    found = Some(f.clone());
+                    break;
+                }
+            }
+            found.ok_or_else(|| anyhow::anyhow!("{}: no subject {s}", dir.display()))?
+        }
+    };
+    Ok(SessionFile::read(&pick)?)
+}
+
+/// The answers to draw: the recording read, grouped by trial, matched to the session, selected.
+fn load_answers(a: &AnswersArgs) -> anyhow::Result<AnswersPlot> {
+    let folder = answers::prediction_folder(&a.recording, &a.port)?;
+    let predictions = answers::read_predictions(&folder)?;
+    if predictions.is_empty() {
+        bail!(
+            "{}: no Prediction recorded",
+            folder.join("data.log").display()
+        );
+    }
+    let session = match &a.session {
+        Some(dir) => Some(session_file(dir, a.subject)?),
+        None => None,
+    };
+    let all = answers::trials(predictions, session.as_ref());
+    let wanted: Option<Vec<u32>> = match (&a.trial, &a.trials) {
+        (Some(n), _) => Some(vec![*n]),
+        (None, Some(sel)) => {
+            Some(parse_selection(sel).map_err(|e| anyhow::anyhow!("--trials {sel:?}: {e}"))?)
+        }
+        (None, None) => None,
+    };
+    let number = |t: &answers::TrialAnswers| t.number.or(u32::try_from(t.press).ok());
+    let chosen: Vec<answers::TrialAnswers> = match &wanted {
+        None => all.clone(),
+        Some(w) => all
+            .iter()
+            .filter(|t| number(t).is_some_and(|n| w.contains(&n)))
+            .cloned()
+            .collect(),
+    };
+    if chosen.is_empty() {
+        let have: Vec<String> = all.iter().map(|t| t.name()).collect();
+        let asked = a.trial.map(|n| n.to_string()).or(a.trials.clone());
+        bail!(
+            "{}: no trial {} in the recording (it has {})",
+            a.recording.display(),
+            asked.unwrap_or_default(),
+            have.join(", ")
+        );
+    }
+    let title = a.title.clone().unwrap_or_else(|| match chosen.as_slice() {
+        [one] => format!(
+            "{}: the service's answers ({})",
+            one.name(),
+            a.recording.display()
+        ),
+        many => format!(
+            "{} trials: the service's answers ({})",
+            many.len(),
+            a.recording.display()
+        ),
+    });
+    Ok(AnswersPlot::new(&title, chosen, a.size)?)
 }
 
 fn from_offline(s: OfflineSegmentation) -> Option<SourcePlot> {
@@ -158,9 +317,13 @@ mod tests {
         std::fs::write(&csv, text).unwrap();
         let out = dir.path().join("trial.svg");
         run(&args(csv.clone(), out.clone())).unwrap();
-        assert!(std::fs::read_to_string(&out)
-            .unwrap()
-            .contains(">trial.csv</text>"));
+        let svg = std::fs::read_to_string(&out).unwrap();
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        assert!(
+            doc.descendants()
+                .any(|n| n.has_tag_name("text") && n.text().map(str::trim) == Some("trial.csv")),
+            "the title names the file"
+        );
 
         let missing = dir.path().join("nope.csv");
         let e = run(&args(missing, out.clone())).unwrap_err();

@@ -1,3 +1,4 @@
 pub mod attack;
 pub mod real_yarp;
+pub mod svg;
 pub mod wire;

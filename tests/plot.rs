@@ -351,15 +351,48 @@ fn plot_answers_shows_exactly_what_the_service_published() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    let name = format!("trial {n}");
-    let truth_line = printed
-        .lines()
-        .find(|l| l.starts_with(&format!("{name} truth: ")))
-        .unwrap_or_else(|| panic!("a truth line in {printed}"));
     let want = (
         truth.transport_start_5pc - origin,
         truth.transport_end_5pc - origin,
     );
+    check_printed(&printed, &format!("trial {n}"), &mine, want);
+    let marks = check_svg(&out, &mine, origin, want);
+    eprintln!(
+        "trial {n}: {} answers recorded, {marks} marks checked, true transport {want:?} s",
+        mine.len()
+    );
+
+    // Every trial as a grid, to PNG at the asked size.
+    let png = dir.path().join("grid.png");
+    let printed = careful(&[
+        "plot",
+        "answers",
+        rec.to_str().unwrap(),
+        "--session",
+        subject.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+        "--size",
+        "900x760",
+    ]);
+    for t in &session.trials {
+        assert!(
+            printed.contains(&format!("trial {} ", t.trial)),
+            "{printed}"
+        );
+    }
+    check_png(&png, (900, 760));
+
+    check_bad_line(&rec);
+}
+
+/// What `plot answers` printed for trial `name`: the session's true transport, each source's
+/// final as recorded.
+fn check_printed(printed: &str, name: &str, mine: &[&Prediction], want: (f64, f64)) {
+    let truth_line = printed
+        .lines()
+        .find(|l| l.starts_with(&format!("{name} truth: ")))
+        .unwrap_or_else(|| panic!("a truth line in {printed}"));
     let got = bounds_after(truth_line, "transport ");
     assert!(
         close(&[got.0, got.1], &[want.0, want.1], 0.0006),
@@ -397,8 +430,13 @@ fn plot_answers_shows_exactly_what_the_service_published() {
             "{line} vs {f:?}"
         );
     }
+}
 
-    let d = svg::parse(&std::fs::read_to_string(&out).unwrap());
+/// The SVG of one trial: per panel (P(careful) left, P(heavy) right) the true bounds at the
+/// session's times, each source's marks and partials, MoCap's online bounds at its final's;
+/// one mark per early and final answer and task. Returns the marks counted.
+fn check_svg(out: &Path, mine: &[&Prediction], origin: f64, want: (f64, f64)) -> usize {
+    let d = svg::parse(&std::fs::read_to_string(out).unwrap());
     let half = d.width / 2.0;
     let mut marks = 0;
     for (panel, p) in [
@@ -420,7 +458,7 @@ fn plot_answers_shows_exactly_what_the_service_published() {
             (AnswerSource::Flow, FLOW),
             (AnswerSource::Fused, FUSED),
         ] {
-            marks += check_source(&d, panel, &mine, (s, c), p, origin);
+            marks += check_source(&d, panel, mine, (s, c), p, origin);
         }
         // MoCap's online bounds: its final's, dashed, in its colour.
         let f = mine
@@ -443,34 +481,12 @@ fn plot_answers_shows_exactly_what_the_service_published() {
         marks, expected,
         "one mark per early and final answer and task"
     );
-    eprintln!(
-        "trial {n}: {} answers recorded, {marks} marks checked, true transport {want:?} s",
-        mine.len()
-    );
+    marks
+}
 
-    // Every trial as a grid, to PNG at the asked size.
-    let png = dir.path().join("grid.png");
-    let printed = careful(&[
-        "plot",
-        "answers",
-        rec.to_str().unwrap(),
-        "--session",
-        subject.to_str().unwrap(),
-        "--out",
-        png.to_str().unwrap(),
-        "--size",
-        "900x760",
-    ]);
-    for t in &session.trials {
-        assert!(
-            printed.contains(&format!("trial {} ", t.trial)),
-            "{printed}"
-        );
-    }
-    check_png(&png, (900, 760));
-
-    // Bad input names the file, the line and the field.
-    let folder = &StreamSource::discover(&rec).unwrap()[0].dir;
+/// A recorded line made bad: the error names the file, the line and the field.
+fn check_bad_line(rec: &Path) {
+    let folder = &StreamSource::discover(rec).unwrap()[0].dir;
     let data = folder.join("data.log");
     let text = std::fs::read_to_string(&data).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
@@ -480,8 +496,10 @@ fn plot_answers_shows_exactly_what_the_service_published() {
     fields[3 + 4] = "\"high\"".into();
     lines[bad] = fields.join(" ");
     std::fs::write(&data, lines.join("\n") + "\n").unwrap();
+    let svg = rec.join("never.svg");
     let out = Command::new(env!("CARGO_BIN_EXE_careful"))
-        .args(["plot", "answers", rec.to_str().unwrap(), "--out", "x.svg"])
+        .args(["plot", "answers", rec.to_str().unwrap(), "--out"])
+        .arg(&svg)
         .output()
         .unwrap();
     assert!(!out.status.success());
@@ -493,6 +511,7 @@ fn plot_answers_shows_exactly_what_the_service_published() {
         )),
         "{err}"
     );
+    assert!(!svg.exists(), "nothing drawn from a bad recording");
 }
 
 /// The PNG decodes at `size`, is not blank, and shows the sources' and the truth's colours.

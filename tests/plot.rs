@@ -129,6 +129,36 @@ fn plot_trial_draws_the_known_transport_on_its_time_axis() {
     }
 }
 
+#[test]
+fn without_a_font_the_error_says_how_to_install_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/plot/synthetic_trial.csv");
+    let not_a_font = dir.path().join("font.ttf");
+    std::fs::write(&not_a_font, "not a font").unwrap();
+    for (font, want) in [
+        (
+            dir.path().join("missing.ttf"),
+            "install Debian's fonts-dejavu-core",
+        ),
+        (not_a_font, "is not a TrueType or OpenType font"),
+    ] {
+        let out = dir.path().join("t.svg");
+        let run = Command::new(env!("CARGO_BIN_EXE_careful"))
+            .args(["plot", "trial", csv.to_str().unwrap(), "--out"])
+            .arg(&out)
+            .env("CAREFUL_PLOT_FONT", &font)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && err.contains(want), "{err}");
+        assert!(
+            err.contains(font.to_str().unwrap()),
+            "names the file: {err}"
+        );
+        assert!(!out.exists());
+    }
+}
+
 fn models_dir() -> PathBuf {
     std::env::var_os("CAREFUL_MODELS_DIR")
         .map(PathBuf::from)

@@ -36,7 +36,7 @@ use crate::session::format::{SessionFile, TrialTruth};
 use crate::session::replay::StreamSource;
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
-use plotters::element::DashedPathElement;
+use plotters::element::{DashedPathElement, Drawable, PointCollection};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::collections::BTreeMap;
@@ -450,74 +450,83 @@ impl AnswersPlot {
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), PlotError> {
         let (w, _) = self.size;
-        let centre = Pos::new(HPos::Center, VPos::Center);
         root.draw(&Text::new(
             self.title.as_str(),
             (w as i32 / 2, 20),
-            font(16.0, BLACK).pos(centre),
+            font(16.0, BLACK).pos(Pos::new(HPos::Center, VPos::Center)),
         ))
         .drawn()?;
-        let left = Pos::new(HPos::Left, VPos::Center);
         let mut x = 60;
-        let used: Vec<AnswerSource> = SOURCES
-            .into_iter()
-            .filter(|&s| self.trials.iter().any(|t| t.sources().contains(&s)))
-            .collect();
-        let y = 48;
-        for s in used {
-            let c = colour(source_colour(s)).stroke_width(2);
-            root.draw(&PathElement::new([(x, y), (x + 24, y)], c))
-                .drawn()?;
+        for s in SOURCES {
+            if !self.trials.iter().any(|t| t.sources().contains(&s)) {
+                continue;
+            }
             let name = match s {
                 AnswerSource::Mocap => "MoCap",
                 AnswerSource::Flow => "flow",
                 AnswerSource::Fused => "fused (mean of the finals)",
             };
-            root.draw(&Text::new(name, (x + 30, y), font(12.0, BLACK).pos(left)))
-                .drawn()?;
-            x += 60 + 7 * name.len() as i32;
+            let style = colour(source_colour(s)).stroke_width(2);
+            let sample = PathElement::new([(x, 48), (x + 24, 48)], style);
+            x = legend_item(root, sample, (x + 30, 48), name)? + 28;
         }
-        let y = 68;
         let grey = colour(GREY);
-        let mut x = 60;
-        let items: [(&str, i32); 5] = [
-            ("line: partial answers", 150),
-            ("early answer", 110),
-            ("final answer", 110),
-            ("true transport (session)", 190),
-            ("online transport (the source's final)", 0),
-        ];
-        for (k, (text, width)) in items.into_iter().enumerate() {
-            match k {
-                0 => {}
-                1 => root
-                    .draw(&TriangleMarker::new((x + 6, y), 6, grey.filled()))
-                    .drawn()?,
-                2 => root
-                    .draw(&Circle::new((x + 6, y), 5, grey.filled()))
-                    .drawn()?,
-                3 => root
-                    .draw(&PathElement::new(
-                        [(x, y), (x + 14, y)],
-                        colour(TRUTH).stroke_width(2),
-                    ))
-                    .drawn()?,
-                _ => root
-                    .draw(&DashedPathElement::new(
-                        [(x, y), (x + 20, y)],
-                        5,
-                        3,
-                        grey.stroke_width(2),
-                    ))
-                    .drawn()?,
-            }
-            let tx = if k == 0 { x } else { x + 24 };
-            root.draw(&Text::new(text, (tx, y), font(12.0, BLACK).pos(left)))
-                .drawn()?;
-            x = tx + width;
-        }
+        let y = 68;
+        let x = legend_text(root, (60, y), "line: partial answers")? + 28;
+        let x = legend_item(
+            root,
+            TriangleMarker::new((x + 6, y), 6, grey.filled()),
+            (x + 18, y),
+            "early answer",
+        )? + 28;
+        let x = legend_item(
+            root,
+            Circle::new((x + 6, y), 5, grey.filled()),
+            (x + 18, y),
+            "final answer",
+        )? + 28;
+        let x = legend_item(
+            root,
+            PathElement::new([(x, y), (x + 16, y)], colour(TRUTH).stroke_width(2)),
+            (x + 22, y),
+            "true transport (session)",
+        )? + 28;
+        legend_item(
+            root,
+            DashedPathElement::new([(x, y), (x + 22, y)], 5, 3, grey.stroke_width(2)),
+            (x + 28, y),
+            "online transport (the source's final)",
+        )?;
         Ok(())
     }
+}
+
+/// Draws a legend sample and its text (starting at `at`, centred on its y); returns where the
+/// text ends.
+fn legend_item<DB: DrawingBackend, E>(
+    root: &DrawingArea<DB, Shift>,
+    sample: E,
+    at: (i32, i32),
+    text: &str,
+) -> Result<i32, PlotError>
+where
+    for<'b> &'b E: PointCollection<'b, (i32, i32)>,
+    E: Drawable<DB>,
+{
+    root.draw(&sample).drawn()?;
+    legend_text(root, at, text)
+}
+
+/// A legend's text at `at` (its left end, centred on its y); returns where it ends.
+fn legend_text<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    at: (i32, i32),
+    text: &str,
+) -> Result<i32, PlotError> {
+    let style = font(12.0, BLACK).pos(Pos::new(HPos::Left, VPos::Center));
+    let (width, _) = root.estimate_text_size(text, &style).drawn()?;
+    root.draw(&Text::new(text, at, style)).drawn()?;
+    Ok(at.0 + width as i32)
 }
 
 /// A panel: time from the key press (s) by probability.

@@ -704,8 +704,8 @@ impl Figure for AnswersPlot {
 mod tests {
     use super::*;
     use crate::session::dumper::{DumpOptions, DumpWriter};
-    use crate::yarp::bottle::{Bottle, Value};
-    use crate::yarp::stamp::Stamp;
+    use yarp_proto::bottle::{Bottle, Value};
+    use yarp_proto::stamp::Stamp;
 
     fn answer(trial: i32, source: AnswerSource, stage: Stage, t: f64, p: f64) -> Prediction {
         Prediction {

@@ -3,7 +3,7 @@
 //! flow samples) as SVG text and as a BGR image, and `careful plot answers`' figure of one trial
 //! (66 partials per source, early and final answers, three sources) likewise. The trial part
 //! uses only `TrialPlot::to_svg` / `to_mat`, which the hand-written renderer had too, so the
-//! same file measures the code before plotters (see the README's numbers).
+//! same file measured the code before plotters (the numbers are in the commit that replaced it).
 //!
 //! `cargo bench --bench plot`.
 

@@ -389,8 +389,8 @@ const HEADER: u32 = 84;
 const ROW: u32 = 300;
 /// Smallest panel that still holds its axes, pixels.
 const MIN_PANEL: (u32, u32) = (240, 150);
-/// Largest side accepted, pixels.
-const MAX_SIDE: u32 = 20_000;
+/// Largest side accepted, pixels (a PNG is drawn in memory: 10000 × 10000 is 300 MB of RGB).
+const MAX_SIDE: u32 = 10_000;
 
 /// The true transport's shading and bounds.
 pub const TRUTH: Rgb = [64, 64, 64];
@@ -406,14 +406,17 @@ impl AnswersPlot {
         if trials.is_empty() {
             return Err(PlotError::NoTrial(format!("{title}: no trial to draw")));
         }
-        let rows = trials.len() as u32;
-        let size = size.unwrap_or((1000, HEADER + ROW * rows));
+        let rows = u32::try_from(trials.len()).unwrap_or(u32::MAX);
+        // By default 300 px a trial, less for a grid that would pass the largest side.
+        let row = ROW.min(MAX_SIDE.saturating_sub(HEADER) / rows);
+        let size = size.unwrap_or((1000, HEADER + row.max(MIN_PANEL.1) * rows));
         let (w, h) = size;
         let panel_h = h.saturating_sub(HEADER) / rows;
         if w > MAX_SIDE || h > MAX_SIDE || w / 2 < MIN_PANEL.0 || panel_h < MIN_PANEL.1 {
             return Err(PlotError::Size(format!(
                 "{w}x{h} for {rows} trial(s): each panel needs at least {}x{} px (the header \
-                 takes {HEADER} px of the height), and no side may exceed {MAX_SIDE}",
+                 takes {HEADER} px of the height) and no side may exceed {MAX_SIDE}: give \
+                 another --size, or fewer trials (--trials)",
                 MIN_PANEL.0, MIN_PANEL.1
             )));
         }
@@ -832,7 +835,7 @@ mod tests {
         let t = trials(one_trial(), None);
         let ok = AnswersPlot::new("x", t.clone(), None).unwrap();
         assert_eq!(ok.size, (1000, HEADER + ROW));
-        for size in [(300, 400), (1000, 200), (30_000, 400)] {
+        for size in [(300, 400), (1000, 200), (12_000, 400)] {
             let e = AnswersPlot::new("x", t.clone(), Some(size)).unwrap_err();
             assert!(matches!(e, PlotError::Size(_)), "{size:?}: {e}");
         }
@@ -840,6 +843,16 @@ mod tests {
             AnswersPlot::new("x", Vec::new(), None),
             Err(PlotError::NoTrial(_))
         ));
+        // A grid of 40 trials fits the largest side with shorter rows; 80 do not.
+        let many = |n: i32| {
+            let v: Vec<Prediction> = (0..n)
+                .map(|k| answer(k, AnswerSource::Mocap, Stage::Final, 2.0, 0.5))
+                .collect();
+            AnswersPlot::new("x", trials(v, None), None)
+        };
+        let grid = many(40).unwrap();
+        assert!(grid.size.1 <= MAX_SIDE && grid.size.1 >= HEADER + 40 * MIN_PANEL.1);
+        assert!(matches!(many(80), Err(PlotError::Size(_))));
     }
 
     #[test]

@@ -3,7 +3,14 @@
 //! flow samples) as SVG text and as a BGR image, and `careful plot answers`' figure of one trial
 //! (66 partials per source, early and final answers, three sources) likewise. The trial part
 //! uses only `TrialPlot::to_svg` / `to_mat`, which the hand-written renderer had too, so the
-//! same file measured the code before plotters (the numbers are in the commit that replaced it).
+//! same file measured the code before plotters.
+//!
+//! Measured when plotters replaced it (release builds, `valgrind --tool=callgrind` on
+//! `careful plot trial tests/data/plot/synthetic_trial.csv`, instructions, so not the machine's
+//! load): the SVG 2.69 M before, 2.89 M with plotters (1.07×); the PNG's pixels 28.6 M before
+//! (OpenCV drawing, anti-aliased), 22.2 M (0.78×, plotters' bitmap backend, not anti-aliased);
+//! the whole PNG save with OpenCV's `imwrite` 92.4 M and 82.0 M (0.89×). The process is ~350 M
+//! either way (start-up), so `careful plot` takes the same wall time.
 //!
 //! `cargo bench --bench plot`.
 

@@ -14,6 +14,7 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 
 fn answer(skipped: bool) -> Answer {
     Answer {
+        run: 1,
         trial: 3,
         source: AnswerSource::Mocap,
         stage: if skipped {
@@ -61,7 +62,7 @@ fn bench(c: &mut Criterion) {
     st.inference_ms.extend((0..4096).map(|i| i as f64 * 0.005));
     let request = Bottle::parse_text("status");
     c.bench_function("rpc status (4096 latencies)", |b| {
-        b.iter(|| rpc::answer(black_box(&request), &st))
+        b.iter(|| rpc::answer(black_box(&request), &st, 0.0))
     });
 }
 

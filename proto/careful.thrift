@@ -97,13 +97,16 @@ struct Prediction {
  * `status` and `models` as readable lines ([many] "line" …), `quit` / `exit` / `bye`.
  */
 service CarefulService {
-    /** The service's state, one line per entry: each input stream (messages, rate, late,
-        dropped, duplicated, undecodable, absences, present), trials, answers published, latency,
-        loaded models, the last answer of each source and stage. */
+    /** The service's state, one line per entry: the run (its number, why it began, the runs
+        so far), each input stream (messages, rate, late, dropped, duplicated, behind the run,
+        undecodable, absences, present, re-timing), what the key presses did, trials, answers
+        published, latency, loaded models, the last answer of each source and stage. */
     list<string> get_status();
     /** One line per loaded model: name, task, source, kind, scores. */
     list<string> get_models();
-    /** Forgets the trials and starts counting key presses from 0 again. */
+    /** Starts over as if just started (a new run): the aligners, the trial count (key presses
+        count from 0 again), the paths, the answers and the run's counters; the ports and their
+        connections stay. A trial under way is answered skipped. */
     bool reset();
     /** Closes the ports and stops the service (replies [bye], which reads as true). */
     bool quit();

@@ -234,6 +234,7 @@ fn next(lines: &Lines, within: Duration) -> Option<String> {
 
 fn answers() -> Vec<(Answer, Option<u32>, f64)> {
     let partial = Answer {
+        run: 1,
         trial: 3,
         source: AnswerSource::Mocap,
         stage: Stage::Partial,
@@ -253,6 +254,7 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
         ..partial.clone()
     };
     let fused = Answer {
+        run: 1,
         trial: 0,
         source: AnswerSource::Fused,
         stage: Stage::Final,
@@ -267,6 +269,7 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
         skip: None,
     };
     let skipped = Answer {
+        run: 1,
         trial: 7,
         source: AnswerSource::Flow,
         stage: Stage::Skipped,
@@ -434,7 +437,7 @@ fn generated_client_calls_our_rpc_port() {
         }
     }
     let _ = world.w.child(i).wait();
-    let status_lines = rpc::status_lines(&st.lock().unwrap());
+    let status_lines = rpc::status_lines(&st.lock().unwrap(), 0.0);
     let mut want = vec![format!("get_status {}", status_lines.len())];
     want.extend(status_lines.iter().map(|l| format!("  {l}")));
     want.push("get_models 2".to_string());
@@ -493,7 +496,7 @@ fn yarp_rpc_gets_help_and_status_as_lines() {
     );
     want.push("Responses:".to_string());
     want.extend(
-        rpc::status_lines(&st.lock().unwrap())
+        rpc::status_lines(&st.lock().unwrap(), 0.0)
             .iter()
             .map(|l| format!("  {l}").trim_end().to_string()),
     );

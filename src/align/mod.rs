@@ -85,12 +85,19 @@
 //! or by how rarely the caller polls. The other state is bounded the same way (the duplicate
 //! memory is a fixed ring; the deadline queue is compacted at twice the total capacity).
 //!
+//! # Runs
+//! The aligner takes time as going forward within a stream. When the envelopes go back by
+//! seconds (a recording replayed again, a source's clock stepped back), [`runs::RunWatch`],
+//! in front of the aligners, says whether a new run began (the consumers start over) or one
+//! stream's clock changed (it is re-timed), before the aligner ever sees those items.
+//!
 //! # Driving it
 //! On each message: [`Aligner::push`] then [`Aligner::poll`] with the same time; on a timer at
 //! [`Aligner::next_deadline`]: [`Aligner::poll`]; at end of input: [`Aligner::flush`]. Both
 //! `push` and `poll` may add items to `out`; the caller drains it.
 
 mod aligner;
+pub mod runs;
 
 #[cfg(test)]
 mod tests;

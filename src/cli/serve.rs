@@ -65,6 +65,17 @@ pub struct ServeArgs {
     /// Most items the aligner holds per stream.
     #[arg(long, default_value_t = 4096, value_name = "N")]
     pub align_max_buffered: usize,
+    /// A message stamped this many seconds before the newest of its stream went back in time:
+    /// with every stream (a recording replayed again) a new run begins, and the service starts
+    /// over as after `reset`; alone, that stream's clock changed and it is re-timed. Smaller
+    /// steps back are out-of-order delivery, handled by the aligner.
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    pub align_jump_s: f64,
+    /// How long to wait, after messages went back in time while the run still goes on, before
+    /// deciding whether a new run began (they are held meanwhile), seconds; also how long
+    /// without messages makes a run quiet.
+    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    pub align_decide_s: f64,
     /// MoCap frames held unread before the writer is made to wait.
     #[arg(long, default_value_t = 4096, value_name = "N")]
     pub mocap_queue: usize,
@@ -78,6 +89,11 @@ pub struct ServeArgs {
     /// a list such as `3` or `2-3,6`.
     #[arg(long, default_value = "auto", value_name = "auto|off|LIST")]
     pub camera_cpus: CameraCpus,
+    /// Register the port names even when a running port holds one (another service under the
+    /// same --name): by default `careful serve` refuses, naming the holder. The other service
+    /// goes on running, unreachable by name.
+    #[arg(long)]
+    pub take_over: bool,
 }
 
 /// `careful serve` parsed alone, for re-reading the command line after a configuration file.
@@ -250,6 +266,8 @@ impl ServeArgs {
                 lateness_s: self.align_lateness_ms / 1e3,
                 silence_timeout_s: positive(self.align_silence_s, "--align-silence-s")?,
                 max_buffered: self.align_max_buffered.max(1),
+                jump_s: positive(self.align_jump_s, "--align-jump-s")?,
+                decide_s: positive(self.align_decide_s, "--align-decide-s")?,
                 ..AlignParams::default()
             },
             mocap: MocapParams::default(),
@@ -265,6 +283,7 @@ impl ServeArgs {
                 &cpus::available()?,
             )
             .with_context(|| format!("--camera-cpus {}", self.camera_cpus))?,
+            take_over: self.take_over,
         })
     }
 }

@@ -13,12 +13,23 @@
 //! trial before is over), so the samples the previous trial saw twice change nothing there.
 //! A press older than that window starts its trial with the oldest kept sample, counted in
 //! [`AlignedPath::too_late_keys`]. When the aligner declares the sample stream absent, the path
-//! is told, so the trial ends as skipped with that reason.
+//! is told: a trial whose transport was under way ends at once, skipped with that reason.
+//!
+//! # Runs
+//! In the service every item first goes through the [`RunWatch`](crate::align::runs::RunWatch),
+//! which says what it is ([`Verdict`]): an item of the run (its time re-timed when its stream's
+//! clock changed), one held while the watch decides whether a new run began, or one behind the
+//! run that is not used (counted). [`AlignedPath::sync`] takes the watch's [`RunState`]: when a
+//! new run began the path starts over (the trial under way ends, skipped with the reason; the
+//! aligner, the trial count and the path's state are new), and held items go where the watch
+//! says. Events carry the run they belong to.
 
-use super::{CameraPath, Event, InputError, MocapPath, SetupError};
+use super::{CameraPath, Event, InputError, MocapPath, SetupError, SkipReason};
+use crate::align::runs::{RunState, Verdict};
 use crate::align::{self, Aligner, AlignerConfig, Presence, StreamConfig, StreamCounts, StreamId};
 use crate::mocap::MarkerFrame;
 use crate::yarp::image::Image;
+use std::collections::VecDeque;
 
 /// A path that takes key presses and samples in time order (the MoCap and camera paths).
 pub trait Path {
@@ -28,8 +39,12 @@ pub trait Path {
     fn key_press(&mut self, t: f64, out: &mut Vec<Event>) -> Result<(), SetupError>;
     /// A sample taken at `t`.
     fn sample(&mut self, t: f64, s: &Self::Sample, out: &mut Vec<Event>) -> Result<(), InputError>;
-    /// The stream went silent during the current trial.
-    fn mark_absent(&mut self);
+    /// The stream went silent during the current trial (a transport under way ends at once).
+    fn mark_absent(&mut self, out: &mut Vec<Event>);
+    /// Ends the current trial now, skipped for `reason`.
+    fn abandon(&mut self, reason: SkipReason, out: &mut Vec<Event>);
+    /// Starts over as if just made.
+    fn restart(&mut self) -> Result<(), SetupError>;
     /// End of input.
     fn finish(&mut self, out: &mut Vec<Event>);
     /// Forgets the last sample's time, so samples from an earlier time are taken again (a key
@@ -49,8 +64,14 @@ impl Path for MocapPath {
     fn sample(&mut self, t: f64, s: &MarkerFrame, out: &mut Vec<Event>) -> Result<(), InputError> {
         self.frame(t, s, out)
     }
-    fn mark_absent(&mut self) {
-        MocapPath::mark_absent(self)
+    fn mark_absent(&mut self, out: &mut Vec<Event>) {
+        MocapPath::mark_absent(self, out)
+    }
+    fn abandon(&mut self, reason: SkipReason, out: &mut Vec<Event>) {
+        MocapPath::abandon(self, reason, out)
+    }
+    fn restart(&mut self) -> Result<(), SetupError> {
+        MocapPath::restart(self)
     }
     fn finish(&mut self, out: &mut Vec<Event>) {
         MocapPath::finish(self, out)
@@ -68,8 +89,14 @@ impl Path for CameraPath {
     fn sample(&mut self, t: f64, s: &Image, out: &mut Vec<Event>) -> Result<(), InputError> {
         self.image(t, s, out)
     }
-    fn mark_absent(&mut self) {
-        CameraPath::mark_absent(self)
+    fn mark_absent(&mut self, out: &mut Vec<Event>) {
+        CameraPath::mark_absent(self, out)
+    }
+    fn abandon(&mut self, reason: SkipReason, out: &mut Vec<Event>) {
+        CameraPath::abandon(self, reason, out)
+    }
+    fn restart(&mut self) -> Result<(), SetupError> {
+        CameraPath::restart(self)
     }
     fn finish(&mut self, out: &mut Vec<Event>) {
         CameraPath::finish(self, out)
@@ -82,7 +109,7 @@ impl Path for CameraPath {
     }
 }
 
-/// The bounds of a path's aligner.
+/// The bounds of a path's aligner, and of the run watch in front of the paths.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AlignParams {
     /// How long a sample waits for the other stream before it goes to the path, seconds (added to
@@ -95,6 +122,14 @@ pub struct AlignParams {
     pub silence_timeout_s: f64,
     /// Most items held per stream.
     pub max_buffered: usize,
+    /// An item this many seconds before its stream's newest went back in time (a new run, or
+    /// its clock changed: [`crate::align::runs`]).
+    pub jump_s: f64,
+    /// How long the run watch waits before it decides what items that went back are, seconds.
+    pub decide_s: f64,
+    /// Most items a path holds while the run watch decides (past it the oldest sample goes,
+    /// counted).
+    pub max_held: usize,
 }
 
 impl Default for AlignParams {
@@ -104,6 +139,9 @@ impl Default for AlignParams {
             refeed_s: 1.0,
             silence_timeout_s: 1.0,
             max_buffered: 4096,
+            jump_s: 1.0,
+            decide_s: 0.5,
+            max_held: 2048,
         }
     }
 }
@@ -115,10 +153,20 @@ enum Input<S> {
     Sample(S),
 }
 
-/// An event with the arrival time (local clock, seconds) of the message that caused it: what
-/// the service's latency is measured from.
+/// An item held while the run watch decides.
+#[derive(Debug)]
+struct HeldItem<S> {
+    input: Input<S>,
+    envelope: f64,
+    arrival: f64,
+}
+
+/// An event with the run it belongs to and the arrival time (local clock, seconds) of the
+/// message that caused it: what the service's latency is measured from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PathEvent {
+    /// The run of the trial it is about (from 1).
+    pub run: u64,
     /// Arrival of the causing message.
     pub arrival: f64,
     /// The event.
@@ -128,21 +176,45 @@ pub struct PathEvent {
 /// Most samples kept for feeding again (whatever `refeed_s` says).
 pub const MAX_REFEED: usize = 4096;
 
+/// Items a path did not use, by reason (the current run's).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Unused {
+    /// Key presses behind the run on a second timeline (a second replay while one runs).
+    pub keys_behind: u64,
+    /// Key presses of a run before the current one (came as it ended).
+    pub keys_earlier_run: u64,
+    /// Key presses dropped while held (the hold was full of them).
+    pub keys_dropped_held: u64,
+    /// Samples behind the run on a second timeline.
+    pub samples_behind: u64,
+    /// Samples of a run before the current one.
+    pub samples_earlier_run: u64,
+    /// Samples dropped while held (the hold was full).
+    pub samples_dropped_held: u64,
+}
+
 /// A path fed through its aligner (see the module docs).
 pub struct AlignedPath<P: Path> {
+    config: AlignerConfig,
     aligner: Aligner<Input<P::Sample>>,
     path: P,
     keys: StreamId,
     samples: StreamId,
+    /// The keys' and the samples' streams in the run watch.
+    watched: [StreamId; 2],
+    run: u64,
+    held: VecDeque<HeldItem<P::Sample>>,
+    max_held: usize,
     released: Vec<align::Aligned<Input<P::Sample>>>,
     scratch: Vec<Event>,
-    recent: std::collections::VecDeque<(f64, P::Sample)>,
+    recent: VecDeque<(f64, P::Sample)>,
     refeed_s: f64,
     last_sample: Option<f64>,
     refused: u64,
     refed_keys: u64,
     too_late_keys: u64,
     keys_applied: u64,
+    unused: Unused,
     was_absent: bool,
 }
 
@@ -151,14 +223,15 @@ where
     P::Sample: Clone,
 {
     /// `path` behind an aligner over the streams named `keys` and `samples` (for status and
-    /// logs, e.g. the input ports' names).
+    /// logs, e.g. the input ports' names), in run 1; in a run watch they are streams 0 and 1
+    /// unless [`AlignedPath::watched_as`] says otherwise.
     pub fn new(
         path: P,
         keys: &str,
         samples: &str,
         params: AlignParams,
     ) -> Result<Self, SetupError> {
-        let aligner = Aligner::new(AlignerConfig {
+        let config = AlignerConfig {
             streams: vec![
                 StreamConfig::sporadic(keys),
                 StreamConfig::continuous(samples),
@@ -166,8 +239,8 @@ where
             lateness_s: params.lateness_s,
             silence_timeout_s: params.silence_timeout_s,
             max_buffered: params.max_buffered,
-        })
-        .map_err(|e| SetupError::Param {
+        };
+        let aligner = Aligner::new(config.clone()).map_err(|e| SetupError::Param {
             field: "align",
             detail: e.to_string(),
         })?;
@@ -178,21 +251,33 @@ where
             });
         }
         Ok(AlignedPath {
+            config,
             aligner,
             path,
             keys: StreamId(0),
             samples: StreamId(1),
+            watched: [StreamId(0), StreamId(1)],
+            run: 1,
+            held: VecDeque::new(),
+            max_held: params.max_held.max(1),
             released: Vec::new(),
             scratch: Vec::new(),
-            recent: std::collections::VecDeque::new(),
+            recent: VecDeque::new(),
             refeed_s: params.refeed_s,
             last_sample: None,
             refused: 0,
             refed_keys: 0,
             too_late_keys: 0,
             keys_applied: 0,
+            unused: Unused::default(),
             was_absent: false,
         })
+    }
+
+    /// The same path, its key and sample streams being `keys` and `samples` in the run watch.
+    pub fn watched_as(mut self, keys: StreamId, samples: StreamId) -> Self {
+        self.watched = [keys, samples];
+        self
     }
 
     /// The path.
@@ -200,12 +285,17 @@ where
         &self.path
     }
 
-    /// The key-press stream's counts (late, duplicates, …).
+    /// The run the path is in.
+    pub fn run(&self) -> u64 {
+        self.run
+    }
+
+    /// The key-press stream's counts (late, duplicates, …) in this run.
     pub fn key_counts(&self) -> &StreamCounts {
         self.aligner.counts(self.keys)
     }
 
-    /// The sample stream's counts.
+    /// The sample stream's counts in this run.
     pub fn sample_counts(&self) -> &StreamCounts {
         self.aligner.counts(self.samples)
     }
@@ -235,21 +325,66 @@ where
         self.too_late_keys
     }
 
+    /// Items not used, by reason, in this run.
+    pub fn unused(&self) -> Unused {
+        self.unused
+    }
+
+    /// Items held while the run watch decides.
+    pub fn held(&self) -> usize {
+        self.held.len()
+    }
+
     /// When the caller should [`AlignedPath::poll`] next (arrival clock).
     pub fn next_deadline(&self) -> Option<f64> {
         self.aligner.next_deadline()
     }
 
-    /// A key press arrived.
-    pub fn key(&mut self, envelope: Option<f64>, arrival: f64, out: &mut Vec<PathEvent>) {
-        let mut released = std::mem::take(&mut self.released);
-        self.aligner
-            .push(self.keys, envelope, arrival, Input::Key, &mut released);
-        self.aligner.poll(arrival, &mut released);
-        self.feed(released, out);
+    /// Takes the run watch's state: starts over when a new run began (the trial under way ends,
+    /// skipped with the run's cause), and hands on the held items the watch has decided about.
+    /// `now` is the arrival clock.
+    pub fn sync(&mut self, state: &RunState, now: f64, out: &mut Vec<PathEvent>) {
+        if state.run() > self.run {
+            self.start_over(state, now, out);
+        }
+        if self.held.is_empty() {
+            return;
+        }
+        let mut keep = VecDeque::new();
+        for h in std::mem::take(&mut self.held) {
+            let key = matches!(h.input, Input::Key);
+            let stream = self.watched[usize::from(!key)];
+            match state.resolve(stream, h.envelope) {
+                Verdict::Hold { .. } => keep.push_back(h),
+                Verdict::Behind { .. } => self.count_behind(key),
+                Verdict::Run { time, .. } => self.push(h.input, time, h.arrival, out),
+            }
+        }
+        self.held = keep;
     }
 
-    /// A sample arrived.
+    /// A key press arrived: the run watch's verdict on it, its arrival.
+    pub fn key_as(&mut self, verdict: Verdict, arrival: f64, out: &mut Vec<PathEvent>) {
+        self.take(Input::Key, verdict, arrival, out);
+    }
+
+    /// A sample arrived: the run watch's verdict on it, its arrival.
+    pub fn sample_as(
+        &mut self,
+        verdict: Verdict,
+        arrival: f64,
+        sample: P::Sample,
+        out: &mut Vec<PathEvent>,
+    ) {
+        self.take(Input::Sample(sample), verdict, arrival, out);
+    }
+
+    /// A key press arrived (no run watch: in the current run, at its envelope).
+    pub fn key(&mut self, envelope: Option<f64>, arrival: f64, out: &mut Vec<PathEvent>) {
+        self.push(Input::Key, envelope, arrival, out);
+    }
+
+    /// A sample arrived (no run watch: in the current run, at its envelope).
     pub fn sample(
         &mut self,
         envelope: Option<f64>,
@@ -257,33 +392,24 @@ where
         sample: P::Sample,
         out: &mut Vec<PathEvent>,
     ) {
-        let mut released = std::mem::take(&mut self.released);
-        self.aligner.push(
-            self.samples,
-            envelope,
-            arrival,
-            Input::Sample(sample),
-            &mut released,
-        );
-        self.aligner.poll(arrival, &mut released);
-        self.feed(released, out);
+        self.push(Input::Sample(sample), envelope, arrival, out);
     }
 
     /// Time passed (the caller's timer at [`AlignedPath::next_deadline`]).
     pub fn poll(&mut self, now: f64, out: &mut Vec<PathEvent>) {
         let mut released = std::mem::take(&mut self.released);
         self.aligner.poll(now, &mut released);
-        self.feed(released, out);
+        self.feed(released, now, out);
     }
 
     /// End of input: everything held goes to the path, then the path ends its trial.
     pub fn finish(&mut self, out: &mut Vec<PathEvent>) {
         let mut released = std::mem::take(&mut self.released);
         self.aligner.flush(&mut released);
-        self.feed(released, out);
-        self.path.finish(&mut self.scratch);
         let arrival = self.last_arrival();
-        Self::tag(&mut self.scratch, arrival, out);
+        self.feed(released, arrival, out);
+        self.path.finish(&mut self.scratch);
+        Self::tag(&mut self.scratch, self.run, arrival, out);
     }
 
     fn last_arrival(&self) -> f64 {
@@ -292,13 +418,117 @@ where
             .map_or(0.0, |d| d.as_secs_f64())
     }
 
-    fn tag(events: &mut Vec<Event>, arrival: f64, out: &mut Vec<PathEvent>) {
-        out.extend(events.drain(..).map(|event| PathEvent { arrival, event }));
+    fn tag(events: &mut Vec<Event>, run: u64, arrival: f64, out: &mut Vec<PathEvent>) {
+        out.extend(events.drain(..).map(|event| PathEvent {
+            run,
+            arrival,
+            event,
+        }));
+    }
+
+    fn take(
+        &mut self,
+        input: Input<P::Sample>,
+        verdict: Verdict,
+        arrival: f64,
+        out: &mut Vec<PathEvent>,
+    ) {
+        let key = matches!(input, Input::Key);
+        match verdict {
+            Verdict::Run { run, .. } if run < self.run => {
+                if key {
+                    self.unused.keys_earlier_run += 1;
+                } else {
+                    self.unused.samples_earlier_run += 1;
+                }
+            }
+            Verdict::Run { time, .. } => self.push(input, time, arrival, out),
+            Verdict::Hold { envelope } => self.hold(input, envelope, arrival),
+            Verdict::Behind { .. } => self.count_behind(key),
+        }
+    }
+
+    fn count_behind(&mut self, key: bool) {
+        if key {
+            self.unused.keys_behind += 1;
+        } else {
+            self.unused.samples_behind += 1;
+        }
+    }
+
+    fn hold(&mut self, input: Input<P::Sample>, envelope: f64, arrival: f64) {
+        if self.held.len() >= self.max_held {
+            // The oldest sample goes first: a key press is a whole trial.
+            match self
+                .held
+                .iter()
+                .position(|h| matches!(h.input, Input::Sample(_)))
+            {
+                Some(i) => {
+                    self.held.remove(i);
+                    self.unused.samples_dropped_held += 1;
+                }
+                None => {
+                    self.held.pop_front();
+                    self.unused.keys_dropped_held += 1;
+                }
+            }
+        }
+        self.held.push_back(HeldItem {
+            input,
+            envelope,
+            arrival,
+        });
+    }
+
+    /// An item of the current run into the aligner, and what that releases into the path.
+    fn push(
+        &mut self,
+        input: Input<P::Sample>,
+        time: Option<f64>,
+        arrival: f64,
+        out: &mut Vec<PathEvent>,
+    ) {
+        let stream = match input {
+            Input::Key => self.keys,
+            Input::Sample(_) => self.samples,
+        };
+        let mut released = std::mem::take(&mut self.released);
+        self.aligner
+            .push(stream, time, arrival, input, &mut released);
+        self.aligner.poll(arrival, &mut released);
+        self.feed(released, arrival, out);
+    }
+
+    /// A new run began: what the old one still holds goes to it, its trial under way ends
+    /// skipped with the cause, and everything starts again.
+    fn start_over(&mut self, state: &RunState, now: f64, out: &mut Vec<PathEvent>) {
+        let mut released = std::mem::take(&mut self.released);
+        self.aligner.flush(&mut released);
+        self.feed(released, now, out);
+        let reason = SkipReason::RunEnded(state.cause().to_string());
+        self.path.abandon(reason, &mut self.scratch);
+        Self::tag(&mut self.scratch, self.run, now, out);
+        // The settings were checked when the path and the aligner were first made.
+        let _ = self.path.restart();
+        if let Ok(a) = Aligner::new(self.config.clone()) {
+            self.aligner = a;
+        }
+        self.recent.clear();
+        self.last_sample = None;
+        self.refused = 0;
+        self.refed_keys = 0;
+        self.too_late_keys = 0;
+        self.keys_applied = 0;
+        self.unused = Unused::default();
+        self.was_absent = false;
+        self.run = state.run();
     }
 
     fn feed(
         &mut self,
         mut released: Vec<align::Aligned<Input<P::Sample>>>,
+        now: f64,
         out: &mut Vec<PathEvent>,
     ) {
         for a in released.drain(..) {
@@ -322,12 +552,13 @@ where
                     }
                 }
             }
-            Self::tag(&mut self.scratch, a.arrival, out);
+            Self::tag(&mut self.scratch, self.run, a.arrival, out);
         }
         self.released = released;
         let absent = matches!(self.presence(), Presence::Absent { .. });
         if absent && !self.was_absent {
-            self.path.mark_absent();
+            self.path.mark_absent(&mut self.scratch);
+            Self::tag(&mut self.scratch, self.run, now, out);
         }
         self.was_absent = absent;
     }

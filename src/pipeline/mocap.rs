@@ -18,7 +18,7 @@ use super::grid::FrameGrid;
 use super::hand::{HandSample, HandStep, HandTrack};
 use super::transport::TrialTransport;
 use super::trial::{HandMarkerChoice, TrialTracker};
-use super::{Event, FeatureFrame, InputError, SetupError, Source};
+use super::{Event, FeatureFrame, InputError, SetupError, SkipReason, Source};
 use crate::dsp::{butter_lowpass, Sos};
 use crate::experiment::markers::HAND_MARKERS;
 use crate::experiment::ports::{CAMERA_RATE_HZ, MOCAP_RATE_HZ};
@@ -184,11 +184,30 @@ impl MocapPath {
         self.last_t = None;
     }
 
-    /// The stream went silent during the current trial (told by the aligner).
-    pub fn mark_absent(&mut self) {
-        if let Some(t) = self.trial.as_mut() {
+    /// The stream went silent during the current trial (told by the aligner). During a
+    /// transport the trial ends at once, skipped ([`SkipReason::AbsentDuringTransport`]): what
+    /// comes after a gap cannot answer it; before one, it ends as skipped only if no transport
+    /// is found after the stream returns.
+    pub fn mark_absent(&mut self, out: &mut Vec<Event>) {
+        if self.in_transport() {
+            self.abandon(SkipReason::AbsentDuringTransport(Source::Mocap), out);
+        } else if let Some(t) = self.trial.as_mut() {
             t.common.mark_absent();
         }
+    }
+
+    /// Ends the current trial now, for `reason`; the samples until the next key press belong
+    /// to no trial.
+    pub fn abandon(&mut self, reason: SkipReason, out: &mut Vec<Event>) {
+        if let Some(trial) = self.trial.take() {
+            out.push(trial.common.abandon(reason));
+        }
+    }
+
+    /// Starts over as if just made, with the same settings.
+    pub fn restart(&mut self) -> Result<(), SetupError> {
+        *self = Self::new(self.params)?;
+        Ok(())
     }
 
     /// End of input: the current trial ends without a closing key press.

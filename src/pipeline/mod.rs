@@ -68,6 +68,14 @@ impl Source {
             Source::Flow => "flow",
         }
     }
+
+    /// The input stream it comes from, as people name it (`MoCap`, `camera`).
+    pub fn stream_name(self) -> &'static str {
+        match self {
+            Source::Mocap => "MoCap",
+            Source::Flow => "camera",
+        }
+    }
 }
 
 impl fmt::Display for Source {
@@ -128,6 +136,14 @@ pub enum SkipReason {
     /// The input ended before the trial's closing key press.
     #[error("the input ended during the trial")]
     InputEnded,
+    /// The stream was declared absent while the transport went on: the trial ends for this
+    /// source at once.
+    #[error("the {} stream went absent during the transport", .0.stream_name())]
+    AbsentDuringTransport(Source),
+    /// The run ended (a reset, or a new run began) before the trial was answered; the text says
+    /// why.
+    #[error("the run ended before the trial was answered: {0}")]
+    RunEnded(String),
 }
 
 /// How a trial ended.
@@ -194,13 +210,15 @@ pub enum Event {
         /// Its bounds and frames.
         transport: Transport,
     },
-    /// The trial is over (the next key press, or the end of the input).
+    /// The trial is over (the next key press, the end of the input, or its stream lost or its
+    /// run ended: then at once, with the reason).
     TrialEnded {
         /// The trial's index.
         trial: u32,
         /// Time of the key press that started it.
         key_press: f64,
-        /// Time of the press that ended it (`None`: the input ended).
+        /// Time of the press that ended it (`None`: the input ended, or the trial was ended
+        /// early; the outcome says why).
         next_key_press: Option<f64>,
         /// The transport, or why there is none.
         outcome: TrialOutcome,

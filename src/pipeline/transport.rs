@@ -169,6 +169,22 @@ impl TrialTransport {
         self.emitted = self.frames.len();
     }
 
+    /// Ends the trial now, before its closing key press, for `reason` (the transport, when it
+    /// was found already, stays the outcome: its final is on its way).
+    pub(crate) fn abandon(self, reason: SkipReason) -> Event {
+        let outcome = match self.transport {
+            Some(t) => TrialOutcome::Transport(t),
+            None => TrialOutcome::Skipped(reason),
+        };
+        Event::TrialEnded {
+            trial: self.trial,
+            key_press: self.key_press,
+            next_key_press: None,
+            outcome,
+            recording: self.recording.map(Box::new),
+        }
+    }
+
     /// Ends the trial.
     pub(crate) fn finish(self, next_key_press: Option<f64>) -> Event {
         let outcome = match (self.transport, self.reached) {

@@ -20,9 +20,14 @@
 //! skipped per source in use, and a fused final when both are final. A source is in use once its
 //! stream has delivered a sample; a MoCap-only or camera-only set-up answers for that source only.
 //!
+//! Trials are numbered within a run (`PathEvent::run`): after a reset or a new run the paths count
+//! key presses from 0 again, and the answer stage keeps each run's trials apart, so an old run's
+//! last answers and a new run's first ones never mix. A source is in use per run.
+//!
 //! Inference runs elsewhere (a worker thread: a slow model delays answers, it never holds up the
 //! ports); results come back by request id. A partial result that comes back after its source's
-//! final was published is stale and dropped.
+//! final was published is stale and dropped. Of the [`KEPT_TRIALS`] trials remembered, the
+//! oldest without a final in flight is forgotten first, so a final is never lost to a newer trial.
 
 use crate::features::{InputLayout, ModelInput};
 use crate::pipeline::{Event, FeatureFrame, PathEvent, SkipReason, Source, TrialOutcome};
@@ -95,6 +100,8 @@ pub enum Purpose {
 pub struct InferRequest {
     /// Matches the result to the request.
     pub id: u64,
+    /// The run of the trial.
+    pub run: u64,
     /// The trial.
     pub trial: u32,
     /// The source whose models run.
@@ -157,7 +164,9 @@ impl fmt::Display for SkipCause {
 /// One answer, ready to be put on the wire.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Answer {
-    /// Trial index (0-based count of key presses).
+    /// The run of the trial (from 1).
+    pub run: u64,
+    /// Trial index (0-based count of key presses in its run).
     pub trial: u32,
     /// Who answers.
     pub source: AnswerSource,
@@ -208,6 +217,7 @@ struct TrialState {
 
 #[derive(Debug, Clone, Copy)]
 struct Pending {
+    run: u64,
     trial: u32,
     source: Source,
     purpose: Purpose,
@@ -223,10 +233,11 @@ pub const KEPT_TRIALS: usize = 8;
 #[derive(Debug, Default)]
 pub struct Answers {
     plan: ModelPlan,
-    trials: BTreeMap<u32, TrialState>,
+    trials: BTreeMap<(u64, u32), TrialState>,
     pending: BTreeMap<u64, Pending>,
     next_id: u64,
-    in_use: [bool; 2],
+    /// Per source, the run in which it delivered samples.
+    in_use: [Option<u64>; 2],
     stale: u64,
 }
 
@@ -261,26 +272,45 @@ impl Answers {
         self.pending.len()
     }
 
-    /// Whether a source has delivered samples since the start (or the last reset).
-    pub fn in_use(&self, source: Source) -> bool {
-        self.in_use[k(source)]
+    /// Whether a source has delivered samples in run `run`.
+    pub fn in_use(&self, source: Source, run: u64) -> bool {
+        self.in_use[k(source)] == Some(run)
     }
 
-    /// A source's stream delivered a sample: from now on each trial ends with an answer for it.
-    pub fn source_seen(&mut self, source: Source) {
-        self.in_use[k(source)] = true;
+    /// A source's stream delivered a sample in run `run`: from now on each trial of that run
+    /// ends with an answer for it.
+    pub fn source_seen(&mut self, source: Source, run: u64) {
+        let r = &mut self.in_use[k(source)];
+        if r.is_none_or(|r| r < run) {
+            *r = Some(run);
+        }
     }
 
-    /// Forgets everything (the RPC `reset`): trials, pending requests, sources in use.
+    /// Forgets everything: trials, pending requests, sources in use.
     pub fn reset(&mut self) {
         *self = Answers::new(self.plan);
     }
 
-    fn trial(&mut self, trial: u32) -> &mut TrialState {
-        while self.trials.len() >= KEPT_TRIALS && !self.trials.contains_key(&trial) {
-            self.trials.pop_first();
+    fn trial(&mut self, run: u64, trial: u32) -> &mut TrialState {
+        let key = (run, trial);
+        while self.trials.len() >= KEPT_TRIALS && !self.trials.contains_key(&key) {
+            // The oldest trial without a final in flight (else the oldest).
+            let busy: Vec<(u64, u32)> = self
+                .pending
+                .values()
+                .filter(|p| p.purpose == Purpose::Final)
+                .map(|p| (p.run, p.trial))
+                .collect();
+            let old = self
+                .trials
+                .keys()
+                .copied()
+                .find(|k| !busy.contains(k))
+                .or_else(|| self.trials.keys().next().copied());
+            let Some(old) = old else { break };
+            self.trials.remove(&old);
         }
-        self.trials.entry(trial).or_default()
+        self.trials.entry(key).or_default()
     }
 
     /// Sends a request; `p` says what it is for (its `frames` is filled in here).
@@ -301,6 +331,7 @@ impl Answers {
         self.pending.insert(id, p);
         requests.push(InferRequest {
             id,
+            run: p.run,
             trial: p.trial,
             source: p.source,
             purpose: p.purpose,
@@ -317,19 +348,19 @@ impl Answers {
         answers: &mut Vec<Answer>,
     ) {
         let s = k(source);
-        let arrival = ev.arrival;
+        let (run, arrival) = (ev.run, ev.arrival);
         match &ev.event {
             Event::TrialStarted { trial, key_press } => {
-                self.trial(*trial).key_press = *key_press;
+                self.trial(run, *trial).key_press = *key_press;
             }
             Event::TransportStarted { trial, start, .. } => {
-                let st = &mut self.trial(*trial).sources[s];
+                let st = &mut self.trial(run, *trial).sources[s];
                 st.transport_start = Some(*start);
                 st.frames.clear();
             }
             Event::Frame { trial, frame } => {
                 let plan = self.plan;
-                let st = &mut self.trial(*trial).sources[s];
+                let st = &mut self.trial(run, *trial).sources[s];
                 if st.final_requested || st.closed {
                     return;
                 }
@@ -342,6 +373,7 @@ impl Answers {
                 };
                 let inputs = [0, 1].map(|t| plan.partial[s][t].then(|| input.clone()));
                 let pending = Pending {
+                    run,
                     trial: *trial,
                     source,
                     purpose: Purpose::Partial,
@@ -353,12 +385,13 @@ impl Answers {
             }
             Event::TransportEnded { trial, transport } => {
                 let plan = self.plan;
-                let key_press = self.trial(*trial).key_press;
-                let st = &mut self.trial(*trial).sources[s];
+                let key_press = self.trial(run, *trial).key_press;
+                let st = &mut self.trial(run, *trial).sources[s];
                 st.final_requested = true;
                 st.transport_start = Some(transport.start);
                 st.transport_end = transport.end;
                 let skip = |cause: SkipCause| Answer {
+                    run,
                     trial: *trial,
                     source: source.into(),
                     stage: Stage::Skipped,
@@ -398,6 +431,7 @@ impl Answers {
                     }
                 }
                 let pending = Pending {
+                    run,
                     trial: *trial,
                     source,
                     purpose: Purpose::Final,
@@ -413,8 +447,8 @@ impl Answers {
                 outcome,
                 ..
             } => {
-                let in_use = self.in_use[s];
-                let st = &mut self.trial(*trial).sources[s];
+                let in_use = self.in_use(source, run);
+                let st = &mut self.trial(run, *trial).sources[s];
                 if st.final_requested || st.closed {
                     return;
                 }
@@ -429,6 +463,7 @@ impl Answers {
                     return;
                 }
                 answers.push(Answer {
+                    run,
                     trial: *trial,
                     source: source.into(),
                     stage: Stage::Skipped,
@@ -456,7 +491,7 @@ impl Answers {
         }
         let s = k(pending.source);
         let threshold = self.plan.early_threshold[s];
-        let Some(trial) = self.trials.get_mut(&pending.trial) else {
+        let Some(trial) = self.trials.get_mut(&(pending.run, pending.trial)) else {
             self.stale += 1;
             return;
         };
@@ -470,6 +505,7 @@ impl Answers {
         let p: Probabilities =
             [0, 1].map(|t| r.p[t].as_ref().and_then(|p| p.as_ref().ok().copied()));
         let answer = |stage, st: &SourceTrial| Answer {
+            run: pending.run,
             trial: pending.trial,
             source: pending.source.into(),
             stage,
@@ -532,6 +568,7 @@ impl Answers {
                         f
                     };
                     answers.push(Answer {
+                        run: pending.run,
                         trial: pending.trial,
                         source: AnswerSource::Fused,
                         stage: Stage::Final,
@@ -570,6 +607,7 @@ mod tests {
 
     fn ev(event: Event) -> PathEvent {
         PathEvent {
+            run: 1,
             arrival: 100.0,
             event,
         }
@@ -610,7 +648,7 @@ mod tests {
     /// One source through a trial: partials, the early one, the final.
     fn run_source(a: &mut Answers, source: Source, p_final: f64, out: &mut Vec<Answer>) {
         let mut req = Vec::new();
-        a.source_seen(source);
+        a.source_seen(source, 1);
         a.on_event(
             source,
             &ev(Event::TrialStarted {
@@ -732,7 +770,7 @@ mod tests {
         // The camera never delivered anything: no answer for it.
         a.on_event(Source::Flow, &ended(0), &mut req, &mut out);
         assert!(out.is_empty());
-        a.source_seen(Source::Mocap);
+        a.source_seen(Source::Mocap, 1);
         a.on_event(Source::Mocap, &ended(0), &mut req, &mut out);
         a.on_event(Source::Mocap, &ended(0), &mut req, &mut out);
         assert_eq!(out.len(), 1);
@@ -746,7 +784,7 @@ mod tests {
         plan.final_layout[0] = [Some(InputLayout::Padded132); 2];
         let mut a = Answers::new(plan);
         let (mut req, mut out) = (Vec::new(), Vec::new());
-        a.source_seen(Source::Mocap);
+        a.source_seen(Source::Mocap, 1);
         let mut t = transport(140);
         a.on_event(
             Source::Mocap,
@@ -777,7 +815,7 @@ mod tests {
     fn a_partial_that_comes_back_after_the_final_is_dropped() {
         let mut a = Answers::new(plan());
         let (mut req, mut out) = (Vec::new(), Vec::new());
-        a.source_seen(Source::Mocap);
+        a.source_seen(Source::Mocap, 1);
         a.on_event(
             Source::Mocap,
             &ev(Event::Frame {

@@ -6,6 +6,8 @@
 pub mod answers;
 pub mod cpus;
 pub mod engine;
+pub mod names;
 pub mod rpc;
+pub mod runs;
 pub mod serve;
 pub mod wire;

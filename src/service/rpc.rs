@@ -57,7 +57,9 @@ const CALLS: [(&str, Call, &[&str]); 9] = [
         Call::Reset,
         &[
             "bool reset()",
-            "Forgets the trials and counts key presses from 0 again; replies [ok].",
+            "Starts over as if just started: the aligners, the trial count (key presses count",
+            "from 0 again), the paths, the answers and this run's counters; the ports and",
+            "their connections stay. A trial under way is answered skipped. Replies [ok].",
         ],
     ),
     (
@@ -73,7 +75,9 @@ const CALLS: [(&str, Call, &[&str]); 9] = [
         Call::Status,
         &[
             "status",
-            "Input streams (messages, rate, late, dropped, duplicated, undecodable, absences),",
+            "The run (its number, why it began, the runs so far), the input streams (messages,",
+            "rate, late, dropped, duplicated, behind the run, undecodable, absences, re-timing),",
+            "what the key presses did (trials started, and those that started none, by reason),",
             "trials, answers published, latency, loaded models, the last answers; one line each.",
         ],
     ),
@@ -148,8 +152,9 @@ fn unknown(what: &str) -> Bottle {
     ))
 }
 
-/// The reply to one request, and the command it gives the service, if any.
-pub fn answer(request: &Bottle, status: &Status) -> (Bottle, Option<Control>) {
+/// The reply to one request at `now` (Unix seconds), and the command it gives the service, if
+/// any.
+pub fn answer(request: &Bottle, status: &Status, now: f64) -> (Bottle, Option<Control>) {
     let Some((call, _, used)) = find(request) else {
         let what = match request.get(0) {
             None => "(an empty request)".to_string(),
@@ -186,8 +191,8 @@ pub fn answer(request: &Bottle, status: &Status) -> (Bottle, Option<Control>) {
                 None,
             )
         }
-        Call::Status => (many(status_lines(status)), None),
-        Call::GetStatus => (nested(status_lines(status)), None),
+        Call::Status => (many(status_lines(status, now)), None),
+        Call::GetStatus => (nested(status_lines(status, now)), None),
         Call::Models => (
             many(if status.models.is_empty() {
                 vec!["no models loaded".to_string()]
@@ -212,12 +217,34 @@ fn ms(x: f64) -> String {
     }
 }
 
-/// `status`'s lines.
-pub fn status_lines(st: &Status) -> Vec<String> {
-    let mut lines = vec![format!(
-        "trials {}, answers published {}, stale partials dropped {}, partial requests coalesced {}",
-        st.trials, st.published, st.stale, st.coalesced
-    )];
+/// `status`'s lines at `now` (Unix seconds).
+pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
+    let r = &st.run;
+    let ago = if r.began > 0.0 && now >= r.began {
+        format!(", began {:.1} s ago", now - r.began)
+    } else {
+        String::new()
+    };
+    let cause = if r.cause.is_empty() {
+        String::new()
+    } else {
+        format!(": {}", r.cause)
+    };
+    let mut lines = vec![
+        format!(
+            "run {}{ago}{cause}; new runs since the start {} ({} the input went back in time, \
+             {} reset), streams re-timed {}",
+            r.number,
+            r.went_back + r.resets,
+            r.went_back,
+            r.resets,
+            r.clock_changes
+        ),
+        format!(
+            "trials {}, answers published {}, stale partials dropped {}, partial requests coalesced {}",
+            st.trials, st.published, st.stale, st.coalesced
+        ),
+    ];
     for (i, s) in st.streams.iter().enumerate() {
         let port = if s.port.is_empty() { "-" } else { &s.port };
         let presence = match (i, s.received) {
@@ -230,10 +257,44 @@ pub fn status_lines(st: &Status) -> Vec<String> {
                 if s.present { "present" } else { "absent" }
             ),
         };
+        let retimed = if s.clock_changes > 0 {
+            format!(
+                "; its clock changed alone {} time(s), re-timed by {:+.3} s",
+                s.clock_changes, s.offset_s
+            )
+        } else {
+            String::new()
+        };
+        if i == 0 {
+            let k = &st.keys;
+            lines.push(format!(
+                "{} {port}: {} messages, {presence}; started a trial {} (late, applied at \
+                 their stamp {}, of which too late for it {}); started none {} (duplicate {}, \
+                 behind the run {}, of the run before {}, dropped while held {}){retimed}",
+                STREAMS[i],
+                s.received,
+                k.started,
+                k.applied_late,
+                k.too_late,
+                k.not_started(),
+                k.duplicate,
+                k.behind_run,
+                k.earlier_run,
+                k.dropped_held
+            ));
+            continue;
+        }
         lines.push(format!(
-            "{} {port}: {} messages, {presence}; late {}, dropped {}, duplicated {}, \
-             undecodable {}, absences {}",
-            STREAMS[i], s.received, s.late, s.dropped, s.duplicates, s.undecodable, s.absences
+            "{} {port}: {} messages, {presence}; late {}, dropped {}, duplicated {}, behind the \
+             run {}, undecodable {}, absences {}{retimed}",
+            STREAMS[i],
+            s.received,
+            s.late,
+            s.dropped,
+            s.duplicates,
+            s.behind_run,
+            s.undecodable,
+            s.absences
         ));
     }
     // Sorted once each (the lock on the status is held while this runs).
@@ -269,9 +330,12 @@ pub fn hook() -> RpcHook {
         Box::pin(async move {
             // Answering takes microseconds (a lock and some formatting): inline, no thread hop.
             RpcServer::open_inline(&name, &names, PortOptions::default(), move |request| {
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64());
                 let (reply, command) = {
                     let st = status.lock().unwrap_or_else(|e| e.into_inner());
-                    answer(&request, &st)
+                    answer(&request, &st, now)
                 };
                 if let Some(c) = command {
                     let _ = control.send(c);
@@ -298,6 +362,8 @@ mod tests {
     const MODELS: &[u8] = include_bytes!("../../proto/vectors/rpc_models.bin");
     const UNKNOWN: &[u8] = include_bytes!("../../proto/vectors/rpc_unknown.bin");
 
+    const NOW: f64 = 1_700_000_100.0;
+
     fn status() -> Status {
         Status {
             models: vec!["careful mocap lstm".into(), "heavy mocap svm".into()],
@@ -306,7 +372,7 @@ mod tests {
     }
 
     fn ask(text: &str) -> (Vec<u8>, Option<Control>) {
-        let (reply, control) = answer(&Bottle::parse_text(text), &status());
+        let (reply, control) = answer(&Bottle::parse_text(text), &status(), NOW);
         (reply.to_bytes(), control)
     }
 
@@ -337,25 +403,25 @@ mod tests {
         ] {
             assert_eq!(ask(q), (GET_MODELS.to_vec(), None), "{q}");
         }
-        let (reply, _) = answer(&Bottle::parse_text("[get] status"), &status());
+        let (reply, _) = answer(&Bottle::parse_text("[get] status"), &status(), NOW);
         let Some(lines) = reply.get(0).and_then(Value::as_list) else {
             panic!("get_status answers one list: {reply}");
         };
         assert_eq!(reply.len(), 1);
         let lines: Vec<&str> = lines.iter().filter_map(Value::as_str).collect();
-        assert_eq!(lines, status_lines(&status()));
+        assert_eq!(lines, status_lines(&status(), NOW));
     }
 
     #[test]
     fn models_and_status_answer_lines_for_people() {
         assert_eq!(ask("models"), (MODELS.to_vec(), None));
-        let (reply, control) = answer(&Bottle::parse_text("status"), &status());
+        let (reply, control) = answer(&Bottle::parse_text("status"), &status(), NOW);
         assert_eq!(control, None);
         assert_eq!(reply.get(0), Some(&vocab("many")));
         let lines: Vec<&str> = reply.iter().skip(1).filter_map(Value::as_str).collect();
         assert_eq!(lines.len(), reply.len() - 1);
-        assert_eq!(lines, status_lines(&status()));
-        let (none, _) = answer(&Bottle::parse_text("models"), &Status::default());
+        assert_eq!(lines, status_lines(&status(), NOW));
+        let (none, _) = answer(&Bottle::parse_text("models"), &Status::default(), NOW);
         assert_eq!(none.to_text(), "[many] \"no models loaded\"");
     }
 
@@ -363,38 +429,56 @@ mod tests {
     fn unknown_commands_get_a_fail_naming_them_and_the_known_ones() {
         assert_eq!(ask("jump"), (UNKNOWN.to_vec(), None));
         assert_eq!(ask("jump 3 4").0, UNKNOWN.to_vec());
-        let (empty, control) = answer(&Bottle::new(), &status());
+        let (empty, control) = answer(&Bottle::new(), &status(), NOW);
         assert_eq!(control, None);
         assert!(empty
             .to_text()
             .starts_with("[fail] \"unknown command (an empty request);"));
-        let (num, _) = answer(&Bottle::parse_text("42"), &status());
+        let (num, _) = answer(&Bottle::parse_text("42"), &status(), NOW);
         assert!(
             num.to_text().contains("unknown command \\\"42\\\""),
             "{num}"
         );
         let long = "x".repeat(1000);
-        let (reply, _) = answer(&Bottle::new().with(long.as_str()), &status());
+        let (reply, _) = answer(&Bottle::new().with(long.as_str()), &status(), NOW);
         assert!(
             reply
                 .to_text()
                 .contains(&format!("\\\"{}…\\\"", &long[..64])),
             "{reply}"
         );
-        let (help, _) = answer(&Bottle::parse_text("help jump"), &status());
+        let (help, _) = answer(&Bottle::parse_text("help jump"), &status(), NOW);
         assert_eq!(help.to_bytes(), UNKNOWN);
     }
 
     #[test]
-    fn status_lines_say_what_the_streams_and_answers_did() {
+    fn status_lines_say_what_the_run_the_streams_and_answers_did() {
         let mut st = status();
+        st.run = crate::service::serve::RunStatus {
+            number: 3,
+            began: NOW - 12.5,
+            cause: "the input went back in time (/careful/mocap:i by 131.42 s)".into(),
+            went_back: 1,
+            resets: 1,
+            clock_changes: 0,
+        };
         st.trials = 4;
         st.published = 17;
+        st.keys.started = 4;
+        st.keys.applied_late = 1;
+        st.keys.duplicate = 2;
+        st.keys.behind_run = 3;
+        st.streams[0].port = "/careful/keys:i".into();
+        st.streams[0].received = 9;
+        st.streams[0].rate_hz = 0.25;
         st.streams[1].port = "/careful/mocap:i".into();
         st.streams[1].received = 1200;
         st.streams[1].rate_hz = 100.04;
         st.streams[1].present = true;
         st.streams[1].late = 2;
+        st.streams[1].behind_run = 5;
+        st.streams[1].clock_changes = 1;
+        st.streams[1].offset_s = 2.0004;
         st.streams[2].port = "/careful/camera:i".into();
         st.streams[2].received = 10;
         st.streams[2].dropped = 3;
@@ -403,23 +487,24 @@ mod tests {
         st.inference_ms.extend([1.0, 1.5, 2.0]);
         st.last.insert(
             "mocap final".into(),
-            "trial 3 p_careful 0.930 p_heavy 0.120".into(),
+            "run 3 trial 3 p_careful 0.930 p_heavy 0.120".into(),
         );
         assert_eq!(
-            status_lines(&st),
+            status_lines(&st, NOW),
             [
+                "run 3, began 12.5 s ago: the input went back in time (/careful/mocap:i by 131.42 s); new runs since the start 2 (1 the input went back in time, 1 reset), streams re-timed 0",
                 "trials 4, answers published 17, stale partials dropped 0, partial requests coalesced 0",
-                "key presses -: 0 messages, no messages yet; late 0, dropped 0, duplicated 0, undecodable 0, absences 0",
-                "MoCap /careful/mocap:i: 1200 messages, 100.0 Hz, present; late 2, dropped 0, duplicated 0, undecodable 0, absences 0",
-                "camera /careful/camera:i: 10 messages, 0.0 Hz, absent; late 0, dropped 3, duplicated 0, undecodable 0, absences 1",
+                "key presses /careful/keys:i: 9 messages, 0.25 Hz; started a trial 4 (late, applied at their stamp 1, of which too late for it 0); started none 5 (duplicate 2, behind the run 3, of the run before 0, dropped while held 0)",
+                "MoCap /careful/mocap:i: 1200 messages, 100.0 Hz, present; late 2, dropped 0, duplicated 0, behind the run 5, undecodable 0, absences 0; its clock changed alone 1 time(s), re-timed by +2.000 s",
+                "camera /careful/camera:i: 10 messages, 0.0 Hz, absent; late 0, dropped 3, duplicated 0, behind the run 0, undecodable 0, absences 1",
                 "latency ms over the last 3 answers: median 4.0, 95th percentile 5.8, max 6.0; inference median 1.5",
                 "models loaded: 2",
                 "  careful mocap lstm",
                 "  heavy mocap svm",
-                "last mocap final: trial 3 p_careful 0.930 p_heavy 0.120",
+                "last mocap final: run 3 trial 3 p_careful 0.930 p_heavy 0.120",
             ]
         );
-        let empty = status_lines(&Status::default());
+        let empty = status_lines(&Status::default(), NOW);
         assert!(empty.contains(&"no answers yet".to_string()), "{empty:?}");
         assert!(
             empty
@@ -427,5 +512,6 @@ mod tests {
                 .any(|l| l.contains("median -, 95th percentile -")),
             "{empty:?}"
         );
+        assert!(empty[0].starts_with("run 0; new runs since the start 0"), "{empty:?}");
     }
 }

@@ -28,6 +28,8 @@
 
 use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
 use super::cpus::{list_text, pin_current_thread, CpuPlan};
+use super::runs::{Runs, CAMERA, KEYS, MOCAP};
+use crate::align::runs::{RunState, Verdict};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
 use crate::pipeline::{
@@ -73,6 +75,8 @@ pub struct ServeConfig {
     /// CPUs for the camera thread and for the answer thread (`None`: not pinned). The port tasks
     /// run where the caller's runtime runs: `careful serve` pins its runtime to `rest`.
     pub cpus: Option<CpuPlan>,
+    /// Register the port names even when ports that still answer hold them (`--take-over`).
+    pub take_over: bool,
 }
 
 impl Default for ServeConfig {
@@ -86,6 +90,7 @@ impl Default for ServeConfig {
             mocap_queue: 4096,
             check_registration: Duration::from_secs(2),
             cpus: None,
+            take_over: false,
         }
     }
 }
@@ -107,9 +112,26 @@ pub enum ServeError {
     /// A thread could not be started.
     #[error("starting the {0} thread: {1}")]
     Thread(&'static str, std::io::Error),
+    /// A port name is held by a port that still answers (another service under this name).
+    #[error(
+        "{name} is held by a running port at {holder} ({held} of the service's {} names are; \
+         another `careful serve --name {prefix}`?). Choose another name with --name (e.g. \
+         --name {prefix}2), stop that service, or give --take-over to register over it",
+        ServicePort::ALL.len()
+    )]
+    NameTaken {
+        /// The first name held.
+        name: String,
+        /// Where its holder listens.
+        holder: SocketAddr,
+        /// How many of the names are held.
+        held: usize,
+        /// The prefix asked for.
+        prefix: String,
+    },
 }
 
-/// One input stream's numbers, for `status`.
+/// One input stream's numbers in the current run, for `status`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StreamStatus {
     /// The input port.
@@ -120,14 +142,21 @@ pub struct StreamStatus {
     pub undecodable: u64,
     /// Dropped by the input port (keep-newest, when the path is behind).
     pub dropped: u64,
-    /// Behind items already released (late key presses are applied retroactively).
+    /// Behind items already released, dropped (a frame its path had run past).
     pub late: u64,
     /// Duplicated stamps dropped.
     pub duplicates: u64,
+    /// Behind the run on a second timeline (a second replay while one runs), or from the run
+    /// before, or dropped while the run watch decided: not used.
+    pub behind_run: u64,
     /// Times the stream was declared absent.
     pub absences: u64,
     /// Whether it is present now.
     pub present: bool,
+    /// Seconds added to its envelopes: its clock changed alone, and it was re-timed.
+    pub offset_s: f64,
+    /// Times its clock changed alone (in the service's life).
+    pub clock_changes: u64,
     /// Receive rate over the last seconds, Hz.
     pub rate_hz: f64,
     /// Arrival times of the last messages, for the rate.
@@ -148,11 +177,59 @@ impl StreamStatus {
     }
 }
 
-/// What `status` reports.
+/// What the key presses of the current run did, for `status`: a press that starts no trial is
+/// counted with its reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct KeyStatus {
+    /// Presses that started a trial (on time or late).
+    pub started: u64,
+    /// Of those, applied late at their own stamp (they came after samples stamped later).
+    pub applied_late: u64,
+    /// Of those, so late that their trial starts at the oldest sample kept.
+    pub too_late: u64,
+    /// Not a trial: the same stamp as a press before (the same message twice).
+    pub duplicate: u64,
+    /// Not a trial: behind the run on a second timeline (a second replay while one runs).
+    pub behind_run: u64,
+    /// Not a trial: of the run before the current one (it came as that run ended).
+    pub earlier_run: u64,
+    /// Not a trial: dropped while held for the run watch's decision (the hold was full).
+    pub dropped_held: u64,
+}
+
+impl KeyStatus {
+    /// Presses that started no trial.
+    pub fn not_started(&self) -> u64 {
+        self.duplicate + self.behind_run + self.earlier_run + self.dropped_held
+    }
+}
+
+/// The current run, for `status`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunStatus {
+    /// Its number (the first run is 1).
+    pub number: u64,
+    /// When it began, seconds since the Unix epoch (local clock).
+    pub began: f64,
+    /// Why it began.
+    pub cause: String,
+    /// Runs begun because the input went back in time, in the service's life.
+    pub went_back: u64,
+    /// Runs begun by `reset`.
+    pub resets: u64,
+    /// Streams whose clock changed alone (re-timed), in the service's life.
+    pub clock_changes: u64,
+}
+
+/// What `status` reports: the current run's numbers, and the runs so far.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Status {
+    /// The current run.
+    pub run: RunStatus,
     /// Key presses, MoCap, camera.
     pub streams: [StreamStatus; 3],
+    /// What the key presses did.
+    pub keys: KeyStatus,
     /// Trials started (key presses applied).
     pub trials: u32,
     /// Answers published.
@@ -173,26 +250,83 @@ pub struct Status {
 
 impl Status {
     /// Takes the counts of the path on stream `stream` (1 MoCap, 2 camera) and the trials it
-    /// has started.
-    fn note_path<P>(&mut self, stream: usize, path: &AlignedPath<P>)
+    /// has started, when it is in the current run; `keys`: also its key presses' counts.
+    fn note_path<P>(&mut self, stream: usize, path: &AlignedPath<P>, keys: bool)
     where
         P: crate::pipeline::aligned::Path,
         P::Sample: Clone,
     {
-        let c = path.sample_counts();
+        if path.run() != self.run.number {
+            return;
+        }
+        let (c, unused) = (path.sample_counts(), path.unused());
         let s = &mut self.streams[stream];
         s.duplicates = c.duplicates;
         s.absences = c.absences;
-        s.late = c.late + path.refed_keys();
+        s.late = c.late;
+        s.behind_run =
+            unused.samples_behind + unused.samples_earlier_run + unused.samples_dropped_held;
         s.present = matches!(path.presence(), crate::align::Presence::Present);
         self.trials = self.trials.max(path.keys_applied() as u32);
+        if keys {
+            self.keys = KeyStatus {
+                started: path.keys_applied(),
+                applied_late: path.refed_keys(),
+                too_late: path.too_late_keys(),
+                duplicate: path.key_counts().duplicates,
+                behind_run: unused.keys_behind,
+                earlier_run: unused.keys_earlier_run,
+                dropped_held: unused.keys_dropped_held,
+            };
+            self.streams[0].late = path.refed_keys();
+            self.streams[0].duplicates = path.key_counts().duplicates;
+            self.streams[0].behind_run = unused.keys_behind + unused.keys_earlier_run;
+        }
+    }
+
+    /// Run `run` began at `now` (Unix seconds) for `cause`: the run's counters start again.
+    pub fn begin_run(&mut self, run: u64, cause: &crate::align::runs::RunCause, now: f64) {
+        use crate::align::runs::RunCause;
+        match cause {
+            RunCause::Reset => self.run.resets += 1,
+            RunCause::WentBack(_) => self.run.went_back += 1,
+            RunCause::Start => {}
+        }
+        self.run.number = run;
+        self.run.began = now;
+        self.run.cause = cause.to_string();
+        for s in &mut self.streams {
+            *s = StreamStatus {
+                port: std::mem::take(&mut s.port),
+                clock_changes: s.clock_changes,
+                ..StreamStatus::default()
+            };
+        }
+        self.keys = KeyStatus::default();
+        self.trials = 0;
+        self.published = 0;
+        self.stale = 0;
+        self.coalesced = 0;
+        self.last.clear();
+        self.latencies_ms.clear();
+        self.inference_ms.clear();
+    }
+
+    /// Stream `stream`'s clock changed alone; it is re-timed by `offset` seconds.
+    pub fn clock_changed(&mut self, stream: usize, offset: f64) {
+        self.run.clock_changes += 1;
+        if let Some(s) = self.streams.get_mut(stream) {
+            s.clock_changes += 1;
+            s.offset_s = offset;
+        }
     }
 }
 
 /// Commands that reach the service from its RPC port or the process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Control {
-    /// Forget the trials and start counting again.
+    /// Start over as if just started (a new run): the aligners, the trial counts, the paths,
+    /// the answers and the run's counters; the ports and their connections stay.
     Reset,
     /// Close the ports and stop.
     Quit,
@@ -277,7 +411,9 @@ impl Service {
         }
     }
 
-    /// Opens the ports and starts the tasks and threads; returns at once.
+    /// Opens the ports and starts the tasks and threads; returns at once. Unless
+    /// [`ServeConfig::take_over`], refuses first when a port name is held by a port that still
+    /// answers ([`super::names`]).
     pub async fn start(
         config: ServeConfig,
         names: NameClient,
@@ -287,6 +423,7 @@ impl Service {
     ) -> Result<Service, ServeError> {
         let prefix = config.prefix.clone();
         let pname = |p: ServicePort| p.name(&prefix);
+        check_names(&names, &prefix, config.take_over).await?;
         let open_err = |name: String| move |source| ServeError::Port { name, source };
         let fifo = |bound| PortOptions {
             input_policy: InputPolicy::Fifo { bound },
@@ -316,6 +453,12 @@ impl Service {
 
         let status = Arc::new(Mutex::new(Status {
             models: engine.describe(),
+            run: RunStatus {
+                number: 1,
+                began: now(),
+                cause: crate::align::runs::RunCause::Start.to_string(),
+                ..RunStatus::default()
+            },
             ..Status::default()
         }));
         {
@@ -324,6 +467,17 @@ impl Service {
             st.streams[1].port = mocap_in.name().to_string();
             st.streams[2].port = camera_in.name().to_string();
         }
+        let runs = Arc::new(
+            Runs::new(
+                [keys_in.name(), mocap_in.name(), camera_in.name()],
+                &config.align,
+                status.clone(),
+            )
+            .map_err(|e| crate::pipeline::SetupError::Param {
+                field: "align",
+                detail: e.to_string(),
+            })?,
+        );
         let (control_tx, mut control_rx) = mpsc::unbounded_channel::<Control>();
         let rpc_port = match rpc {
             Some(hook) => Some(
@@ -339,105 +493,55 @@ impl Service {
             None => None,
         };
 
-        // Events of both paths and the control commands, in arrival order, to the answer thread.
+        // Events of both paths and `quit`, in arrival order, to the answer thread; `reset` to
+        // the run watch, which the paths follow.
         let (events_tx, events_rx) = std::sync::mpsc::channel::<AnswerInput>();
         let control_forward = {
             let events = events_tx.clone();
+            let runs = runs.clone();
             tokio::spawn(async move {
                 while let Some(c) = control_rx.recv().await {
-                    let quit = c == Control::Quit;
-                    if events.send(AnswerInput::Control(c)).is_err() || quit {
-                        return;
+                    match c {
+                        Control::Reset => runs.reset(now()),
+                        Control::Quit => {
+                            let _ = events.send(AnswerInput::Control(c));
+                            return;
+                        }
                     }
                 }
                 let _ = events.send(AnswerInput::Control(Control::Quit));
             })
         };
 
-        // Keys to both paths.
-        let (mkey_tx, mut mkey_rx) = mpsc::unbounded_channel::<(Option<f64>, f64)>();
-        let (ckey_tx, ckey_rx) = mpsc::unbounded_channel::<(Option<f64>, f64)>();
+        // Keys to both paths, each with the run watch's verdict.
+        let (mkey_tx, mkey_rx) = mpsc::unbounded_channel::<KeyIn>();
+        let (ckey_tx, ckey_rx) = mpsc::unbounded_channel::<KeyIn>();
         let keys_in = Arc::new(keys_in);
-        let keys_task = {
-            let keys_in = keys_in.clone();
-            let status = status.clone();
-            tokio::spawn(async move {
-                while let Some(d) = keys_in.read().await {
-                    let arrival = secs(d.arrival);
-                    status.lock().unwrap_or_else(|e| e.into_inner()).streams[0].arrived(arrival);
-                    let k = (d.stamp.map(|s| s.time), arrival);
-                    let _ = mkey_tx.send(k);
-                    let _ = ckey_tx.send(k);
-                }
-            })
-        };
+        let keys_task = tokio::spawn(keys_loop(
+            keys_in.clone(),
+            [mkey_tx, ckey_tx],
+            status.clone(),
+            runs.clone(),
+        ));
 
         // The MoCap path.
         let mocap_in = Arc::new(mocap_in);
         let mocap_task = {
-            let mocap_in = mocap_in.clone();
-            let status = status.clone();
-            let events = events_tx.clone();
-            let mut path = AlignedPath::new(
+            let path = AlignedPath::new(
                 MocapPath::new(config.mocap)?,
                 &pname(ServicePort::Keys),
                 &pname(ServicePort::Mocap),
                 config.align,
-            )?;
-            tokio::spawn(async move {
-                let mut out = Vec::new();
-                let mut warned = OncePerPeer::default();
-                let mut undecodable = 0u64;
-                let mut keys_open = true;
-                loop {
-                    let wait = path.next_deadline().map_or(Duration::from_secs(1), |d| {
-                        Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))
-                    });
-                    let mut envelope_time = f64::NAN;
-                    tokio::select! {
-                        k = mkey_rx.recv(), if keys_open => match k {
-                            Some((env, arrival)) => {
-                                envelope_time = env.unwrap_or(arrival);
-                                path.key(env, arrival, &mut out);
-                            }
-                            None => keys_open = false,
-                        },
-                        m = mocap_in.read() => {
-                            let Some(m) = m else { break };
-                            let arrival = secs(m.arrival);
-                            match decode_frame(&m) {
-                                Ok(f) => {
-                                    envelope_time = m.stamp.map_or(arrival, |s| s.time);
-                                    path.sample(m.stamp.map(|s| s.time), arrival, f, &mut out);
-                                }
-                                Err(what) => {
-                                    undecodable += 1;
-                                    warned.warn(mocap_in.name(), &m.source, what);
-                                }
-                            }
-                            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                            let s = &mut st.streams[1];
-                            s.arrived(arrival);
-                            s.undecodable = undecodable;
-                        }
-                        _ = tokio::time::sleep(wait) => path.poll(now(), &mut out),
-                    }
-                    if !out.is_empty() {
-                        status
-                            .lock()
-                            .unwrap_or_else(|e| e.into_inner())
-                            .note_path(1, &path);
-                        for ev in out.drain(..) {
-                            let _ =
-                                events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
-                        }
-                    }
-                }
-                path.finish(&mut out);
-                for ev in out.drain(..) {
-                    let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
-                }
-            })
+            )?
+            .watched_as(KEYS, MOCAP);
+            tokio::spawn(mocap_loop(
+                path,
+                mocap_in.clone(),
+                mkey_rx,
+                events_tx.clone(),
+                status.clone(),
+                runs.clone(),
+            ))
         };
 
         // The camera path, on a thread of its own.
@@ -448,18 +552,29 @@ impl Service {
             let camera_in = camera_in.clone();
             let status = status.clone();
             let events = events_tx.clone();
+            let runs = runs.clone();
             let camera_cpus = config.cpus.as_ref().map(|c| c.camera.clone());
             let path = AlignedPath::new(
                 CameraPath::new(config.camera)?,
                 &pname(ServicePort::Keys),
                 &pname(ServicePort::Camera),
-                config.align,
-            )?;
+                AlignParams {
+                    // Images are big: hold a few seconds' worth at most.
+                    max_held: config.align.max_held.min(MAX_HELD_IMAGES),
+                    ..config.align
+                },
+            )?
+            .watched_as(KEYS, CAMERA);
             std::thread::Builder::new()
                 .name("careful-camera".into())
                 .spawn(move || {
                     pin(camera_cpus.as_deref(), "camera");
-                    camera_loop(path, camera_in, ckey_rx, events, status, stop)
+                    let inputs = CameraInputs {
+                        port: camera_in,
+                        keys: ckey_rx,
+                        runs,
+                    };
+                    camera_loop(path, inputs, events, status, stop)
                 })
                 .map_err(|e| ServeError::Thread("camera", e))?
         };
@@ -559,6 +674,150 @@ impl Service {
     }
 }
 
+/// Most camera images a path holds while the run watch decides.
+const MAX_HELD_IMAGES: usize = 64;
+
+/// Refuses to start when one of the service's port names is held by a port that still
+/// answers, unless `take_over` (then it says whose names it takes).
+async fn check_names(names: &NameClient, prefix: &str, take_over: bool) -> Result<(), ServeError> {
+    let ours: Vec<String> = ServicePort::ALL.iter().map(|p| p.name(prefix)).collect();
+    let held = super::names::live_holders(names, &ours, super::names::HOLDER_TIMEOUT).await;
+    let Some(first) = held.first() else {
+        return Ok(());
+    };
+    if take_over {
+        for h in &held {
+            tracing::warn!(
+                "--take-over: registering {} over the port that holds it at {} and still \
+                 answers; that port goes on running, unreachable by name",
+                h.name,
+                h.addr
+            );
+        }
+        return Ok(());
+    }
+    Err(ServeError::NameTaken {
+        name: first.name.clone(),
+        holder: first.addr,
+        held: held.len(),
+        prefix: prefix.to_string(),
+    })
+}
+
+/// A key press for a path: the run watch's verdict and state, its envelope and arrival.
+struct KeyIn {
+    verdict: Verdict,
+    state: RunState,
+    envelope: Option<f64>,
+    arrival: f64,
+}
+
+/// Reads the key presses, asks the run watch about each, and hands them to both paths.
+async fn keys_loop(
+    keys_in: Arc<InputPort>,
+    paths: [mpsc::UnboundedSender<KeyIn>; 2],
+    status: Arc<Mutex<Status>>,
+    runs: Arc<Runs>,
+) {
+    while let Some(d) = keys_in.read().await {
+        let arrival = secs(d.arrival);
+        let envelope = d.stamp.map(|s| s.time);
+        let (verdict, state) = runs.observe(KEYS, envelope, arrival, &d.source);
+        status.lock().unwrap_or_else(|e| e.into_inner()).streams[0].arrived(arrival);
+        for p in &paths {
+            let _ = p.send(KeyIn {
+                verdict,
+                state: state.clone(),
+                envelope,
+                arrival,
+            });
+        }
+    }
+}
+
+/// How long to wait for the earlier of two deadlines (arrival clock), at most 1 s.
+fn wait_for(a: Option<f64>, b: Option<f64>) -> Duration {
+    let due = match (a, b) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
+    due.map_or(Duration::from_secs(1), |d| {
+        Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))
+    })
+}
+
+/// The MoCap path's task: MoCap frames from the port, key presses from the keys task, the run
+/// watch's changes and timers; its events to the answer thread.
+async fn mocap_loop(
+    mut path: AlignedPath<MocapPath>,
+    mocap_in: Arc<InputPort>,
+    mut keys: mpsc::UnboundedReceiver<KeyIn>,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+    runs: Arc<Runs>,
+) {
+    let mut out = Vec::new();
+    let mut warned = OncePerPeer::default();
+    let (mut keys_open, mut changes_open) = (true, true);
+    let mut changed = runs.subscribe();
+    loop {
+        let wait = wait_for(path.next_deadline(), runs.next_deadline());
+        let mut envelope_time = f64::NAN;
+        let mut undecodable = false;
+        tokio::select! {
+            k = keys.recv(), if keys_open => match k {
+                Some(k) => {
+                    envelope_time = k.envelope.unwrap_or(k.arrival);
+                    path.sync(&k.state, k.arrival, &mut out);
+                    path.key_as(k.verdict, k.arrival, &mut out);
+                }
+                None => keys_open = false,
+            },
+            m = mocap_in.read() => {
+                let Some(m) = m else { break };
+                let arrival = secs(m.arrival);
+                match decode_frame(&m) {
+                    Ok(f) => {
+                        let envelope = m.stamp.map(|s| s.time);
+                        envelope_time = envelope.unwrap_or(arrival);
+                        let (verdict, state) = runs.observe(MOCAP, envelope, arrival, &m.source);
+                        path.sync(&state, arrival, &mut out);
+                        path.sample_as(verdict, arrival, f, &mut out);
+                    }
+                    Err(what) => {
+                        undecodable = true;
+                        warned.warn(mocap_in.name(), &m.source, what);
+                    }
+                }
+                let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+                let s = &mut st.streams[1];
+                s.arrived(arrival);
+                s.undecodable += u64::from(undecodable);
+            }
+            c = changed.changed(), if changes_open => match c {
+                Ok(()) => path.sync(&runs.state(), now(), &mut out),
+                Err(_) => changes_open = false,
+            },
+            _ = tokio::time::sleep(wait) => {
+                let t = now();
+                path.sync(&runs.poll(t), t, &mut out);
+                path.poll(t, &mut out);
+            }
+        }
+        status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .note_path(1, &path, true);
+        for ev in out.drain(..) {
+            let _ = events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
+        }
+    }
+    path.finish(&mut out);
+    for ev in out.drain(..) {
+        let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
+    }
+}
+
 /// The RPC port: given its name, the name client, the shared status and the control sender, it
 /// opens the port (the caller decides what the calls do: [`super::rpc`]).
 pub type RpcHook = Box<
@@ -591,27 +850,42 @@ fn pin(cpus: Option<&[usize]>, thread: &str) {
     }
 }
 
+/// What the camera thread reads: its port, the key presses, the run watch.
+struct CameraInputs {
+    port: Arc<InputPort>,
+    keys: mpsc::UnboundedReceiver<KeyIn>,
+    runs: Arc<Runs>,
+}
+
+/// The camera path's thread: images from the port, key presses from the keys task, the run
+/// watch's changes and timers; its events to the answer thread.
 fn camera_loop(
     mut path: AlignedPath<CameraPath>,
-    camera_in: Arc<InputPort>,
-    mut keys: mpsc::UnboundedReceiver<(Option<f64>, f64)>,
+    inputs: CameraInputs,
     events: std::sync::mpsc::Sender<AnswerInput>,
     status: Arc<Mutex<Status>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
 ) {
     enum In {
-        Key(Option<f64>, f64),
+        Key(KeyIn),
         Image(Delivery),
+        Changed,
         Tick,
         Closed,
     }
+    let CameraInputs {
+        port: camera_in,
+        mut keys,
+        runs,
+    } = inputs;
     if let Err(e) = crate::flow::run_opencv_on_one_thread() {
         tracing::warn!("OpenCV keeps its thread pool ({e}); the flow may compete with the answers");
     }
     let mut out = Vec::new();
     let mut warned = OncePerPeer::default();
-    let mut undecodable = 0u64;
-    let mut keys_open = true;
+    let (mut keys_open, mut changes_open) = (true, true);
+    let mut changed = runs.subscribe();
+    let mut port_dropped = camera_in.dropped();
     // The thread's own timer, so its waits never depend on the service's runtime still being
     // there (a timer of a runtime that is shutting down panics); the port and the channel it
     // waits on work from any thread.
@@ -626,60 +900,74 @@ fn camera_loop(
         }
     };
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let wait = path.next_deadline().map_or(Duration::from_secs(1), |d| {
-            Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))
-        });
+        let wait = wait_for(path.next_deadline(), runs.next_deadline());
         let next = rt.block_on(async {
             tokio::select! {
-                k = keys.recv(), if keys_open => k.map_or(In::Tick, |(e, a)| In::Key(e, a)),
+                k = keys.recv(), if keys_open => k.map_or(In::Tick, In::Key),
                 i = camera_in.read() => i.map_or(In::Closed, In::Image),
+                c = changed.changed(), if changes_open => match c {
+                    Ok(()) => In::Changed,
+                    Err(_) => In::Tick,
+                },
                 _ = tokio::time::sleep(wait) => In::Tick,
             }
         });
         let mut envelope_time = f64::NAN;
         match next {
-            In::Key(e, a) => {
-                envelope_time = e.unwrap_or(a);
-                path.key(e, a, &mut out);
+            In::Key(k) => {
+                envelope_time = k.envelope.unwrap_or(k.arrival);
+                path.sync(&k.state, k.arrival, &mut out);
+                path.key_as(k.verdict, k.arrival, &mut out);
             }
             In::Image(d) => {
                 let arrival = secs(d.arrival);
-                match d.image() {
+                let decoded = match d.image() {
                     Ok(img) => {
-                        envelope_time = d.stamp.map_or(arrival, |s| s.time);
-                        path.sample(d.stamp.map(|s| s.time), arrival, img, &mut out);
+                        let envelope = d.stamp.map(|s| s.time);
+                        envelope_time = envelope.unwrap_or(arrival);
+                        let (verdict, state) =
+                            runs.observe(CAMERA, envelope, arrival, &d.source);
+                        path.sync(&state, arrival, &mut out);
+                        path.sample_as(verdict, arrival, img, &mut out);
+                        true
                     }
                     Err(_) => {
-                        undecodable += 1;
                         warned.warn(camera_in.name(), &d.source, "an image");
+                        false
                     }
-                }
+                };
+                let dropped = camera_in.dropped();
                 let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
                 let s = &mut st.streams[2];
                 s.arrived(arrival);
-                s.undecodable = undecodable;
-                s.dropped = camera_in.dropped();
+                s.undecodable += u64::from(!decoded);
+                s.dropped += dropped.saturating_sub(port_dropped);
+                port_dropped = dropped;
             }
+            In::Changed => path.sync(&runs.state(), now(), &mut out),
             In::Tick => {
                 if keys.is_closed() {
                     keys_open = false;
                 }
-                path.poll(now(), &mut out);
+                if changed.has_changed().is_err() {
+                    changes_open = false;
+                }
+                let t = now();
+                path.sync(&runs.poll(t), t, &mut out);
+                path.poll(t, &mut out);
             }
             In::Closed => break,
         }
-        if !out.is_empty() {
-            status
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .note_path(2, &path);
-            for ev in out.drain(..) {
-                if events
-                    .send(AnswerInput::Event(Source::Flow, ev, envelope_time))
-                    .is_err()
-                {
-                    return;
-                }
+        status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .note_path(2, &path, false);
+        for ev in out.drain(..) {
+            if events
+                .send(AnswerInput::Event(Source::Flow, ev, envelope_time))
+                .is_err()
+            {
+                return;
             }
         }
     }
@@ -736,31 +1024,29 @@ fn answer_loop(
                         crate::pipeline::Event::Frame { .. }
                             | crate::pipeline::Event::TransportStarted { .. }
                     ) {
-                        answers.source_seen(source);
+                        answers.source_seen(source, ev.run);
                     }
                     answers.on_event(source, &ev, &mut fresh, &mut published);
                     queue.extend(fresh.drain(..));
                 }
-                AnswerInput::Control(Control::Reset) => {
-                    answers.reset();
-                    queue.clear();
-                }
+                // A reset reaches the paths through the run watch; their events say the run.
+                AnswerInput::Control(Control::Reset) => {}
                 AnswerInput::Control(Control::Quit) => return,
             }
             publisher.publish(&mut published, answers.stale());
         }
         // Only the newest partial of a trial and source matters; finals all do.
-        let mut newest: BTreeMap<(u32, u8), u64> = BTreeMap::new();
+        let mut newest: BTreeMap<(u64, u32, u8), u64> = BTreeMap::new();
         for r in &queue {
             if r.purpose == Purpose::Partial {
-                newest.insert((r.trial, r.source as u8), r.id);
+                newest.insert((r.run, r.trial, r.source as u8), r.id);
             }
         }
         let before = queue.len();
         let mut superseded = Vec::new();
         queue.retain(|r| {
             let keep = r.purpose == Purpose::Final
-                || newest.get(&(r.trial, r.source as u8)) == Some(&r.id);
+                || newest.get(&(r.run, r.trial, r.source as u8)) == Some(&r.id);
             if !keep {
                 superseded.push(r.id);
             }
@@ -823,7 +1109,8 @@ impl Publisher {
             st.last.insert(
                 format!("{:?} {:?}", a.source, a.stage).to_lowercase(),
                 format!(
-                    "trial {} p_careful {} p_heavy {}{}",
+                    "run {} trial {} p_careful {} p_heavy {}{}",
+                    a.run,
                     a.trial,
                     a.p[0].map_or("-".into(), |p| format!("{p:.3}")),
                     a.p[1].map_or("-".into(), |p| format!("{p:.3}")),
@@ -833,7 +1120,8 @@ impl Publisher {
             if a.stage == super::answers::Stage::Final || a.stage == super::answers::Stage::Skipped
             {
                 tracing::info!(
-                    "trial {}{}: {:?} {:?} p_careful {} p_heavy {}{}",
+                    "run {} trial {}{}: {:?} {:?} p_careful {} p_heavy {}{}",
+                    a.run,
                     a.trial,
                     trial_no.map_or(String::new(), |n| format!(" (protocol trial {n})")),
                     a.source,
@@ -854,11 +1142,22 @@ async fn watch_registration(names: NameClient, ports: Vec<(String, SocketAddr)>,
     let mut tick = tokio::time::interval(every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut unreachable_logged = false;
+    let mut taken: HashSet<String> = HashSet::new();
     loop {
         tick.tick().await;
         for (name, addr) in &ports {
             match names.query(name).await {
-                Ok(Some(_)) => unreachable_logged = false,
+                Ok(Some(r)) => {
+                    unreachable_logged = false;
+                    let holder = crate::yarp::net::remote::registration_addr(&r);
+                    if holder.port() != addr.port() && taken.insert(name.clone()) {
+                        tracing::warn!(
+                            "{name} is now registered at {holder} by another port (a service \
+                             started with --take-over?): this one, at {addr}, can no longer be \
+                             reached by that name"
+                        );
+                    }
+                }
                 Ok(None) => {
                     match names
                         .register_at(name, &addr.ip().to_string(), addr.port())

@@ -342,6 +342,7 @@ mod tests {
 
     fn partial_answer() -> Answer {
         Answer {
+            run: 1,
             trial: 3,
             source: AnswerSource::Mocap,
             stage: Stage::Partial,
@@ -381,6 +382,7 @@ mod tests {
 
     fn skipped_answer() -> Answer {
         Answer {
+            run: 1,
             trial: 7,
             source: AnswerSource::Flow,
             stage: Stage::Skipped,

@@ -189,7 +189,10 @@ int vectors(const std::string& dir)
         {"rpc_help.bin",
          "[many] (\"*** Available commands:\" get_status get_models reset quit status models help)"},
         {"rpc_help_reset.bin",
-         "[many] (\"bool reset()\" \"Forgets the trials and counts key presses from 0 again; replies [ok].\")"},
+         "[many] (\"bool reset()\" "
+         "\"Starts over as if just started: the aligners, the trial count (key presses count\" "
+         "\"from 0 again), the paths, the answers and this run's counters; the ports and\" "
+         "\"their connections stay. A trial under way is answered skipped. Replies [ok].\")"},
         {"rpc_ok.bin", "[ok]"},
         {"rpc_bye.bin", "[bye]"},
         {"rpc_get_models.bin", "(\"careful mocap lstm\" \"heavy mocap svm\")"},

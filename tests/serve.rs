@@ -110,17 +110,28 @@ impl World {
     /// Opens a writer per stream of `subject` whose port is in `keep` and connects it to the
     /// service's input for that stream.
     async fn sources(&self, subject: &Path, keep: &[&str]) -> (Vec<StreamSource>, PortSink) {
+        self.sources_as(subject, keep, "").await
+    }
+
+    /// As [`World::sources`], the writers' names under `prefix` (a second replayer).
+    async fn sources_as(
+        &self,
+        subject: &Path,
+        keep: &[&str],
+        prefix: &str,
+    ) -> (Vec<StreamSource>, PortSink) {
         let streams: Vec<StreamSource> = StreamSource::discover(subject)
             .unwrap()
             .into_iter()
             .filter(|s| s.info.source_port().is_some_and(|p| keep.contains(&p)))
             .collect();
-        let names: Vec<String> = streams
+        let sources: Vec<String> = streams
             .iter()
             .map(|s| s.info.source_port().unwrap().to_string())
             .collect();
+        let names: Vec<String> = sources.iter().map(|s| format!("{prefix}{s}")).collect();
         let sink = PortSink::open(&names, &self.names, fifo()).await.unwrap();
-        for (port, name) in sink.ports().iter().zip(&names) {
+        for (port, name) in sink.ports().iter().zip(&sources) {
             rpc::connect(
                 &self.names,
                 port.name(),
@@ -595,6 +606,391 @@ fn the_camera_path_and_the_answers_run_on_the_cpus_of_the_plan() {
             seen.1.contains(&want_rest),
             "answer threads on {:?}, want {want_rest}",
             seen.1
+        );
+        w.stop().await;
+    });
+}
+
+/// The key presses of a session's keys folder (their envelope times).
+fn key_presses(subject: &Path) -> Vec<f64> {
+    careful::session::dumper::DumpFolder::read(&subject.join("keys"))
+        .unwrap()
+        .entries
+        .iter()
+        .map(|e| e.time)
+        .collect()
+}
+
+/// Sends one request to the service's rpc port, as `yarp rpc` does.
+async fn rpc_call(names: &NameClient, text: &str) -> Bottle {
+    let mut c = rpc::RpcClient::connect(
+        names,
+        &ServicePort::Rpc.name(DEFAULT_PREFIX),
+        "/test/rpc",
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
+    let reply = c.call(&Bottle::parse_text(text)).await.unwrap();
+    c.close().await.unwrap();
+    reply
+}
+
+const RUN_ENDED: &str = "the run ended before the trial was answered: ";
+
+/// Splits a run's answers into those of the trial the run before left open (its closing key
+/// press started it; it ends with that run) and the run's own.
+fn this_run(answers: Vec<Prediction>, open_trial: i32) -> (Vec<Prediction>, Vec<Prediction>) {
+    answers.into_iter().partition(|p| p.trial == open_trial)
+}
+
+#[test]
+fn the_same_session_replayed_three_times_is_answered_each_time_and_reset_starts_over() {
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, truth) = session(dir.path(), &[17, 18, 19, 20, 21, 22], false);
+    let n = truth.trials.len() as i32;
+    runtime().block_on(async {
+        let w = World::start(ServeConfig::default()).await;
+        let (streams, sink) = w
+            .sources(&subject, &[ports::MOCAP_PORT, ports::KEYS_PORT])
+            .await;
+        let mut finals = Vec::new();
+        for run in 1..=3u64 {
+            if run == 3 {
+                let ok = rpc_call(&w.names, "reset").await;
+                assert_eq!(ok.to_text(), "[ok]");
+            }
+            // The same envelopes every time: the second replay goes back in time.
+            let answers = w.run(&streams, &sink, 10.0).await;
+            let (before, this) = this_run(answers, n);
+            // The trial the closing press of the run before started ends with that run.
+            if run == 1 {
+                assert!(before.is_empty(), "{before:?}");
+            } else {
+                assert_eq!(before.len(), 1, "{before:?}");
+                let why = if run == 2 {
+                    "the input went back in time (/careful/mocap:i by "
+                } else {
+                    "the service was reset (rpc reset)"
+                };
+                assert_eq!(before[0].stage, Stage::Skipped);
+                assert!(
+                    before[0].reason.starts_with(&format!("{RUN_ENDED}{why}")),
+                    "{:?}",
+                    before[0].reason
+                );
+            }
+            // Every trial answered once in this run: one final or one skip, as the first time.
+            let (right, f) = check_trials(&truth, &this, &[AnswerSource::Mocap]);
+            assert!(
+                right * 4 >= f * 3,
+                "run {run}: careful right in {right} of {f}"
+            );
+            finals.push(f);
+            let st = w.service.status.lock().unwrap().clone();
+            let lines = careful::service::rpc::status_lines(&st, 0.0);
+            eprintln!("status after run {run}:\n  {}", lines.join("\n  "));
+            assert_eq!(st.run.number, run, "{lines:?}");
+            assert_eq!(
+                (st.run.went_back, st.run.resets),
+                [(0, 0), (1, 0), (1, 1)][run as usize - 1]
+            );
+            // The closing press starts a trial too: n + 1 presses, none refused.
+            assert_eq!(st.keys.started, n as u64 + 1, "{lines:?}");
+            assert_eq!(st.keys.not_started(), 0, "{lines:?}");
+            assert_eq!(st.trials, n as u32 + 1);
+            assert_eq!(st.published as usize, before.len() + this.len());
+            assert!(lines[0].starts_with(&format!("run {run}")), "{lines:?}");
+        }
+        eprintln!("MoCap finals per run: {finals:?}");
+        assert!(finals.iter().all(|&f| f + 1 >= n as usize), "{finals:?}");
+        sink.close(Duration::from_secs(5)).await.unwrap();
+        w.stop().await;
+    });
+}
+
+#[test]
+fn a_replay_started_while_one_runs_is_behind_the_run_until_that_one_ends() {
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, truth) = session(dir.path(), &[17, 18, 19, 20, 21, 22], false);
+    let n = truth.trials.len() as i32;
+    let presses = key_presses(&subject);
+    runtime().block_on(async {
+        let w = World::start(ServeConfig::default()).await;
+        let keep = [ports::MOCAP_PORT, ports::KEYS_PORT];
+        let (first, first_sink) = w.sources(&subject, &keep).await;
+        let (second, second_sink) = w.sources_as(&subject, &keep, "/second").await;
+        let (tx, rx) = watch::channel(false);
+        // The session lasts ~34 s: 3.4 s at 10×. The second replay starts 1.5 s after the
+        // first, so the two overlap for ~1.9 s and the second runs alone for its last 1.5 s.
+        let during = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let players = async {
+            let a = replay(&first, &first_sink, 10.0);
+            let b = async {
+                tokio::time::sleep(Duration::from_millis(1500)).await;
+                replay(&second, &second_sink, 10.0).await;
+            };
+            let look = async {
+                tokio::time::sleep(Duration::from_millis(3000)).await;
+                *during.lock().unwrap() = Some(w.service.status.lock().unwrap().clone());
+            };
+            tokio::join!(a, b, look);
+            let _ = tx.send(true);
+        };
+        let ((), answers) = tokio::join!(players, w.answers(rx, Duration::from_secs(4)));
+        // While both ran: the first replay's run went on; the second's messages were behind
+        // it, not used, and counted.
+        let during = during.lock().unwrap().clone().unwrap();
+        let lines = careful::service::rpc::status_lines(&during, 0.0);
+        eprintln!("status while both ran:\n  {}", lines.join("\n  "));
+        assert_eq!(during.run.number, 1, "{lines:?}");
+        assert!(during.streams[1].behind_run > 0, "{lines:?}");
+        assert!(during.keys.behind_run >= 1, "{lines:?}");
+        // The first replay is answered whole, as if alone; then its open trial ends with its
+        // run, and the rest of the second replay is run 2.
+        let cut = answers
+            .iter()
+            .position(|p| p.trial == n && p.reason.starts_with(RUN_ENDED))
+            .unwrap_or_else(|| panic!("no end of run 1 in {answers:?}"));
+        assert!(
+            answers[cut].reason.contains("the input went back in time"),
+            "{:?}",
+            answers[cut]
+        );
+        let (run1, run2) = (&answers[..cut], &answers[cut + 1..]);
+        check_trials(&truth, run1, &[AnswerSource::Mocap]);
+        let t = tally(run2);
+        eprintln!("run 2: {:?}", t.keys().collect::<Vec<_>>());
+        let mut answered = Vec::new();
+        for ((k, s), v) in &t {
+            assert_eq!(*s, AnswerSource::Mocap);
+            assert!(v[0].len() + v[1].len() <= 1, "run 2 trial {k}: {v:?}");
+            if let Some(p) = v[0].iter().chain(&v[1]).next() {
+                // Its trials are the second replay's, counted from 0, at their own stamps.
+                assert!(presses.contains(&p.key_press), "{p:?} {presses:?}");
+                answered.push((*k, p.key_press));
+            }
+        }
+        assert!(
+            answered.iter().any(|(k, _)| *k == 0),
+            "run 2 answered no trial: {answered:?}"
+        );
+        assert!(answered.windows(2).all(|w| w[0].1 < w[1].1), "{answered:?}");
+        let st = w.service.status.lock().unwrap().clone();
+        assert_eq!((st.run.number, st.run.went_back), (2, 1));
+        first_sink.close(Duration::from_secs(5)).await.unwrap();
+        second_sink.close(Duration::from_secs(5)).await.unwrap();
+        w.stop().await;
+    });
+}
+
+/// Plays `subject`'s MoCap frames and key presses onto `sink` (ports in the order MoCap, keys)
+/// at `speed`, with their envelopes, but MoCap frames stamped from `step_at` on `step` seconds
+/// earlier than recorded: the MoCap host's clock stepped back mid-session.
+async fn replay_with_mocap_step(
+    subject: &Path,
+    sink: &PortSink,
+    speed: f64,
+    step_at: f64,
+    step: f64,
+) {
+    use careful::session::dumper::{DumpFolder, Payload};
+    use careful::yarp::stamp::Stamp;
+    let mut items: Vec<(f64, usize, i32, Bottle)> = Vec::new();
+    for (k, folder) in ["mocap", "keys"].iter().enumerate() {
+        for e in DumpFolder::read(&subject.join(folder)).unwrap().entries {
+            let Payload::Bottle(b) = e.payload else {
+                panic!("{folder}: not a Bottle")
+            };
+            items.push((e.time, k, e.seq, b));
+        }
+    }
+    items.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let t0 = items[0].0;
+    let start = tokio::time::Instant::now();
+    for (t, k, seq, b) in items {
+        tokio::time::sleep_until(start + Duration::from_secs_f64((t - t0) / speed)).await;
+        let stamped = if k == 0 && t >= step_at { t - step } else { t };
+        sink.ports()[k].write(b, Some(Stamp::new(seq, stamped)));
+    }
+}
+
+#[test]
+fn the_mocap_clock_stepping_back_2_s_mid_session_is_a_new_run_and_the_key_presses_follow_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, truth) = session(dir.path(), &[17, 18, 19, 20], false);
+    let presses = key_presses(&subject);
+    // 0.3 s after the second trial's key press, at rest: from there the Optotrak PC's clock is
+    // 2 s behind. The next press comes ~5 s of session (2.5 s at 2×) later, after the run
+    // watch's 0.5 s wait.
+    let step_at = presses[1] + 0.3;
+    runtime().block_on(async {
+        let w = World::start(ServeConfig::default()).await;
+        let names = vec![ports::MOCAP_PORT.to_string(), ports::KEYS_PORT.to_string()];
+        let sink = PortSink::open(&names, &w.names, fifo()).await.unwrap();
+        for (port, name) in sink.ports().iter().zip(&names) {
+            rpc::connect(
+                &w.names,
+                port.name(),
+                &service_port(name).name(DEFAULT_PREFIX),
+                Some(Carrier::Tcp),
+            )
+            .await
+            .unwrap();
+        }
+        assert!(sink.wait_for_readers(Duration::from_secs(5)).await);
+        let (tx, rx) = watch::channel(false);
+        let player = async {
+            replay_with_mocap_step(&subject, &sink, 2.0, step_at, 2.0).await;
+            let _ = tx.send(true);
+        };
+        let ((), answers) = tokio::join!(player, w.answers(rx, Duration::from_secs(4)));
+        let st = w.service.status.lock().unwrap().clone();
+        let lines = careful::service::rpc::status_lines(&st, 0.0);
+        eprintln!("status:\n  {}", lines.join("\n  "));
+        // A step back of the only continuous stream looks like a replay started again: a new
+        // run, and the trial under way ends with the reason.
+        assert_eq!((st.run.number, st.run.went_back), (2, 1), "{lines:?}");
+        assert!(
+            st.run
+                .cause
+                .starts_with("the input went back in time (/careful/mocap:i by 1.9")
+                || st
+                    .run
+                    .cause
+                    .starts_with("the input went back in time (/careful/mocap:i by 2.0"),
+            "{lines:?}"
+        );
+        let cut = answers
+            .iter()
+            .position(|p| p.trial == 1 && p.reason.starts_with(RUN_ENDED))
+            .unwrap_or_else(|| panic!("trial 1 did not end with the run: {answers:?}"));
+        let (run1, run2) = (&answers[..cut], &answers[cut + 1..]);
+        let t1 = tally(run1);
+        assert_eq!(t1[&(0, AnswerSource::Mocap)][0].len(), 1, "trial 0's final");
+        assert!(t1.keys().all(|k| k.0 == 0), "{:?}", t1.keys());
+        // The next press did not go back with MoCap: it is re-timed by −2 s onto MoCap's new
+        // clock (status says so), so the trials after it are cut where they happened.
+        assert_eq!(st.streams[0].clock_changes, 1, "{lines:?}");
+        assert!(
+            (st.streams[0].offset_s + 2.0).abs() < 0.1,
+            "keys re-timed by {} s",
+            st.streams[0].offset_s
+        );
+        assert_eq!(st.run.clock_changes, 1);
+        let t2 = tally(run2);
+        let later = truth.trials.len() - 2;
+        let mut finals = 0;
+        for k in 0..later as i32 {
+            let v = t2
+                .get(&(k, AnswerSource::Mocap))
+                .unwrap_or_else(|| panic!("run 2 trial {k}: no answer: {:?}", t2.keys()));
+            assert_eq!(v[0].len() + v[1].len(), 1, "run 2 trial {k}: {v:?}");
+            if let Some(f) = v[0].first() {
+                finals += 1;
+                // The press re-timed onto MoCap's clock: the reach (0.5–1.5 s in synthetic
+                // trials) lies between it and the transport, as in any trial.
+                let reach = f.transport_start - f.key_press;
+                assert!(
+                    (0.3..4.0).contains(&reach),
+                    "press to transport {reach} s: {f:?}"
+                );
+                // At the recorded press, moved by the step.
+                let recorded = presses[2 + k as usize];
+                assert!(
+                    (f.key_press - (recorded - 2.0)).abs() < 0.05,
+                    "press at {} for the recorded {recorded}",
+                    f.key_press
+                );
+            }
+        }
+        assert!(finals >= 1, "no final after the step: {t2:?}");
+        sink.close(Duration::from_secs(5)).await.unwrap();
+        w.stop().await;
+    });
+}
+
+#[test]
+fn a_replay_killed_during_a_transport_gets_that_trial_skipped_within_2_s() {
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, _truth) = session(dir.path(), &[17, 18, 19, 20], false);
+    runtime().block_on(async {
+        let w = World::start(ServeConfig::default()).await;
+        // `careful replay` as a user runs it, finding the test's name server by its conf file.
+        let home = tempfile::tempdir().unwrap();
+        let addr = w.server.as_ref().unwrap().local_addr();
+        std::fs::write(
+            home.path().join("yarp.conf"),
+            format!("{} {} yarp\n", addr.ip(), addr.port()),
+        )
+        .unwrap();
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_careful"))
+            .arg("replay")
+            .arg(&subject)
+            .args(["--speed", "2", "--connect"])
+            .arg(format!(
+                "{}={}",
+                ports::MOCAP_PORT,
+                ServicePort::Mocap.name(DEFAULT_PREFIX)
+            ))
+            .arg("--connect")
+            .arg(format!(
+                "{}={}",
+                ports::KEYS_PORT,
+                ServicePort::Keys.name(DEFAULT_PREFIX)
+            ))
+            .env("YARP_CONFIG_HOME", home.path())
+            .env_remove("YARP_NAMESPACE")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("start careful replay");
+        // Killed (SIGKILL) at the second trial's first partial answer: its transport is under
+        // way, announced a moment after it began.
+        let read = |what: &'static str| {
+            let watch = &w.watch;
+            async move {
+                let d = watch
+                    .read_timeout(Duration::from_secs(60))
+                    .await
+                    .unwrap_or_else(|| panic!("no answer while waiting for {what}"));
+                Prediction::from_bottle(&d.bottle().unwrap()).unwrap()
+            }
+        };
+        loop {
+            let p = read("trial 1's first partial").await;
+            if p.trial == 1 && p.stage == Stage::Partial {
+                break;
+            }
+        }
+        child.kill().unwrap();
+        let killed = std::time::Instant::now();
+        let _ = child.wait();
+        let mut after = Vec::new();
+        let skipped = loop {
+            let p = read("trial 1's skipped answer").await;
+            after.push(p.clone());
+            if p.trial == 1 && matches!(p.stage, Stage::Skipped | Stage::Final) {
+                break p;
+            }
+        };
+        let waited = killed.elapsed();
+        eprintln!(
+            "trial 1 skipped {:.3} s after the kill: {:?}",
+            waited.as_secs_f64(),
+            skipped.reason
+        );
+        assert_eq!(skipped.stage, Stage::Skipped, "{after:?}");
+        assert_eq!(skipped.source, AnswerSource::Mocap);
+        assert_eq!(
+            skipped.reason,
+            "the MoCap stream went absent during the transport"
+        );
+        // The bound is 2 s (1 s of silence declares the stream absent); the margin is
+        // for a loaded machine, not for the rule.
+        assert!(
+            waited < Duration::from_secs(4),
+            "the skipped answer came {waited:?} after the kill; the bound is 2 s"
         );
         w.stop().await;
     });

@@ -148,3 +148,145 @@ fn serve_without_models_says_where_it_looked_and_how_to_get_them() {
     assert!(err.contains("no-models"), "{err}");
     assert!(err.contains("careful serve:"), "{err}");
 }
+
+/// Waits for a child to exit, up to `secs`; kills it (and fails) past that.
+fn wait_exit(child: &mut std::process::Child, secs: u64, what: &str) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            panic!("{what} did not exit within {secs} s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_second_serve_under_the_same_name_is_refused_and_the_first_still_answers() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let home = tempfile::tempdir().unwrap();
+    let server = rt.block_on(NameServer::bind("127.0.0.1:0")).unwrap();
+    let port = server.local_addr().port();
+    std::fs::write(
+        home.path().join("yarp.conf"),
+        format!("127.0.0.1 {port} yarp\n"),
+    )
+    .unwrap();
+    let models = models_dir();
+    let serve = |extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_careful"));
+        c.args([
+            "serve",
+            "--name",
+            "/dup",
+            "--camera-cpus",
+            "off",
+            "--models",
+        ])
+        .arg(&models)
+        .args(extra)
+        .env("YARP_CONFIG_HOME", home.path())
+        .env_remove("YARP_NAMESPACE")
+        .env("RUST_LOG", "info")
+        .stderr(Stdio::piped());
+        c
+    };
+    let mut first = serve(&["--check-registration-s", "0.2"]).spawn().unwrap();
+    let names = NameClient::new("127.0.0.1", port);
+    let rpc_addr = |names: NameClient| async move {
+        names.query("/dup/rpc").await.ok().flatten().map(|r| r.port)
+    };
+    let up = rt.block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while Instant::now() < deadline {
+            if registered(&names, "/dup").await == ServicePort::ALL.len() {
+                return true;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        false
+    });
+    assert!(up, "the first careful serve never registered its ports");
+    let first_rpc = rt.block_on(rpc_addr(names.clone())).unwrap();
+
+    // The second: refused, saying who holds the name and what to do.
+    let mut second = serve(&[]).spawn().unwrap();
+    let status = wait_exit(&mut second, 60, "the second careful serve");
+    let mut err = String::new();
+    second
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(!status.success(), "the second one started:\n{err}");
+    for want in [
+        "is held by a running port at 127.0.0.1:",
+        "--name",
+        "--take-over",
+    ] {
+        assert!(err.contains(want), "{want:?} not in:\n{err}");
+    }
+    let status_of_first = |names: NameClient| async move {
+        let mut c = RpcClient::connect(&names, "/dup/rpc", "/test/rpc", Duration::from_secs(5))
+            .await
+            .unwrap();
+        let reply = c.call(&Bottle::parse_text("status")).await.unwrap();
+        c.close().await.unwrap();
+        reply.to_text()
+    };
+    rt.block_on(async {
+        // The names still lead to the first, and it answers.
+        assert_eq!(rpc_addr(names.clone()).await, Some(first_rpc));
+        let st = status_of_first(names.clone()).await;
+        assert!(st.contains("run 1"), "{st}");
+    });
+
+    // --take-over registers over it; when that one stops, the first registers its names again.
+    let mut third = serve(&["--take-over"]).spawn().unwrap();
+    rt.block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while rpc_addr(names.clone()).await == Some(first_rpc) {
+            assert!(Instant::now() < deadline, "--take-over never registered");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+    Command::new("kill")
+        .args(["-TERM", &third.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(wait_exit(&mut third, 30, "the --take-over one").success());
+    let mut third_err = String::new();
+    let _ = third.stderr.take().unwrap().read_to_string(&mut third_err);
+    assert!(
+        third_err.contains("--take-over: registering"),
+        "{third_err}"
+    );
+    rt.block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while rpc_addr(names.clone()).await != Some(first_rpc) {
+            assert!(
+                Instant::now() < deadline,
+                "the first never registered again"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        assert!(status_of_first(names.clone()).await.contains("run 1"));
+    });
+    Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let ok = wait_exit(&mut first, 30, "the first careful serve");
+    let mut first_err = String::new();
+    let _ = first.stderr.take().unwrap().read_to_string(&mut first_err);
+    assert!(ok.success(), "{first_err}");
+    assert!(
+        first_err.contains("is now registered at") && first_err.contains("by another port"),
+        "the first did not say its names were taken:\n{first_err}"
+    );
+    rt.block_on(server.shutdown());
+}

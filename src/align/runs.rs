@@ -11,7 +11,9 @@
 //! # The rules
 //! - An item is **behind** when its time is more than [`RunConfig::jump_s`] before the newest
 //!   time its own stream delivered in this run. Smaller steps back (out-of-order delivery) are
-//!   the aligner's business, as before: the watch says [`Verdict::Run`].
+//!   the aligner's business, as before: the watch says [`Verdict::Run`]. Once a stream has items
+//!   behind, its items within the jump bound of the newest of them continue that timeline, so
+//!   a stream that stepped back stays behind as it comes up to, and past, where it was.
 //! - The run is **quiet** when no item of any stream arrived on its timeline for
 //!   [`RunConfig::decide_s`] (arrival clock). Items behind a quiet run begin a **new run** at
 //!   once ([`RunCause::WentBack`]): a recording replayed again after the previous replay ended.
@@ -22,9 +24,10 @@
 //!   - the same stream delivers on the run's timeline again: two timelines on one stream (a
 //!     second replay started while the first runs). Its items behind the run are then
 //!     [`Verdict::Behind`], not used, until the run goes quiet (the first replay ended: the second
-//!     begins a new run) or they stop coming;
-//!   - the stream stays behind for the whole wait while other streams go on: **its clock
-//!     changed alone** ([`RunEvent::ClockChanged`]). It starts a new run of its own: its times are
+//!     begins a new run) or items behind stop coming on every stream for the wait;
+//!   - the stream stays behind for the whole wait while other streams go on (none of them on a
+//!     second timeline: then it is one too): **its clock changed alone**
+//!     ([`RunEvent::ClockChanged`]). It starts a new run of its own: its times are
 //!     re-timed onto the run's from then on, its first item placed at the run's time when it
 //!     arrived. (Issue 19's clock work will estimate that offset from the arrivals instead.)
 //! - After a new run begun by streams going back, a stream that had not spoken yet is checked
@@ -33,6 +36,9 @@
 //!   changed their clock, and this one is re-timed onto the new run ([`RunEvent::DidNotGoBack`]). This is how a step back of the only continuous stream is
 //!   told apart from a replay, once the next key press shows it: key presses are too sparse to
 //!   wait for.
+//! - A stream is judged against its own newest time, so a key press, a few a minute, shows a
+//!   step back of its clock only when the step is longer than the time since the press before;
+//!   a smaller one makes it a late press, as before (issue 19's clock work compares streams).
 //! - [`RunWatch::reset`] begins a new run too ([`RunCause::Reset`]), with nothing remembered.
 //! - Items without an envelope are timed by their arrival downstream; the watch passes them on.
 //!
@@ -449,7 +455,17 @@ impl RunWatch {
         let tr = &self.tracks[stream.0];
         let t = envelope + tr.offset;
         let behind_by = tr.newest.map_or(0.0, |n| n - t);
-        if behind_by <= self.jump_s {
+        // While it has items behind the run, an item within the jump bound of the newest of
+        // them continues that timeline: a stream whose clock stepped back stays on its new
+        // timeline as it comes up to, and past, where it was.
+        let on_run = match tr.behind {
+            Some(b) => {
+                (t - (b.newest_envelope + tr.offset)).abs() > self.jump_s
+                    && behind_by <= self.jump_s
+            }
+            None => behind_by <= self.jump_s,
+        };
+        if on_run {
             self.on_run(stream, t, now, events);
             return Verdict::Run {
                 run: self.run,
@@ -491,13 +507,19 @@ impl RunWatch {
     /// When [`RunWatch::poll`] could decide something (arrival clock); `None`: nothing pending.
     pub fn next_deadline(&self) -> Option<f64> {
         let quiet = self.quiet_at();
+        let last_behind = self
+            .tracks
+            .iter()
+            .filter_map(|t| t.behind.map(|b| b.newest_arrival))
+            .max_by(f64::total_cmp)
+            .unwrap_or(self.clock);
         self.tracks
             .iter()
             .filter_map(|t| {
                 let b = t.behind?;
                 Some(if t.second_timeline {
-                    // Its second timeline stops, or the run goes quiet.
-                    (b.newest_arrival + self.decide_s).min(quiet.unwrap_or(f64::INFINITY))
+                    // The second timeline stops on every stream, or the run goes quiet.
+                    (last_behind + self.decide_s).min(quiet.unwrap_or(f64::INFINITY))
                 } else {
                     (b.first_arrival + self.decide_s).min(quiet.unwrap_or(f64::INFINITY))
                 })
@@ -595,12 +617,31 @@ impl RunWatch {
             self.begin(RunCause::WentBack(went), events);
             return;
         }
+        let second = self.tracks.iter().any(|t| t.second_timeline);
+        let last_behind = self
+            .tracks
+            .iter()
+            .filter_map(|t| t.behind.map(|b| b.newest_arrival))
+            .max_by(f64::total_cmp)
+            .unwrap_or(now);
         for i in 0..self.tracks.len() {
             let tr = &mut self.tracks[i];
             let Some(b) = tr.behind else { continue };
+            if !tr.second_timeline && second && now >= b.first_arrival + self.decide_s {
+                // Behind while another stream is on a second timeline: the same second source
+                // (its key presses come seldom, so they cannot show their own second timeline).
+                tr.second_timeline = true;
+                self.snapshot = None;
+                events.push(RunEvent::SecondTimeline {
+                    stream: StreamId(i),
+                    by: b.by,
+                    sender: tr.sender.clone(),
+                });
+                continue;
+            }
             if tr.second_timeline {
-                if now >= b.newest_arrival + self.decide_s {
-                    // The second timeline stopped; the run goes on.
+                if now >= last_behind + self.decide_s {
+                    // The second timeline stopped on every stream; the run goes on.
                     tr.behind = None;
                     tr.second_timeline = false;
                     self.snapshot = None;

@@ -754,4 +754,219 @@ mod tests {
             ))
         );
     }
+
+    /// A pick-and-place along x from `t0`: rest, reach, pause, transport (2.0–3.5 s), pause,
+    /// return, rest; minimum-jerk bells, 100 Hz.
+    fn pick_and_place(t0: f64) -> Vec<(f64, MarkerFrame)> {
+        let bell = |t: f64, start: f64, d: f64, dist: f64| {
+            let s = ((t - start) / d).clamp(0.0, 1.0);
+            dist * (10.0 * s.powi(3) - 15.0 * s.powi(4) + 6.0 * s.powi(5))
+        };
+        (0..700)
+            .map(|i| {
+                let t = i as f64 / 100.0;
+                let x =
+                    bell(t, 0.5, 1.0, 300.0) + bell(t, 2.0, 1.5, 400.0) - bell(t, 4.0, 1.0, 700.0);
+                let mut f = frame();
+                for m in &mut f.markers {
+                    m.xyz = [x, 0.0, 0.0];
+                }
+                (t0 + t, f)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_transport_cut_by_an_absent_stream_is_skipped_as_soon_as_the_stream_is_declared_absent() {
+        let path = MocapPath::new(MocapParams::default()).unwrap();
+        let mut a = AlignedPath::new(path, "/keys", "/mocap", AlignParams::default()).unwrap();
+        let mut ev = Vec::new();
+        a.key(Some(100.0), 100.0, &mut ev);
+        // The source dies at 102.8 s, in the middle of the transport.
+        for (t, f) in pick_and_place(100.0)
+            .into_iter()
+            .filter(|(t, _)| *t < 102.8)
+        {
+            a.sample(Some(t), t, f, &mut ev);
+        }
+        assert!(a.path().in_transport());
+        let before = ev.len();
+        // Still present 0.9 s later; absent at 1 s, and the trial ends then.
+        a.poll(103.69, &mut ev);
+        assert_eq!(ev.len(), before);
+        a.poll(103.8, &mut ev);
+        let ended: Vec<&PathEvent> = ev[before..]
+            .iter()
+            .filter(|e| matches!(e.event, Event::TrialEnded { .. }))
+            .collect();
+        assert_eq!(ended.len(), 1, "{:?}", &ev[before..]);
+        let Event::TrialEnded {
+            trial: 0,
+            outcome: super::super::TrialOutcome::Skipped(reason),
+            next_key_press: None,
+            ..
+        } = &ended[0].event
+        else {
+            panic!("{:?}", ended[0]);
+        };
+        assert_eq!(
+            reason.to_string(),
+            "the MoCap stream went absent during the transport"
+        );
+        assert_eq!(ended[0].arrival, 103.8);
+        // The next key press ends nothing more and starts trial 1.
+        let mut ev = Vec::new();
+        a.key(Some(110.0), 110.0, &mut ev);
+        assert_eq!(ev.len(), 1, "{ev:?}");
+        assert!(
+            matches!(ev[0].event, Event::TrialStarted { trial: 1, .. }),
+            "{ev:?}"
+        );
+    }
+
+    /// Drives a run watch over (keys, mocap) and the path as the service does.
+    struct Driven {
+        watch: crate::align::runs::RunWatch,
+        path: AlignedPath<MocapPath>,
+        ev: Vec<PathEvent>,
+    }
+
+    impl Driven {
+        fn new() -> Driven {
+            use crate::align::runs::{RunConfig, RunStream, RunWatch};
+            use crate::align::StreamKind;
+            let watch = RunWatch::new(RunConfig {
+                streams: vec![
+                    RunStream {
+                        name: "/keys".into(),
+                        kind: StreamKind::Sporadic,
+                    },
+                    RunStream {
+                        name: "/mocap".into(),
+                        kind: StreamKind::Continuous,
+                    },
+                ],
+                jump_s: 1.0,
+                decide_s: 0.5,
+            })
+            .unwrap();
+            let path = MocapPath::new(MocapParams::default()).unwrap();
+            let path = AlignedPath::new(path, "/keys", "/mocap", AlignParams::default()).unwrap();
+            Driven {
+                watch,
+                path,
+                ev: Vec::new(),
+            }
+        }
+
+        fn key(&mut self, envelope: f64, arrival: f64) {
+            let mut events = Vec::new();
+            let v = self
+                .watch
+                .observe(StreamId(0), Some(envelope), arrival, "/k", &mut events);
+            let st = self.watch.state();
+            self.path.sync(&st, arrival, &mut self.ev);
+            self.path.key_as(v, arrival, &mut self.ev);
+        }
+
+        fn frame(&mut self, envelope: f64, arrival: f64, f: MarkerFrame) {
+            let mut events = Vec::new();
+            let v = self
+                .watch
+                .observe(StreamId(1), Some(envelope), arrival, "/m", &mut events);
+            let st = self.watch.state();
+            self.path.sync(&st, arrival, &mut self.ev);
+            self.path.sample_as(v, arrival, f, &mut self.ev);
+        }
+
+        fn ended(&self) -> Vec<(u64, u32, super::super::TrialOutcome)> {
+            self.ev
+                .iter()
+                .filter_map(|e| match &e.event {
+                    Event::TrialEnded { trial, outcome, .. } => {
+                        Some((e.run, *trial, outcome.clone()))
+                    }
+                    _ => None,
+                })
+                .collect()
+        }
+    }
+
+    #[test]
+    fn a_reset_ends_the_trial_under_way_and_the_next_press_is_trial_0_of_the_new_run() {
+        let mut d = Driven::new();
+        d.key(100.0, 1000.0);
+        for (t, f) in pick_and_place(100.0).into_iter().take(300) {
+            d.frame(t, t + 900.0, f);
+        }
+        let mut events = Vec::new();
+        d.watch.reset(&mut events);
+        let st = d.watch.state();
+        d.path.sync(&st, 1003.5, &mut d.ev);
+        let reason = super::super::SkipReason::RunEnded("the service was reset (rpc reset)".into());
+        assert_eq!(
+            d.ended(),
+            [(1, 0, super::super::TrialOutcome::Skipped(reason))]
+        );
+        assert_eq!((d.path.run(), d.path.keys_applied()), (2, 0));
+        // Stamps from before the reset are the new run's own: the same session again.
+        d.ev.clear();
+        d.key(100.0, 1004.0);
+        assert!(
+            matches!(
+                d.ev[..],
+                [PathEvent {
+                    run: 2,
+                    event: Event::TrialStarted { trial: 0, .. },
+                    ..
+                }]
+            ),
+            "{:?}",
+            d.ev
+        );
+    }
+
+    #[test]
+    fn a_session_replayed_right_after_itself_is_held_then_runs_whole_in_a_new_run() {
+        let mut d = Driven::new();
+        let session = |d: &mut Driven, a0: f64| {
+            d.key(100.0, a0);
+            for (t, f) in pick_and_place(100.0) {
+                d.frame(t, t - 100.0 + a0, f);
+                if t == 100.0 {
+                    // Again 0.1 s after the last frame: held until the run is quiet.
+                    assert_eq!(d.path.held(), usize::from(a0 > 1000.0) * 2);
+                }
+            }
+            d.key(107.0, a0 + 7.0);
+        };
+        session(&mut d, 1000.0);
+        let first_run = d.ended();
+        session(&mut d, 1007.1);
+        assert_eq!(d.path.held(), 0);
+        assert_eq!(d.path.unused(), Unused::default());
+        let transports: Vec<u64> =
+            d.ev.iter()
+                .filter_map(|e| match e.event {
+                    Event::TransportEnded { .. } => Some(e.run),
+                    _ => None,
+                })
+                .collect();
+        assert_eq!(transports, [1, 2], "{:?}", d.ended());
+        // Run 1's trial 1 (the closing press) ended with the run; run 2's trial 0 was whole.
+        let ended = d.ended();
+        assert_eq!(ended.len(), first_run.len() + 2, "{ended:?}");
+        assert!(matches!(
+            &ended[first_run.len()],
+            (
+                1,
+                1,
+                super::super::TrialOutcome::Skipped(super::super::SkipReason::RunEnded(_))
+            )
+        ));
+        assert!(matches!(
+            &ended[first_run.len() + 1],
+            (2, 0, super::super::TrialOutcome::Transport(_))
+        ));
+    }
 }

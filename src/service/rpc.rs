@@ -512,6 +512,9 @@ mod tests {
                 .any(|l| l.contains("median -, 95th percentile -")),
             "{empty:?}"
         );
-        assert!(empty[0].starts_with("run 0; new runs since the start 0"), "{empty:?}");
+        assert!(
+            empty[0].starts_with("run 0; new runs since the start 0"),
+            "{empty:?}"
+        );
     }
 }

@@ -763,7 +763,8 @@ async fn mocap_loop(
     loop {
         let wait = wait_for(path.next_deadline(), runs.next_deadline());
         let mut envelope_time = f64::NAN;
-        let mut undecodable = false;
+        // A frame's arrival, and whether it did not decode.
+        let mut frame: Option<(f64, bool)> = None;
         tokio::select! {
             k = keys.recv(), if keys_open => match k {
                 Some(k) => {
@@ -783,16 +784,13 @@ async fn mocap_loop(
                         let (verdict, state) = runs.observe(MOCAP, envelope, arrival, &m.source);
                         path.sync(&state, arrival, &mut out);
                         path.sample_as(verdict, arrival, f, &mut out);
+                        frame = Some((arrival, false));
                     }
                     Err(what) => {
-                        undecodable = true;
                         warned.warn(mocap_in.name(), &m.source, what);
+                        frame = Some((arrival, true));
                     }
                 }
-                let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                let s = &mut st.streams[1];
-                s.arrived(arrival);
-                s.undecodable += u64::from(undecodable);
             }
             c = changed.changed(), if changes_open => match c {
                 Ok(()) => path.sync(&runs.state(), now(), &mut out),
@@ -804,10 +802,15 @@ async fn mocap_loop(
                 path.poll(t, &mut out);
             }
         }
-        status
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .note_path(1, &path, true);
+        {
+            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((arrival, undecodable)) = frame {
+                let s = &mut st.streams[1];
+                s.arrived(arrival);
+                s.undecodable += u64::from(undecodable);
+            }
+            st.note_path(1, &path, true);
+        }
         for ev in out.drain(..) {
             let _ = events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
         }
@@ -925,8 +928,7 @@ fn camera_loop(
                     Ok(img) => {
                         let envelope = d.stamp.map(|s| s.time);
                         envelope_time = envelope.unwrap_or(arrival);
-                        let (verdict, state) =
-                            runs.observe(CAMERA, envelope, arrival, &d.source);
+                        let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
                         path.sync(&state, arrival, &mut out);
                         path.sample_as(verdict, arrival, img, &mut out);
                         true

@@ -133,7 +133,10 @@ fn a_session_replayed_again_after_a_pause_begins_a_new_run_with_its_first_item()
         }
     );
     assert_eq!(f.events.len(), 1, "{:?}", f.events);
-    assert_eq!(f.w.state().cause().to_string(), "the input went back in time (/mocap by 29.99 s)");
+    assert_eq!(
+        f.w.state().cause().to_string(),
+        "the input went back in time (/mocap by 29.99 s)"
+    );
 }
 
 #[test]
@@ -143,7 +146,10 @@ fn a_replay_started_right_after_the_last_one_is_held_until_the_run_is_quiet() {
     // Last items at arrival ~1009.99; the next replay starts 0.1 s later.
     let held = f.item(MOCAP, 100.0, 1010.1);
     assert_eq!(held, Verdict::Hold { envelope: 100.0 });
-    assert_eq!(f.item(CAMERA, 100.0, 1010.102), Verdict::Hold { envelope: 100.0 });
+    assert_eq!(
+        f.item(CAMERA, 100.0, 1010.102),
+        Verdict::Hold { envelope: 100.0 }
+    );
     // Quiet 0.5 s after the last item on the run's timeline (the frame at 1009.99).
     let due = f.w.next_deadline().unwrap();
     assert!((due - (1009.99 + 0.5)).abs() < 1e-6, "{due}");
@@ -215,13 +221,21 @@ fn one_stream_stepping_back_while_another_goes_on_changed_its_clock() {
     assert!(f.new_runs().is_empty());
     assert_eq!(f.w.counts(MOCAP).clock_changes, 1);
     let st = f.w.state();
-    let Verdict::Run { run: 1, time: Some(t) } = st.resolve(MOCAP, 103.0) else {
+    let Verdict::Run {
+        run: 1,
+        time: Some(t),
+    } = st.resolve(MOCAP, 103.0)
+    else {
         panic!("{:?}", st.resolve(MOCAP, 103.0));
     };
     assert!((t - 105.0).abs() < 0.01, "{t}");
     // After the decision, MoCap frames are re-timed at once.
     let later = verdicts.last().copied().unwrap();
-    let Verdict::Run { run: 1, time: Some(t) } = later else {
+    let Verdict::Run {
+        run: 1,
+        time: Some(t),
+    } = later
+    else {
         panic!("{later:?}");
     };
     assert!((t - (103.99 + offset)).abs() < 1e-9);
@@ -284,7 +298,11 @@ fn the_only_continuous_stream_stepping_back_is_a_new_run_until_a_key_press_shows
     // The next key press continues the previous run's timeline (stamped as MoCap was
     // before the step): it did not go back; it is re-timed onto MoCap's new clock.
     let key = f.item(KEYS, 106.995, 1006.995);
-    let Verdict::Run { run: 2, time: Some(t) } = key else {
+    let Verdict::Run {
+        run: 2,
+        time: Some(t),
+    } = key
+    else {
         panic!("{key:?}");
     };
     // MoCap's newest is 104.99, arrived at 1006.99.
@@ -324,10 +342,7 @@ fn reset_forgets_everything_and_counts_a_run() {
         }
     );
     assert_eq!(f.events.len(), 1);
-    assert_eq!(
-        f.w.cause().to_string(),
-        "the service was reset (rpc reset)"
-    );
+    assert_eq!(f.w.cause().to_string(), "the service was reset (rpc reset)");
 }
 
 #[test]
@@ -337,23 +352,36 @@ fn a_bad_configuration_is_refused_and_long_sender_names_are_cut() {
         jump_s: 1.0,
         decide_s: 0.5,
     };
-    assert_eq!(RunWatch::new(c.clone()).unwrap_err(), RunConfigError::NoStreams);
+    assert_eq!(
+        RunWatch::new(c.clone()).unwrap_err(),
+        RunConfigError::NoStreams
+    );
     c.streams.push(RunStream {
         name: "/x".into(),
         kind: StreamKind::Continuous,
     });
     for bad in [0.0, -1.0, f64::NAN] {
         c.jump_s = bad;
-        assert!(matches!(RunWatch::new(c.clone()), Err(RunConfigError::BadJump(_))));
+        assert!(matches!(
+            RunWatch::new(c.clone()),
+            Err(RunConfigError::BadJump(_))
+        ));
     }
     c.jump_s = 1.0;
     for bad in [0.0, f64::INFINITY, f64::NAN] {
         c.decide_s = bad;
-        assert!(matches!(RunWatch::new(c.clone()), Err(RunConfigError::BadDecide(_))));
+        assert!(matches!(
+            RunWatch::new(c.clone()),
+            Err(RunConfigError::BadDecide(_))
+        ));
     }
     let mut s = String::new();
     remember_sender(&mut s, &"é".repeat(400));
-    assert!(s.len() <= MAX_SENDER && s.chars().all(|c| c == 'é'), "{}", s.len());
+    assert!(
+        s.len() <= MAX_SENDER && s.chars().all(|c| c == 'é'),
+        "{}",
+        s.len()
+    );
 }
 
 #[test]
@@ -402,9 +430,79 @@ fn key_presses_stepping_back_alone_are_re_timed_onto_the_run() {
         .expect("a clock change");
     assert_eq!(changed.0, KEYS);
     // Placed where MoCap was when it came (105.19 + 0.01 s).
-    let Verdict::Run { run: 1, time: Some(t) } = f.w.state().resolve(KEYS, 95.2) else {
+    let Verdict::Run {
+        run: 1,
+        time: Some(t),
+    } = f.w.state().resolve(KEYS, 95.2)
+    else {
         panic!()
     };
     assert!((t - 105.2).abs() < 1e-6, "{t}");
     assert!(f.new_runs().is_empty());
+}
+
+#[test]
+fn a_key_press_of_the_second_replay_is_behind_the_run_too_not_a_clock_change() {
+    let mut f = Feed::new();
+    f.item(KEYS, 110.0, 1010.0);
+    f.session(100.0, 1000.0, 20.0, false);
+    // The second replay's frames interleave with the first's; its first key press comes
+    // while no key press of the first replay follows within the wait (presses are seconds
+    // apart at speed 1).
+    let (mut key, mut resolved) = (None, None);
+    for k in 0..200 {
+        let dt = k as f64 / 100.0;
+        f.item(MOCAP, 120.0 + dt, 1020.0 + dt);
+        f.item(MOCAP, 100.0 + dt, 1020.0 + dt + 0.003);
+        if k == 10 {
+            key = Some(f.item(KEYS, 100.1, 1020.104));
+        }
+        // Just after the wait: what the paths holding it are told.
+        if k == 62 {
+            resolved = Some(f.w.state().resolve(KEYS, 100.1));
+        }
+    }
+    assert_eq!(key, Some(Verdict::Hold { envelope: 100.1 }));
+    assert!(
+        matches!(resolved, Some(Verdict::Behind { .. })),
+        "{resolved:?} {:?}",
+        f.events
+    );
+    assert!(!f
+        .events
+        .iter()
+        .any(|e| matches!(e, RunEvent::ClockChanged { .. })));
+    assert!(matches!(
+        f.item(KEYS, 105.0, 1022.0),
+        Verdict::Behind { .. }
+    ));
+}
+
+#[test]
+fn a_stream_stepped_back_stays_behind_as_it_comes_up_to_and_past_where_it_was() {
+    let mut f = Feed::new();
+    f.item(KEYS, 101.0, 1001.0);
+    f.session(100.0, 1000.0, 5.0, false);
+    // MoCap steps back 2 s at arrival 1005.0, replayed at 20×: within the 0.5 s wait it comes
+    // up to 104.99 (its newest before the step) and goes past it.
+    let mut verdicts = Vec::new();
+    for k in 0..1000 {
+        let dt = k as f64 / 100.0;
+        verdicts.push(f.item(MOCAP, 103.0 + dt, 1005.0 + dt / 20.0));
+    }
+    assert!(
+        !f.events
+            .iter()
+            .any(|e| matches!(e, RunEvent::SecondTimeline { .. })),
+        "{:?}",
+        f.events
+    );
+    assert_eq!(f.new_runs().len(), 1, "{:?}", f.events);
+    let first = verdicts.iter().position(|v| run_of(*v) == Some(2)).unwrap();
+    assert!(verdicts[..first]
+        .iter()
+        .all(|v| matches!(v, Verdict::Hold { .. })));
+    // Held until the run was quiet 0.5 s after MoCap's last frame before the step (1004.99):
+    // 0.49 s at 2000 frames a second.
+    assert!((975..=985).contains(&first), "{first}");
 }

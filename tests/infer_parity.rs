@@ -778,6 +778,7 @@ mod engine {
                     })
                 });
                 let request = InferRequest {
+                    run: 1,
                     id: 7,
                     trial: 3,
                     source,
@@ -854,6 +855,7 @@ mod engine {
             Source::Flow
         };
         let request = InferRequest {
+            run: 1,
             id: 1,
             trial: 0,
             source,

@@ -17,7 +17,7 @@
 //! Words are matched as the generated server does: the leading words joined with `_` until a
 //! call matches, so `get_status`, `get status` and `[get] "status"` are the same call.
 
-use super::serve::{Control, RpcHook, Status};
+use super::serve::{Control, KeyStatus, RpcHook, RunStatus, Status, StreamStatus};
 use crate::yarp::bottle::{Bottle, Value, Vocab};
 use crate::yarp::net::rpc::RpcServer;
 use crate::yarp::net::PortOptions;
@@ -217,9 +217,8 @@ fn ms(x: f64) -> String {
     }
 }
 
-/// `status`'s lines at `now` (Unix seconds).
-pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
-    let r = &st.run;
+/// The run's line: its number, when and why it began, the runs so far.
+fn run_line(r: &RunStatus, now: f64) -> String {
     let ago = if r.began > 0.0 && now >= r.began {
         format!(", began {:.1} s ago", now - r.began)
     } else {
@@ -230,72 +229,75 @@ pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
     } else {
         format!(": {}", r.cause)
     };
-    let mut lines = vec![
-        format!(
-            "run {}{ago}{cause}; new runs since the start {} ({} the input went back in time, \
-             {} reset), streams re-timed {}",
-            r.number,
-            r.went_back + r.resets,
-            r.went_back,
-            r.resets,
-            r.clock_changes
+    format!(
+        "run {}{ago}{cause}; new runs since the start {} ({} the input went back in time, {} \
+         reset), streams re-timed {}",
+        r.number,
+        r.went_back + r.resets,
+        r.went_back,
+        r.resets,
+        r.clock_changes
+    )
+}
+
+/// One input stream's line (`i`: 0 keys, 1 MoCap, 2 camera).
+fn stream_line(i: usize, s: &StreamStatus, k: &KeyStatus) -> String {
+    let port = if s.port.is_empty() { "-" } else { &s.port };
+    let presence = match (i, s.received) {
+        (_, 0) => "no messages yet".to_string(),
+        // Key presses come when a person presses: they have no presence to lose.
+        (0, _) => format!("{:.2} Hz", s.rate_hz),
+        _ => format!(
+            "{:.1} Hz, {}",
+            s.rate_hz,
+            if s.present { "present" } else { "absent" }
         ),
+    };
+    let retimed = if s.clock_changes > 0 {
+        format!(
+            "; its clock changed alone {} time(s), re-timed by {:+.3} s",
+            s.clock_changes, s.offset_s
+        )
+    } else {
+        String::new()
+    };
+    let what = if i == 0 {
+        format!(
+            "started a trial {} (late, applied at their stamp {}, of which too late for it {}); \
+             started none {} (duplicate {}, behind the run {}, of the run before {}, dropped \
+             while held {})",
+            k.started,
+            k.applied_late,
+            k.too_late,
+            k.not_started(),
+            k.duplicate,
+            k.behind_run,
+            k.earlier_run,
+            k.dropped_held
+        )
+    } else {
+        format!(
+            "late {}, dropped {}, duplicated {}, behind the run {}, undecodable {}, absences {}",
+            s.late, s.dropped, s.duplicates, s.behind_run, s.undecodable, s.absences
+        )
+    };
+    format!(
+        "{} {port}: {} messages, {presence}; {what}{retimed}",
+        STREAMS[i], s.received
+    )
+}
+
+/// `status`'s lines at `now` (Unix seconds).
+pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
+    let mut lines = vec![
+        run_line(&st.run, now),
         format!(
             "trials {}, answers published {}, stale partials dropped {}, partial requests coalesced {}",
             st.trials, st.published, st.stale, st.coalesced
         ),
     ];
     for (i, s) in st.streams.iter().enumerate() {
-        let port = if s.port.is_empty() { "-" } else { &s.port };
-        let presence = match (i, s.received) {
-            (_, 0) => "no messages yet".to_string(),
-            // Key presses come when a person presses: they have no presence to lose.
-            (0, _) => format!("{:.2} Hz", s.rate_hz),
-            _ => format!(
-                "{:.1} Hz, {}",
-                s.rate_hz,
-                if s.present { "present" } else { "absent" }
-            ),
-        };
-        let retimed = if s.clock_changes > 0 {
-            format!(
-                "; its clock changed alone {} time(s), re-timed by {:+.3} s",
-                s.clock_changes, s.offset_s
-            )
-        } else {
-            String::new()
-        };
-        if i == 0 {
-            let k = &st.keys;
-            lines.push(format!(
-                "{} {port}: {} messages, {presence}; started a trial {} (late, applied at \
-                 their stamp {}, of which too late for it {}); started none {} (duplicate {}, \
-                 behind the run {}, of the run before {}, dropped while held {}){retimed}",
-                STREAMS[i],
-                s.received,
-                k.started,
-                k.applied_late,
-                k.too_late,
-                k.not_started(),
-                k.duplicate,
-                k.behind_run,
-                k.earlier_run,
-                k.dropped_held
-            ));
-            continue;
-        }
-        lines.push(format!(
-            "{} {port}: {} messages, {presence}; late {}, dropped {}, duplicated {}, behind the \
-             run {}, undecodable {}, absences {}{retimed}",
-            STREAMS[i],
-            s.received,
-            s.late,
-            s.dropped,
-            s.duplicates,
-            s.behind_run,
-            s.undecodable,
-            s.absences
-        ));
+        lines.push(stream_line(i, s, &st.keys));
     }
     // Sorted once each (the lock on the status is held while this runs).
     let sorted = |v: &std::collections::VecDeque<f64>| {

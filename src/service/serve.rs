@@ -109,6 +109,9 @@ pub enum ServeError {
     /// The pipeline refused its parameters.
     #[error(transparent)]
     Setup(#[from] crate::pipeline::SetupError),
+    /// The run watch refused its bounds.
+    #[error("--align-jump-s / --align-decide-s: {0}")]
+    Runs(#[from] crate::align::runs::RunConfigError),
     /// A thread could not be started.
     #[error("starting the {0} thread: {1}")]
     Thread(&'static str, std::io::Error),
@@ -284,6 +287,25 @@ impl Status {
         }
     }
 
+    /// The status of a service just started with these models and input ports (keys, MoCap,
+    /// camera): run 1.
+    fn at_start(models: Vec<String>, ports: [&str; 3]) -> Status {
+        let mut st = Status {
+            models,
+            run: RunStatus {
+                number: 1,
+                began: now(),
+                cause: crate::align::runs::RunCause::Start.to_string(),
+                ..RunStatus::default()
+            },
+            ..Status::default()
+        };
+        for (s, port) in st.streams.iter_mut().zip(ports) {
+            s.port = port.to_string();
+        }
+        st
+    }
+
     /// Run `run` began at `now` (Unix seconds) for `cause`: the run's counters start again.
     pub fn begin_run(&mut self, run: u64, cause: &crate::align::runs::RunCause, now: f64) {
         use crate::align::runs::RunCause;
@@ -424,94 +446,37 @@ impl Service {
         let prefix = config.prefix.clone();
         let pname = |p: ServicePort| p.name(&prefix);
         check_names(&names, &prefix, config.take_over).await?;
-        let open_err = |name: String| move |source| ServeError::Port { name, source };
-        let fifo = |bound| PortOptions {
-            input_policy: InputPolicy::Fifo { bound },
-            ..PortOptions::default()
-        };
-        let keys_in = InputPort::open(&pname(ServicePort::Keys), &names, fifo(256))
-            .await
-            .map_err(open_err(pname(ServicePort::Keys)))?;
-        let mocap_in =
-            InputPort::open(&pname(ServicePort::Mocap), &names, fifo(config.mocap_queue))
-                .await
-                .map_err(open_err(pname(ServicePort::Mocap)))?;
-        let camera_in =
-            InputPort::open(&pname(ServicePort::Camera), &names, PortOptions::default())
-                .await
-                .map_err(open_err(pname(ServicePort::Camera)))?;
-        let out = OutputPort::open(
-            &pname(ServicePort::Prediction),
-            &names,
-            PortOptions {
-                reader_queue: 256,
-                ..PortOptions::default()
-            },
-        )
-        .await
-        .map_err(open_err(pname(ServicePort::Prediction)))?;
+        let Ports {
+            keys: keys_in,
+            mocap: mocap_in,
+            camera: camera_in,
+            out,
+        } = open_ports(&names, &prefix, config.mocap_queue).await?;
 
-        let status = Arc::new(Mutex::new(Status {
-            models: engine.describe(),
-            run: RunStatus {
-                number: 1,
-                began: now(),
-                cause: crate::align::runs::RunCause::Start.to_string(),
-                ..RunStatus::default()
-            },
-            ..Status::default()
-        }));
-        {
-            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-            st.streams[0].port = keys_in.name().to_string();
-            st.streams[1].port = mocap_in.name().to_string();
-            st.streams[2].port = camera_in.name().to_string();
-        }
-        let runs = Arc::new(
-            Runs::new(
-                [keys_in.name(), mocap_in.name(), camera_in.name()],
-                &config.align,
-                status.clone(),
-            )
-            .map_err(|e| crate::pipeline::SetupError::Param {
-                field: "align",
-                detail: e.to_string(),
-            })?,
-        );
-        let (control_tx, mut control_rx) = mpsc::unbounded_channel::<Control>();
+        let status = Arc::new(Mutex::new(Status::at_start(
+            engine.describe(),
+            [keys_in.name(), mocap_in.name(), camera_in.name()],
+        )));
+        let runs = Arc::new(Runs::new(
+            [keys_in.name(), mocap_in.name(), camera_in.name()],
+            &config.align,
+            status.clone(),
+        )?);
+        let (control_tx, control_rx) = mpsc::unbounded_channel::<Control>();
         let rpc_port = match rpc {
-            Some(hook) => Some(
-                hook(
-                    pname(ServicePort::Rpc),
-                    names.clone(),
-                    status.clone(),
-                    control_tx.clone(),
-                )
-                .await
-                .map_err(open_err(pname(ServicePort::Rpc)))?,
-            ),
+            Some(hook) => {
+                let (name, names, st) = (pname(ServicePort::Rpc), names.clone(), status.clone());
+                let port = hook(name.clone(), names, st, control_tx.clone()).await;
+                Some(port.map_err(|source| ServeError::Port { name, source })?)
+            }
             None => None,
         };
 
         // Events of both paths and `quit`, in arrival order, to the answer thread; `reset` to
         // the run watch, which the paths follow.
         let (events_tx, events_rx) = std::sync::mpsc::channel::<AnswerInput>();
-        let control_forward = {
-            let events = events_tx.clone();
-            let runs = runs.clone();
-            tokio::spawn(async move {
-                while let Some(c) = control_rx.recv().await {
-                    match c {
-                        Control::Reset => runs.reset(now()),
-                        Control::Quit => {
-                            let _ = events.send(AnswerInput::Control(c));
-                            return;
-                        }
-                    }
-                }
-                let _ = events.send(AnswerInput::Control(Control::Quit));
-            })
-        };
+        let control_forward =
+            tokio::spawn(forward_control(control_rx, events_tx.clone(), runs.clone()));
 
         // Keys to both paths, each with the run watch's verdict.
         let (mkey_tx, mkey_rx) = mpsc::unbounded_channel::<KeyIn>();
@@ -526,93 +491,58 @@ impl Service {
 
         // The MoCap path.
         let mocap_in = Arc::new(mocap_in);
-        let mocap_task = {
-            let path = AlignedPath::new(
-                MocapPath::new(config.mocap)?,
-                &pname(ServicePort::Keys),
-                &pname(ServicePort::Mocap),
-                config.align,
-            )?
-            .watched_as(KEYS, MOCAP);
-            tokio::spawn(mocap_loop(
-                path,
-                mocap_in.clone(),
-                mkey_rx,
-                events_tx.clone(),
-                status.clone(),
-                runs.clone(),
-            ))
-        };
+        let mocap_path = AlignedPath::new(
+            MocapPath::new(config.mocap)?,
+            &pname(ServicePort::Keys),
+            &pname(ServicePort::Mocap),
+            config.align,
+        )?
+        .watched_as(KEYS, MOCAP);
+        let mocap_task = tokio::spawn(mocap_loop(
+            mocap_path,
+            MocapInputs {
+                port: mocap_in.clone(),
+                keys: mkey_rx,
+                runs: runs.clone(),
+            },
+            events_tx.clone(),
+            status.clone(),
+        ));
 
         // The camera path, on a thread of its own.
         let camera_in = Arc::new(camera_in);
         let camera_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let camera_thread = {
-            let stop = camera_stop.clone();
-            let camera_in = camera_in.clone();
-            let status = status.clone();
-            let events = events_tx.clone();
-            let runs = runs.clone();
-            let camera_cpus = config.cpus.as_ref().map(|c| c.camera.clone());
-            let path = AlignedPath::new(
-                CameraPath::new(config.camera)?,
-                &pname(ServicePort::Keys),
-                &pname(ServicePort::Camera),
-                AlignParams {
-                    // Images are big: hold a few seconds' worth at most.
-                    max_held: config.align.max_held.min(MAX_HELD_IMAGES),
-                    ..config.align
-                },
-            )?
-            .watched_as(KEYS, CAMERA);
-            std::thread::Builder::new()
-                .name("careful-camera".into())
-                .spawn(move || {
-                    pin(camera_cpus.as_deref(), "camera");
-                    let inputs = CameraInputs {
-                        port: camera_in,
-                        keys: ckey_rx,
-                        runs,
-                    };
-                    camera_loop(path, inputs, events, status, stop)
-                })
-                .map_err(|e| ServeError::Thread("camera", e))?
-        };
+        let camera_thread = spawn_camera(
+            &config,
+            CameraInputs {
+                port: camera_in.clone(),
+                keys: ckey_rx,
+                runs: runs.clone(),
+            },
+            events_tx.clone(),
+            status.clone(),
+            camera_stop.clone(),
+        )?;
         let quit = events_tx.clone();
         drop(events_tx);
 
         // Answers and the models, on a thread of their own: events in, predictions out.
         let out = Arc::new(out);
-        let answers_thread = {
-            let rest_cpus = config.cpus.as_ref().map(|c| c.rest.clone());
-            let publisher = Publisher {
+        let answers_thread = spawn_answers(
+            &config,
+            engine,
+            Publisher {
                 out: out.clone(),
                 status: status.clone(),
                 encode,
                 first_trial: config.first_trial,
                 count: 0,
                 newest_input: f64::NAN,
-            };
-            let status = status.clone();
-            std::thread::Builder::new()
-                .name("careful-answers".into())
-                .spawn(move || {
-                    pin(rest_cpus.as_deref(), "answers");
-                    answer_loop(engine, events_rx, publisher, status)
-                })
-                .map_err(|e| ServeError::Thread("answers", e))?
-        };
+            },
+            events_rx,
+            status.clone(),
+        )?;
 
-        let names_list: Vec<String> = [
-            ServicePort::Keys,
-            ServicePort::Mocap,
-            ServicePort::Camera,
-            ServicePort::Prediction,
-        ]
-        .into_iter()
-        .map(pname)
-        .chain(rpc_port.as_ref().map(|r| r.name().to_string()))
-        .collect();
         let addrs: Vec<(String, SocketAddr)> = vec![
             (keys_in.name().to_string(), keys_in.addr()),
             (mocap_in.name().to_string(), mocap_in.addr()),
@@ -622,6 +552,7 @@ impl Service {
         .into_iter()
         .chain(rpc_port.as_ref().map(|r| (r.name().to_string(), r.addr())))
         .collect();
+        let names_list: Vec<String> = addrs.iter().map(|(n, _)| n.clone()).collect();
         let watchdog = tokio::spawn(watch_registration(
             names.clone(),
             addrs,
@@ -629,40 +560,20 @@ impl Service {
         ));
 
         let service_camera_stop = camera_stop.clone();
-        let done = tokio::spawn(async move {
-            let _ = tokio::task::spawn_blocking(move || answers_thread.join()).await;
-            control_forward.abort();
-            watchdog.abort();
-            keys_task.abort();
-            mocap_task.abort();
-            // Close: `q` to every peer, unregister.
-            let close = |r: Result<(), PortError>, what: &str| {
-                if let Err(e) = r {
-                    tracing::warn!(
-                        "closing {what}: {e}; the service stops anyway (its peers may see the \
-                         connection reset; nothing to do)"
-                    );
-                }
-            };
-            if let Ok(p) = Arc::try_unwrap(out) {
-                close(p.close().await, "prediction:o");
+        let done = tokio::spawn(
+            Running {
+                answers_thread,
+                camera_thread,
+                camera_stop,
+                tasks: vec![control_forward, watchdog, keys_task, mocap_task],
+                out,
+                keys_in,
+                mocap_in,
+                camera_in,
+                rpc_port,
             }
-            if let Ok(p) = Arc::try_unwrap(keys_in) {
-                close(p.close().await, "keys:i");
-            }
-            if let Ok(p) = Arc::try_unwrap(mocap_in) {
-                close(p.close().await, "mocap:i");
-            }
-            // The camera thread notices within a second and ends.
-            camera_stop.store(true, std::sync::atomic::Ordering::Relaxed);
-            let _ = tokio::task::spawn_blocking(move || camera_thread.join()).await;
-            if let Ok(p) = Arc::try_unwrap(camera_in) {
-                close(p.close().await, "camera:i");
-            }
-            if let Some(r) = rpc_port {
-                close(r.close().await, "rpc");
-            }
-        });
+            .close_when_stopped(),
+        );
         Ok(Service {
             status,
             control: control_tx,
@@ -671,6 +582,171 @@ impl Service {
             camera_stop: service_camera_stop,
             names: names_list,
         })
+    }
+}
+
+/// The service's four data ports, opened and registered.
+struct Ports {
+    keys: InputPort,
+    mocap: InputPort,
+    camera: InputPort,
+    out: OutputPort,
+}
+
+async fn open_ports(
+    names: &NameClient,
+    prefix: &str,
+    mocap_queue: usize,
+) -> Result<Ports, ServeError> {
+    let pname = |p: ServicePort| p.name(prefix);
+    let open_err = |name: String| move |source| ServeError::Port { name, source };
+    let fifo = |bound| PortOptions {
+        input_policy: InputPolicy::Fifo { bound },
+        ..PortOptions::default()
+    };
+    let keys = InputPort::open(&pname(ServicePort::Keys), names, fifo(256))
+        .await
+        .map_err(open_err(pname(ServicePort::Keys)))?;
+    let mocap = InputPort::open(&pname(ServicePort::Mocap), names, fifo(mocap_queue))
+        .await
+        .map_err(open_err(pname(ServicePort::Mocap)))?;
+    let camera = InputPort::open(&pname(ServicePort::Camera), names, PortOptions::default())
+        .await
+        .map_err(open_err(pname(ServicePort::Camera)))?;
+    let out = OutputPort::open(
+        &pname(ServicePort::Prediction),
+        names,
+        PortOptions {
+            reader_queue: 256,
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .map_err(open_err(pname(ServicePort::Prediction)))?;
+    Ok(Ports {
+        keys,
+        mocap,
+        camera,
+        out,
+    })
+}
+
+/// `quit` to the answer thread (its end stops the service); `reset` to the run watch, which
+/// the paths follow.
+async fn forward_control(
+    mut control: mpsc::UnboundedReceiver<Control>,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    runs: Arc<Runs>,
+) {
+    while let Some(c) = control.recv().await {
+        match c {
+            Control::Reset => runs.reset(now()),
+            Control::Quit => {
+                let _ = events.send(AnswerInput::Control(c));
+                return;
+            }
+        }
+    }
+    let _ = events.send(AnswerInput::Control(Control::Quit));
+}
+
+/// The camera path on a thread of its own.
+fn spawn_camera(
+    config: &ServeConfig,
+    inputs: CameraInputs,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Result<std::thread::JoinHandle<()>, ServeError> {
+    let camera_cpus = config.cpus.as_ref().map(|c| c.camera.clone());
+    let path = AlignedPath::new(
+        CameraPath::new(config.camera)?,
+        &ServicePort::Keys.name(&config.prefix),
+        &ServicePort::Camera.name(&config.prefix),
+        AlignParams {
+            // Images are big: hold a few seconds' worth at most.
+            max_held: config.align.max_held.min(MAX_HELD_IMAGES),
+            ..config.align
+        },
+    )?
+    .watched_as(KEYS, CAMERA);
+    std::thread::Builder::new()
+        .name("careful-camera".into())
+        .spawn(move || {
+            pin(camera_cpus.as_deref(), "camera");
+            camera_loop(path, inputs, events, status, stop)
+        })
+        .map_err(|e| ServeError::Thread("camera", e))
+}
+
+/// The answer stage and the models on a thread of their own: events in, predictions out.
+fn spawn_answers(
+    config: &ServeConfig,
+    engine: Box<dyn Engine>,
+    publisher: Publisher,
+    events: std::sync::mpsc::Receiver<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+) -> Result<std::thread::JoinHandle<()>, ServeError> {
+    let rest_cpus = config.cpus.as_ref().map(|c| c.rest.clone());
+    std::thread::Builder::new()
+        .name("careful-answers".into())
+        .spawn(move || {
+            pin(rest_cpus.as_deref(), "answers");
+            answer_loop(engine, events, publisher, status)
+        })
+        .map_err(|e| ServeError::Thread("answers", e))
+}
+
+/// What runs while the service does, and what it closes when it stops.
+struct Running {
+    answers_thread: std::thread::JoinHandle<()>,
+    camera_thread: std::thread::JoinHandle<()>,
+    camera_stop: Arc<std::sync::atomic::AtomicBool>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    out: Arc<OutputPort>,
+    keys_in: Arc<InputPort>,
+    mocap_in: Arc<InputPort>,
+    camera_in: Arc<InputPort>,
+    rpc_port: Option<crate::yarp::net::rpc::RpcServer>,
+}
+
+impl Running {
+    /// Waits for the answer thread to end (on `quit`), then stops the rest and closes the
+    /// ports: `q` to every peer, unregister.
+    async fn close_when_stopped(self) {
+        let answers = self.answers_thread;
+        let _ = tokio::task::spawn_blocking(move || answers.join()).await;
+        for t in &self.tasks {
+            t.abort();
+        }
+        let close = |r: Result<(), PortError>, what: &str| {
+            if let Err(e) = r {
+                tracing::warn!(
+                    "closing {what}: {e}; the service stops anyway (its peers may see the \
+                     connection reset; nothing to do)"
+                );
+            }
+        };
+        if let Ok(p) = Arc::try_unwrap(self.out) {
+            close(p.close().await, "prediction:o");
+        }
+        if let Ok(p) = Arc::try_unwrap(self.keys_in) {
+            close(p.close().await, "keys:i");
+        }
+        if let Ok(p) = Arc::try_unwrap(self.mocap_in) {
+            close(p.close().await, "mocap:i");
+        }
+        // The camera thread notices within a second and ends.
+        self.camera_stop
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+        let camera = self.camera_thread;
+        let _ = tokio::task::spawn_blocking(move || camera.join()).await;
+        if let Ok(p) = Arc::try_unwrap(self.camera_in) {
+            close(p.close().await, "camera:i");
+        }
+        if let Some(r) = self.rpc_port {
+            close(r.close().await, "rpc");
+        }
     }
 }
 
@@ -750,12 +826,15 @@ fn wait_for(a: Option<f64>, b: Option<f64>) -> Duration {
 /// watch's changes and timers; its events to the answer thread.
 async fn mocap_loop(
     mut path: AlignedPath<MocapPath>,
-    mocap_in: Arc<InputPort>,
-    mut keys: mpsc::UnboundedReceiver<KeyIn>,
+    inputs: MocapInputs,
     events: std::sync::mpsc::Sender<AnswerInput>,
     status: Arc<Mutex<Status>>,
-    runs: Arc<Runs>,
 ) {
+    let MocapInputs {
+        port: mocap_in,
+        mut keys,
+        runs,
+    } = inputs;
     let mut out = Vec::new();
     let mut warned = OncePerPeer::default();
     let (mut keys_open, mut changes_open) = (true, true);
@@ -853,6 +932,29 @@ fn pin(cpus: Option<&[usize]>, thread: &str) {
     }
 }
 
+/// A timer of the camera thread's own, so its waits never depend on the service's runtime still
+/// being there (a timer of a runtime that is shutting down panics); the port and the channels
+/// it waits on work from any thread.
+fn own_timer() -> Option<tokio::runtime::Runtime> {
+    match tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .build()
+    {
+        Ok(rt) => Some(rt),
+        Err(e) => {
+            tracing::error!("the camera path cannot start its timer ({e}); no flow answers");
+            None
+        }
+    }
+}
+
+/// What the MoCap task reads: its port, the key presses, the run watch.
+struct MocapInputs {
+    port: Arc<InputPort>,
+    keys: mpsc::UnboundedReceiver<KeyIn>,
+    runs: Arc<Runs>,
+}
+
 /// What the camera thread reads: its port, the key presses, the run watch.
 struct CameraInputs {
     port: Arc<InputPort>,
@@ -889,19 +991,7 @@ fn camera_loop(
     let (mut keys_open, mut changes_open) = (true, true);
     let mut changed = runs.subscribe();
     let mut port_dropped = camera_in.dropped();
-    // The thread's own timer, so its waits never depend on the service's runtime still being
-    // there (a timer of a runtime that is shutting down panics); the port and the channel it
-    // waits on work from any thread.
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_time()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(e) => {
-            tracing::error!("the camera path cannot start its timer ({e}); no flow answers");
-            return;
-        }
-    };
+    let Some(rt) = own_timer() else { return };
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let wait = wait_for(path.next_deadline(), runs.next_deadline());
         let next = rt.block_on(async {
@@ -916,6 +1006,8 @@ fn camera_loop(
             }
         });
         let mut envelope_time = f64::NAN;
+        // An image's arrival, and whether it did not decode.
+        let mut image: Option<(f64, bool)> = None;
         match next {
             In::Key(k) => {
                 envelope_time = k.envelope.unwrap_or(k.arrival);
@@ -924,27 +1016,17 @@ fn camera_loop(
             }
             In::Image(d) => {
                 let arrival = secs(d.arrival);
-                let decoded = match d.image() {
-                    Ok(img) => {
-                        let envelope = d.stamp.map(|s| s.time);
-                        envelope_time = envelope.unwrap_or(arrival);
-                        let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
-                        path.sync(&state, arrival, &mut out);
-                        path.sample_as(verdict, arrival, img, &mut out);
-                        true
-                    }
-                    Err(_) => {
-                        warned.warn(camera_in.name(), &d.source, "an image");
-                        false
-                    }
-                };
-                let dropped = camera_in.dropped();
-                let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                let s = &mut st.streams[2];
-                s.arrived(arrival);
-                s.undecodable += u64::from(!decoded);
-                s.dropped += dropped.saturating_sub(port_dropped);
-                port_dropped = dropped;
+                let decoded = d.image();
+                image = Some((arrival, decoded.is_err()));
+                if let Ok(img) = decoded {
+                    let envelope = d.stamp.map(|s| s.time);
+                    envelope_time = envelope.unwrap_or(arrival);
+                    let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
+                    path.sync(&state, arrival, &mut out);
+                    path.sample_as(verdict, arrival, img, &mut out);
+                } else {
+                    warned.warn(camera_in.name(), &d.source, "an image");
+                }
             }
             In::Changed => path.sync(&runs.state(), now(), &mut out),
             In::Tick => {
@@ -960,10 +1042,18 @@ fn camera_loop(
             }
             In::Closed => break,
         }
-        status
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .note_path(2, &path, false);
+        {
+            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((arrival, undecodable)) = image {
+                let dropped = camera_in.dropped();
+                let s = &mut st.streams[2];
+                s.arrived(arrival);
+                s.undecodable += u64::from(undecodable);
+                s.dropped += dropped.saturating_sub(port_dropped);
+                port_dropped = dropped;
+            }
+            st.note_path(2, &path, false);
+        }
         for ev in out.drain(..) {
             if events
                 .send(AnswerInput::Event(Source::Flow, ev, envelope_time))

@@ -7,8 +7,19 @@
 //! camera:i ────────────────► camera thread      answer thread (service::answers + the models)
 //!                                                                               │
 //! rpc ◄──► RPC handler (status, reset, models, quit, …) ── control ──► ────────┘──► prediction:o
+//!
+//!            every key press, frame and image is first judged by the one run watch
+//!            (service::runs, align::runs); `reset` goes to it too
 //! ```
 //!
+//! - Before any port is registered, the name server is asked who holds the service's names; a
+//!   holder that still answers makes the service refuse to start, unless `take_over`
+//!   ([`super::names`]).
+//! - The run watch says for each item whether it belongs to the current run (re-timed when its
+//!   stream's clock changed alone), is held while it decides, or is behind the run and not used.
+//!   When a new run begins (the input went back in time, or `reset`) each path starts over at its
+//!   next item or on the watch's signal: its trial under way is answered skipped, its trials count
+//!   from 0, and the answer stage keeps the runs apart.
 //! - The answer stage and the models share one thread: an answer's event crosses one thread
 //!   boundary to get there and its Bottle one more to the port's writer, nothing else. Every
 //!   waiting event is taken before the next model call, and only the newest partial request of a
@@ -22,7 +33,8 @@
 //!   frames and key presses are kept in order with back-pressure (every one of them counts).
 //! - Messages that do not decode are counted and logged once per sender, and skipped.
 //! - Every few seconds the name server is asked for the service's ports; when one is missing (the
-//!   server restarted) they are registered again at their addresses.
+//!   server restarted, or a service that took the names over stopped) they are registered again at
+//!   their addresses; when another port holds one now, that is logged once.
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 

@@ -655,6 +655,7 @@ fn the_same_session_replayed_three_times_is_answered_each_time_and_reset_starts_
             .sources(&subject, &[ports::MOCAP_PORT, ports::KEYS_PORT])
             .await;
         let mut finals = Vec::new();
+        let mut per_run: Vec<BTreeMap<i32, (f64, f64, f64)>> = Vec::new();
         for run in 1..=3u64 {
             if run == 3 {
                 let ok = rpc_call(&w.names, "reset").await;
@@ -687,6 +688,12 @@ fn the_same_session_replayed_three_times_is_answered_each_time_and_reset_starts_
                 "run {run}: careful right in {right} of {f}"
             );
             finals.push(f);
+            per_run.push(
+                this.iter()
+                    .filter(|p| p.stage == Stage::Final)
+                    .map(|p| (p.trial, (p.p_careful, p.p_heavy, p.transport_start)))
+                    .collect(),
+            );
             let st = w.service.status.lock().unwrap().clone();
             let lines = careful::service::rpc::status_lines(&st, 0.0);
             eprintln!("status after run {run}:\n  {}", lines.join("\n  "));
@@ -704,6 +711,19 @@ fn the_same_session_replayed_three_times_is_answered_each_time_and_reset_starts_
         }
         eprintln!("MoCap finals per run: {finals:?}");
         assert!(finals.iter().all(|&f| f + 1 >= n as usize), "{finals:?}");
+        // Started over as if new: the same frames give the same finals, run after run.
+        for (k, first) in &per_run[0] {
+            for (r, later) in per_run.iter().enumerate().skip(1) {
+                if let Some(again) = later.get(k) {
+                    assert_eq!(
+                        first,
+                        again,
+                        "trial {k}: run 1 {first:?}, run {} {again:?}",
+                        r + 1
+                    );
+                }
+            }
+        }
         sink.close(Duration::from_secs(5)).await.unwrap();
         w.stop().await;
     });

@@ -445,6 +445,8 @@ impl RunWatch {
         let now = self.advance(arrival);
         self.decide(now, events);
         let Some(envelope) = envelope.filter(|e| e.is_finite()) else {
+            // Timed by its arrival downstream; it still shows the run is live.
+            self.tracks[stream.0].last_on_run = Some(now);
             return Verdict::Run {
                 run: self.run,
                 time: None,

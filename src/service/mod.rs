@@ -10,4 +10,5 @@ pub mod names;
 pub mod rpc;
 pub mod runs;
 pub mod serve;
+pub mod status;
 pub mod wire;

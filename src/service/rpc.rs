@@ -17,7 +17,8 @@
 //! Words are matched as the generated server does: the leading words joined with `_` until a
 //! call matches, so `get_status`, `get status` and `[get] "status"` are the same call.
 
-use super::serve::{Control, KeyStatus, RpcHook, RunStatus, Status, StreamStatus};
+use super::serve::{Control, RpcHook};
+use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
 use crate::yarp::bottle::{Bottle, Value, Vocab};
 use crate::yarp::net::rpc::RpcServer;
 use crate::yarp::net::PortOptions;
@@ -456,7 +457,7 @@ mod tests {
     #[test]
     fn status_lines_say_what_the_run_the_streams_and_answers_did() {
         let mut st = status();
-        st.run = crate::service::serve::RunStatus {
+        st.run = RunStatus {
             number: 3,
             began: NOW - 12.5,
             cause: "the input went back in time (/careful/mocap:i by 131.42 s)".into(),

@@ -4,7 +4,7 @@
 //! keeps `status` in step, and wakes the paths when something changed (a reset, a new run, a
 //! stream re-timed), so held items and the trial under way are dealt with at once.
 
-use super::serve::Status;
+use super::status::Status;
 use crate::align::runs::{
     RunConfig, RunConfigError, RunEvent, RunState, RunStream, RunWatch, Verdict,
 };

@@ -33,9 +33,10 @@
 //! - After a new run begun by streams going back, a stream that had not spoken yet is checked
 //!   with its first item: when that item continues the previous run's timeline and lies ahead of
 //!   the new run by more than the jump bound, that stream did not go back; the streams that did
-//!   changed their clock, and this one is re-timed onto the new run ([`RunEvent::DidNotGoBack`]). This is how a step back of the only continuous stream is
-//!   told apart from a replay, once the next key press shows it: key presses are too sparse to
-//!   wait for.
+//!   changed their clock, and this one is re-timed onto the new run
+//!   ([`RunEvent::DidNotGoBack`]). This is how a step back of the only continuous stream is told
+//!   apart from a replay, once the next key press shows it: key presses are too sparse to wait
+//!   for.
 //! - A stream is judged against its own newest time, so a key press, a few a minute, shows a
 //!   step back of its clock only when the step is longer than the time since the press before;
 //!   a smaller one makes it a late press, as before (issue 19's clock work compares streams).
@@ -51,7 +52,7 @@
 //! says, for items held earlier, what they became ([`RunState::resolve`]). Memory is bounded:
 //! a few numbers and one sender name per stream.
 
-use super::{StreamId, StreamKind};
+use super::StreamId;
 use std::fmt;
 use std::sync::Arc;
 
@@ -63,8 +64,6 @@ pub const MAX_SENDER: usize = 256;
 pub struct RunStream {
     /// Its name (the input port), for the log and status.
     pub name: String,
-    /// How it delivers.
-    pub kind: StreamKind,
 }
 
 /// The bounds of a [`RunWatch`].

@@ -834,16 +834,13 @@ mod tests {
     impl Driven {
         fn new() -> Driven {
             use crate::align::runs::{RunConfig, RunStream, RunWatch};
-            use crate::align::StreamKind;
             let watch = RunWatch::new(RunConfig {
                 streams: vec![
                     RunStream {
                         name: "/keys".into(),
-                        kind: StreamKind::Sporadic,
                     },
                     RunStream {
                         name: "/mocap".into(),
-                        kind: StreamKind::Continuous,
                     },
                 ],
                 jump_s: 1.0,

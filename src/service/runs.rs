@@ -8,7 +8,7 @@ use super::status::Status;
 use crate::align::runs::{
     RunConfig, RunConfigError, RunEvent, RunState, RunStream, RunWatch, Verdict,
 };
-use crate::align::{StreamId, StreamKind};
+use crate::align::StreamId;
 use crate::pipeline::AlignParams;
 use std::sync::{Arc, Mutex};
 
@@ -35,18 +35,11 @@ impl Runs {
         params: &AlignParams,
         status: Arc<Mutex<Status>>,
     ) -> Result<Runs, RunConfigError> {
-        let kinds = [
-            StreamKind::Sporadic,
-            StreamKind::Continuous,
-            StreamKind::Continuous,
-        ];
         let watch = RunWatch::new(RunConfig {
             streams: ports
                 .iter()
-                .zip(kinds)
-                .map(|(name, kind)| RunStream {
+                .map(|name| RunStream {
                     name: name.to_string(),
-                    kind,
                 })
                 .collect(),
             jump_s: params.jump_s,

@@ -11,15 +11,12 @@ fn watch() -> RunWatch {
         streams: vec![
             RunStream {
                 name: "/keys".into(),
-                kind: StreamKind::Sporadic,
             },
             RunStream {
                 name: "/mocap".into(),
-                kind: StreamKind::Continuous,
             },
             RunStream {
                 name: "/camera".into(),
-                kind: StreamKind::Continuous,
             },
         ],
         jump_s: 1.0,
@@ -356,10 +353,7 @@ fn a_bad_configuration_is_refused_and_long_sender_names_are_cut() {
         RunWatch::new(c.clone()).unwrap_err(),
         RunConfigError::NoStreams
     );
-    c.streams.push(RunStream {
-        name: "/x".into(),
-        kind: StreamKind::Continuous,
-    });
+    c.streams.push(RunStream { name: "/x".into() });
     for bad in [0.0, -1.0, f64::NAN] {
         c.jump_s = bad;
         assert!(matches!(

@@ -7,8 +7,19 @@
 //! camera:i ────────────────► camera thread      answer thread (service::answers + the models)
 //!                                                                               │
 //! rpc ◄──► RPC handler (status, reset, models, quit, …) ── control ──► ────────┘──► prediction:o
+//!
+//!            every key press, frame and image is first judged by the one run watch
+//!            (service::runs, align::runs); `reset` goes to it too
 //! ```
 //!
+//! - Before any port is registered, the name server is asked who holds the service's names; a
+//!   holder that still answers makes the service refuse to start, unless `take_over`
+//!   ([`super::names`]).
+//! - The run watch says for each item whether it belongs to the current run (re-timed when its
+//!   stream's clock changed alone), is held while it decides, or is behind the run and not used.
+//!   When a new run begins (the input went back in time, or `reset`) each path starts over at its
+//!   next item or on the watch's signal: its trial under way is answered skipped, its trials count
+//!   from 0, and the answer stage keeps the runs apart.
 //! - The answer stage and the models share one thread: an answer's event crosses one thread
 //!   boundary to get there and its Bottle one more to the port's writer, nothing else. Every
 //!   waiting event is taken before the next model call, and only the newest partial request of a
@@ -22,12 +33,16 @@
 //!   frames and key presses are kept in order with back-pressure (every one of them counts).
 //! - Messages that do not decode are counted and logged once per sender, and skipped.
 //! - Every few seconds the name server is asked for the service's ports; when one is missing (the
-//!   server restarted) they are registered again at their addresses.
+//!   server restarted, or a service that took the names over stopped) they are registered again at
+//!   their addresses; when another port holds one now, that is logged once.
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 
 use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
 use super::cpus::{list_text, pin_current_thread, CpuPlan};
+use super::runs::{Runs, CAMERA, KEYS, MOCAP};
+pub use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
+use crate::align::runs::{RunState, Verdict};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
 use crate::pipeline::{
@@ -73,6 +88,8 @@ pub struct ServeConfig {
     /// CPUs for the camera thread and for the answer thread (`None`: not pinned). The port tasks
     /// run where the caller's runtime runs: `careful serve` pins its runtime to `rest`.
     pub cpus: Option<CpuPlan>,
+    /// Register the port names even when ports that still answer hold them (`--take-over`).
+    pub take_over: bool,
 }
 
 impl Default for ServeConfig {
@@ -86,6 +103,7 @@ impl Default for ServeConfig {
             mocap_queue: 4096,
             check_registration: Duration::from_secs(2),
             cpus: None,
+            take_over: false,
         }
     }
 }
@@ -104,95 +122,36 @@ pub enum ServeError {
     /// The pipeline refused its parameters.
     #[error(transparent)]
     Setup(#[from] crate::pipeline::SetupError),
+    /// The run watch refused its bounds.
+    #[error("--align-jump-s / --align-decide-s: {0}")]
+    Runs(#[from] crate::align::runs::RunConfigError),
     /// A thread could not be started.
     #[error("starting the {0} thread: {1}")]
     Thread(&'static str, std::io::Error),
-}
-
-/// One input stream's numbers, for `status`.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct StreamStatus {
-    /// The input port.
-    pub port: String,
-    /// Messages received.
-    pub received: u64,
-    /// Messages that did not decode (skipped).
-    pub undecodable: u64,
-    /// Dropped by the input port (keep-newest, when the path is behind).
-    pub dropped: u64,
-    /// Behind items already released (late key presses are applied retroactively).
-    pub late: u64,
-    /// Duplicated stamps dropped.
-    pub duplicates: u64,
-    /// Times the stream was declared absent.
-    pub absences: u64,
-    /// Whether it is present now.
-    pub present: bool,
-    /// Receive rate over the last seconds, Hz.
-    pub rate_hz: f64,
-    /// Arrival times of the last messages, for the rate.
-    recent: VecDeque<f64>,
-}
-
-impl StreamStatus {
-    fn arrived(&mut self, arrival: f64) {
-        self.received += 1;
-        self.recent.push_back(arrival);
-        while self.recent.len() > 512 || self.recent.front().is_some_and(|&t| t < arrival - 5.0) {
-            self.recent.pop_front();
-        }
-        self.rate_hz = match (self.recent.front(), self.recent.back()) {
-            (Some(a), Some(b)) if b > a => (self.recent.len() - 1) as f64 / (b - a),
-            _ => 0.0,
-        };
-    }
-}
-
-/// What `status` reports.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Status {
-    /// Key presses, MoCap, camera.
-    pub streams: [StreamStatus; 3],
-    /// Trials started (key presses applied).
-    pub trials: u32,
-    /// Answers published.
-    pub published: u64,
-    /// Partial results dropped as stale.
-    pub stale: u64,
-    /// Inference requests coalesced away (older partials).
-    pub coalesced: u64,
-    /// The last answer of each stage and source, as text.
-    pub last: BTreeMap<String, String>,
-    /// Processing latencies of the last answers, ms.
-    pub latencies_ms: VecDeque<f64>,
-    /// Their inference share, ms.
-    pub inference_ms: VecDeque<f64>,
-    /// Loaded models.
-    pub models: Vec<String>,
-}
-
-impl Status {
-    /// Takes the counts of the path on stream `stream` (1 MoCap, 2 camera) and the trials it
-    /// has started.
-    fn note_path<P>(&mut self, stream: usize, path: &AlignedPath<P>)
-    where
-        P: crate::pipeline::aligned::Path,
-        P::Sample: Clone,
-    {
-        let c = path.sample_counts();
-        let s = &mut self.streams[stream];
-        s.duplicates = c.duplicates;
-        s.absences = c.absences;
-        s.late = c.late + path.refed_keys();
-        s.present = matches!(path.presence(), crate::align::Presence::Present);
-        self.trials = self.trials.max(path.keys_applied() as u32);
-    }
+    /// A port name is held by a port that still answers (another service under this name).
+    #[error(
+        "{name} is held by a running port at {holder} ({held} of the service's {} names are; \
+         another `careful serve --name {prefix}`?). Choose another name with --name (e.g. \
+         --name {prefix}2), stop that service, or give --take-over to register over it",
+        ServicePort::ALL.len()
+    )]
+    NameTaken {
+        /// The first name held.
+        name: String,
+        /// Where its holder listens.
+        holder: SocketAddr,
+        /// How many of the names are held.
+        held: usize,
+        /// The prefix asked for.
+        prefix: String,
+    },
 }
 
 /// Commands that reach the service from its RPC port or the process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Control {
-    /// Forget the trials and start counting again.
+    /// Start over as if just started (a new run): the aligners, the trial counts, the paths,
+    /// the answers and the run's counters; the ports and their connections stay.
     Reset,
     /// Close the ports and stop.
     Quit,
@@ -277,7 +236,9 @@ impl Service {
         }
     }
 
-    /// Opens the ports and starts the tasks and threads; returns at once.
+    /// Opens the ports and starts the tasks and threads; returns at once. Unless
+    /// [`ServeConfig::take_over`], refuses first when a port name is held by a port that still
+    /// answers ([`super::names`]).
     pub async fn start(
         config: ServeConfig,
         names: NameClient,
@@ -287,217 +248,105 @@ impl Service {
     ) -> Result<Service, ServeError> {
         let prefix = config.prefix.clone();
         let pname = |p: ServicePort| p.name(&prefix);
-        let open_err = |name: String| move |source| ServeError::Port { name, source };
-        let fifo = |bound| PortOptions {
-            input_policy: InputPolicy::Fifo { bound },
-            ..PortOptions::default()
-        };
-        let keys_in = InputPort::open(&pname(ServicePort::Keys), &names, fifo(256))
-            .await
-            .map_err(open_err(pname(ServicePort::Keys)))?;
-        let mocap_in =
-            InputPort::open(&pname(ServicePort::Mocap), &names, fifo(config.mocap_queue))
-                .await
-                .map_err(open_err(pname(ServicePort::Mocap)))?;
-        let camera_in =
-            InputPort::open(&pname(ServicePort::Camera), &names, PortOptions::default())
-                .await
-                .map_err(open_err(pname(ServicePort::Camera)))?;
-        let out = OutputPort::open(
-            &pname(ServicePort::Prediction),
-            &names,
-            PortOptions {
-                reader_queue: 256,
-                ..PortOptions::default()
-            },
-        )
-        .await
-        .map_err(open_err(pname(ServicePort::Prediction)))?;
+        check_names(&names, &prefix, config.take_over).await?;
+        let Ports {
+            keys: keys_in,
+            mocap: mocap_in,
+            camera: camera_in,
+            out,
+        } = open_ports(&names, &prefix, config.mocap_queue).await?;
 
-        let status = Arc::new(Mutex::new(Status {
-            models: engine.describe(),
-            ..Status::default()
-        }));
-        {
-            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-            st.streams[0].port = keys_in.name().to_string();
-            st.streams[1].port = mocap_in.name().to_string();
-            st.streams[2].port = camera_in.name().to_string();
-        }
-        let (control_tx, mut control_rx) = mpsc::unbounded_channel::<Control>();
+        let status = Arc::new(Mutex::new(Status::at_start(
+            engine.describe(),
+            [keys_in.name(), mocap_in.name(), camera_in.name()],
+            now(),
+        )));
+        let runs = Arc::new(Runs::new(
+            [keys_in.name(), mocap_in.name(), camera_in.name()],
+            &config.align,
+            status.clone(),
+        )?);
+        let (control_tx, control_rx) = mpsc::unbounded_channel::<Control>();
         let rpc_port = match rpc {
-            Some(hook) => Some(
-                hook(
-                    pname(ServicePort::Rpc),
-                    names.clone(),
-                    status.clone(),
-                    control_tx.clone(),
-                )
-                .await
-                .map_err(open_err(pname(ServicePort::Rpc)))?,
-            ),
+            Some(hook) => {
+                let (name, names, st) = (pname(ServicePort::Rpc), names.clone(), status.clone());
+                let port = hook(name.clone(), names, st, control_tx.clone()).await;
+                Some(port.map_err(|source| ServeError::Port { name, source })?)
+            }
             None => None,
         };
 
-        // Events of both paths and the control commands, in arrival order, to the answer thread.
+        // Events of both paths and `quit`, in arrival order, to the answer thread; `reset` to
+        // the run watch, which the paths follow.
         let (events_tx, events_rx) = std::sync::mpsc::channel::<AnswerInput>();
-        let control_forward = {
-            let events = events_tx.clone();
-            tokio::spawn(async move {
-                while let Some(c) = control_rx.recv().await {
-                    let quit = c == Control::Quit;
-                    if events.send(AnswerInput::Control(c)).is_err() || quit {
-                        return;
-                    }
-                }
-                let _ = events.send(AnswerInput::Control(Control::Quit));
-            })
-        };
+        let control_forward =
+            tokio::spawn(forward_control(control_rx, events_tx.clone(), runs.clone()));
 
-        // Keys to both paths.
-        let (mkey_tx, mut mkey_rx) = mpsc::unbounded_channel::<(Option<f64>, f64)>();
-        let (ckey_tx, ckey_rx) = mpsc::unbounded_channel::<(Option<f64>, f64)>();
+        // Keys to both paths, each with the run watch's verdict.
+        let (mkey_tx, mkey_rx) = mpsc::unbounded_channel::<KeyIn>();
+        let (ckey_tx, ckey_rx) = mpsc::unbounded_channel::<KeyIn>();
         let keys_in = Arc::new(keys_in);
-        let keys_task = {
-            let keys_in = keys_in.clone();
-            let status = status.clone();
-            tokio::spawn(async move {
-                while let Some(d) = keys_in.read().await {
-                    let arrival = secs(d.arrival);
-                    status.lock().unwrap_or_else(|e| e.into_inner()).streams[0].arrived(arrival);
-                    let k = (d.stamp.map(|s| s.time), arrival);
-                    let _ = mkey_tx.send(k);
-                    let _ = ckey_tx.send(k);
-                }
-            })
-        };
+        let keys_task = tokio::spawn(keys_loop(
+            keys_in.clone(),
+            [mkey_tx, ckey_tx],
+            status.clone(),
+            runs.clone(),
+        ));
 
         // The MoCap path.
         let mocap_in = Arc::new(mocap_in);
-        let mocap_task = {
-            let mocap_in = mocap_in.clone();
-            let status = status.clone();
-            let events = events_tx.clone();
-            let mut path = AlignedPath::new(
-                MocapPath::new(config.mocap)?,
-                &pname(ServicePort::Keys),
-                &pname(ServicePort::Mocap),
-                config.align,
-            )?;
-            tokio::spawn(async move {
-                let mut out = Vec::new();
-                let mut warned = OncePerPeer::default();
-                let mut undecodable = 0u64;
-                let mut keys_open = true;
-                loop {
-                    let wait = path.next_deadline().map_or(Duration::from_secs(1), |d| {
-                        Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))
-                    });
-                    let mut envelope_time = f64::NAN;
-                    tokio::select! {
-                        k = mkey_rx.recv(), if keys_open => match k {
-                            Some((env, arrival)) => {
-                                envelope_time = env.unwrap_or(arrival);
-                                path.key(env, arrival, &mut out);
-                            }
-                            None => keys_open = false,
-                        },
-                        m = mocap_in.read() => {
-                            let Some(m) = m else { break };
-                            let arrival = secs(m.arrival);
-                            match decode_frame(&m) {
-                                Ok(f) => {
-                                    envelope_time = m.stamp.map_or(arrival, |s| s.time);
-                                    path.sample(m.stamp.map(|s| s.time), arrival, f, &mut out);
-                                }
-                                Err(what) => {
-                                    undecodable += 1;
-                                    warned.warn(mocap_in.name(), &m.source, what);
-                                }
-                            }
-                            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                            let s = &mut st.streams[1];
-                            s.arrived(arrival);
-                            s.undecodable = undecodable;
-                        }
-                        _ = tokio::time::sleep(wait) => path.poll(now(), &mut out),
-                    }
-                    if !out.is_empty() {
-                        status
-                            .lock()
-                            .unwrap_or_else(|e| e.into_inner())
-                            .note_path(1, &path);
-                        for ev in out.drain(..) {
-                            let _ =
-                                events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
-                        }
-                    }
-                }
-                path.finish(&mut out);
-                for ev in out.drain(..) {
-                    let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
-                }
-            })
-        };
+        let mocap_path = AlignedPath::new(
+            MocapPath::new(config.mocap)?,
+            &pname(ServicePort::Keys),
+            &pname(ServicePort::Mocap),
+            config.align,
+        )?
+        .watched_as(KEYS, MOCAP);
+        let mocap_task = tokio::spawn(mocap_loop(
+            mocap_path,
+            MocapInputs {
+                port: mocap_in.clone(),
+                keys: mkey_rx,
+                runs: runs.clone(),
+            },
+            events_tx.clone(),
+            status.clone(),
+        ));
 
         // The camera path, on a thread of its own.
         let camera_in = Arc::new(camera_in);
         let camera_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let camera_thread = {
-            let stop = camera_stop.clone();
-            let camera_in = camera_in.clone();
-            let status = status.clone();
-            let events = events_tx.clone();
-            let camera_cpus = config.cpus.as_ref().map(|c| c.camera.clone());
-            let path = AlignedPath::new(
-                CameraPath::new(config.camera)?,
-                &pname(ServicePort::Keys),
-                &pname(ServicePort::Camera),
-                config.align,
-            )?;
-            std::thread::Builder::new()
-                .name("careful-camera".into())
-                .spawn(move || {
-                    pin(camera_cpus.as_deref(), "camera");
-                    camera_loop(path, camera_in, ckey_rx, events, status, stop)
-                })
-                .map_err(|e| ServeError::Thread("camera", e))?
-        };
+        let camera_thread = spawn_camera(
+            &config,
+            CameraInputs {
+                port: camera_in.clone(),
+                keys: ckey_rx,
+                runs: runs.clone(),
+            },
+            events_tx.clone(),
+            status.clone(),
+            camera_stop.clone(),
+        )?;
         let quit = events_tx.clone();
         drop(events_tx);
 
         // Answers and the models, on a thread of their own: events in, predictions out.
         let out = Arc::new(out);
-        let answers_thread = {
-            let rest_cpus = config.cpus.as_ref().map(|c| c.rest.clone());
-            let publisher = Publisher {
+        let answers_thread = spawn_answers(
+            &config,
+            engine,
+            Publisher {
                 out: out.clone(),
                 status: status.clone(),
                 encode,
                 first_trial: config.first_trial,
                 count: 0,
                 newest_input: f64::NAN,
-            };
-            let status = status.clone();
-            std::thread::Builder::new()
-                .name("careful-answers".into())
-                .spawn(move || {
-                    pin(rest_cpus.as_deref(), "answers");
-                    answer_loop(engine, events_rx, publisher, status)
-                })
-                .map_err(|e| ServeError::Thread("answers", e))?
-        };
+            },
+            events_rx,
+            status.clone(),
+        )?;
 
-        let names_list: Vec<String> = [
-            ServicePort::Keys,
-            ServicePort::Mocap,
-            ServicePort::Camera,
-            ServicePort::Prediction,
-        ]
-        .into_iter()
-        .map(pname)
-        .chain(rpc_port.as_ref().map(|r| r.name().to_string()))
-        .collect();
         let addrs: Vec<(String, SocketAddr)> = vec![
             (keys_in.name().to_string(), keys_in.addr()),
             (mocap_in.name().to_string(), mocap_in.addr()),
@@ -507,6 +356,7 @@ impl Service {
         .into_iter()
         .chain(rpc_port.as_ref().map(|r| (r.name().to_string(), r.addr())))
         .collect();
+        let names_list: Vec<String> = addrs.iter().map(|(n, _)| n.clone()).collect();
         let watchdog = tokio::spawn(watch_registration(
             names.clone(),
             addrs,
@@ -514,40 +364,20 @@ impl Service {
         ));
 
         let service_camera_stop = camera_stop.clone();
-        let done = tokio::spawn(async move {
-            let _ = tokio::task::spawn_blocking(move || answers_thread.join()).await;
-            control_forward.abort();
-            watchdog.abort();
-            keys_task.abort();
-            mocap_task.abort();
-            // Close: `q` to every peer, unregister.
-            let close = |r: Result<(), PortError>, what: &str| {
-                if let Err(e) = r {
-                    tracing::warn!(
-                        "closing {what}: {e}; the service stops anyway (its peers may see the \
-                         connection reset; nothing to do)"
-                    );
-                }
-            };
-            if let Ok(p) = Arc::try_unwrap(out) {
-                close(p.close().await, "prediction:o");
+        let done = tokio::spawn(
+            Running {
+                answers_thread,
+                camera_thread,
+                camera_stop,
+                tasks: vec![control_forward, watchdog, keys_task, mocap_task],
+                out,
+                keys_in,
+                mocap_in,
+                camera_in,
+                rpc_port,
             }
-            if let Ok(p) = Arc::try_unwrap(keys_in) {
-                close(p.close().await, "keys:i");
-            }
-            if let Ok(p) = Arc::try_unwrap(mocap_in) {
-                close(p.close().await, "mocap:i");
-            }
-            // The camera thread notices within a second and ends.
-            camera_stop.store(true, std::sync::atomic::Ordering::Relaxed);
-            let _ = tokio::task::spawn_blocking(move || camera_thread.join()).await;
-            if let Ok(p) = Arc::try_unwrap(camera_in) {
-                close(p.close().await, "camera:i");
-            }
-            if let Some(r) = rpc_port {
-                close(r.close().await, "rpc");
-            }
-        });
+            .close_when_stopped(),
+        );
         Ok(Service {
             status,
             control: control_tx,
@@ -556,6 +386,321 @@ impl Service {
             camera_stop: service_camera_stop,
             names: names_list,
         })
+    }
+}
+
+/// The service's four data ports, opened and registered.
+struct Ports {
+    keys: InputPort,
+    mocap: InputPort,
+    camera: InputPort,
+    out: OutputPort,
+}
+
+async fn open_ports(
+    names: &NameClient,
+    prefix: &str,
+    mocap_queue: usize,
+) -> Result<Ports, ServeError> {
+    let pname = |p: ServicePort| p.name(prefix);
+    let open_err = |name: String| move |source| ServeError::Port { name, source };
+    let fifo = |bound| PortOptions {
+        input_policy: InputPolicy::Fifo { bound },
+        ..PortOptions::default()
+    };
+    let keys = InputPort::open(&pname(ServicePort::Keys), names, fifo(256))
+        .await
+        .map_err(open_err(pname(ServicePort::Keys)))?;
+    let mocap = InputPort::open(&pname(ServicePort::Mocap), names, fifo(mocap_queue))
+        .await
+        .map_err(open_err(pname(ServicePort::Mocap)))?;
+    let camera = InputPort::open(&pname(ServicePort::Camera), names, PortOptions::default())
+        .await
+        .map_err(open_err(pname(ServicePort::Camera)))?;
+    let out = OutputPort::open(
+        &pname(ServicePort::Prediction),
+        names,
+        PortOptions {
+            reader_queue: 256,
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .map_err(open_err(pname(ServicePort::Prediction)))?;
+    Ok(Ports {
+        keys,
+        mocap,
+        camera,
+        out,
+    })
+}
+
+/// `quit` to the answer thread (its end stops the service); `reset` to the run watch, which
+/// the paths follow.
+async fn forward_control(
+    mut control: mpsc::UnboundedReceiver<Control>,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    runs: Arc<Runs>,
+) {
+    while let Some(c) = control.recv().await {
+        match c {
+            Control::Reset => runs.reset(now()),
+            Control::Quit => {
+                let _ = events.send(AnswerInput::Control(c));
+                return;
+            }
+        }
+    }
+    let _ = events.send(AnswerInput::Control(Control::Quit));
+}
+
+/// The camera path on a thread of its own.
+fn spawn_camera(
+    config: &ServeConfig,
+    inputs: CameraInputs,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Result<std::thread::JoinHandle<()>, ServeError> {
+    let camera_cpus = config.cpus.as_ref().map(|c| c.camera.clone());
+    let path = AlignedPath::new(
+        CameraPath::new(config.camera)?,
+        &ServicePort::Keys.name(&config.prefix),
+        &ServicePort::Camera.name(&config.prefix),
+        AlignParams {
+            // Images are big: hold a few seconds' worth at most.
+            max_held: config.align.max_held.min(MAX_HELD_IMAGES),
+            ..config.align
+        },
+    )?
+    .watched_as(KEYS, CAMERA);
+    std::thread::Builder::new()
+        .name("careful-camera".into())
+        .spawn(move || {
+            pin(camera_cpus.as_deref(), "camera");
+            camera_loop(path, inputs, events, status, stop)
+        })
+        .map_err(|e| ServeError::Thread("camera", e))
+}
+
+/// The answer stage and the models on a thread of their own: events in, predictions out.
+fn spawn_answers(
+    config: &ServeConfig,
+    engine: Box<dyn Engine>,
+    publisher: Publisher,
+    events: std::sync::mpsc::Receiver<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+) -> Result<std::thread::JoinHandle<()>, ServeError> {
+    let rest_cpus = config.cpus.as_ref().map(|c| c.rest.clone());
+    std::thread::Builder::new()
+        .name("careful-answers".into())
+        .spawn(move || {
+            pin(rest_cpus.as_deref(), "answers");
+            answer_loop(engine, events, publisher, status)
+        })
+        .map_err(|e| ServeError::Thread("answers", e))
+}
+
+/// What runs while the service does, and what it closes when it stops.
+struct Running {
+    answers_thread: std::thread::JoinHandle<()>,
+    camera_thread: std::thread::JoinHandle<()>,
+    camera_stop: Arc<std::sync::atomic::AtomicBool>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    out: Arc<OutputPort>,
+    keys_in: Arc<InputPort>,
+    mocap_in: Arc<InputPort>,
+    camera_in: Arc<InputPort>,
+    rpc_port: Option<yarp::rpc::RpcServer>,
+}
+
+impl Running {
+    /// Waits for the answer thread to end (on `quit`), then stops the rest and closes the
+    /// ports: `q` to every peer, unregister.
+    async fn close_when_stopped(self) {
+        let answers = self.answers_thread;
+        let _ = tokio::task::spawn_blocking(move || answers.join()).await;
+        for t in &self.tasks {
+            t.abort();
+        }
+        let close = |r: Result<(), PortError>, what: &str| {
+            if let Err(e) = r {
+                tracing::warn!(
+                    "closing {what}: {e}; the service stops anyway (its peers may see the \
+                     connection reset; nothing to do)"
+                );
+            }
+        };
+        if let Ok(p) = Arc::try_unwrap(self.out) {
+            close(p.close().await, "prediction:o");
+        }
+        if let Ok(p) = Arc::try_unwrap(self.keys_in) {
+            close(p.close().await, "keys:i");
+        }
+        if let Ok(p) = Arc::try_unwrap(self.mocap_in) {
+            close(p.close().await, "mocap:i");
+        }
+        // The camera thread notices within a second and ends.
+        self.camera_stop
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+        let camera = self.camera_thread;
+        let _ = tokio::task::spawn_blocking(move || camera.join()).await;
+        if let Ok(p) = Arc::try_unwrap(self.camera_in) {
+            close(p.close().await, "camera:i");
+        }
+        if let Some(r) = self.rpc_port {
+            close(r.close().await, "rpc");
+        }
+    }
+}
+
+/// Most camera images a path holds while the run watch decides.
+const MAX_HELD_IMAGES: usize = 64;
+
+/// Refuses to start when one of the service's port names is held by a port that still
+/// answers, unless `take_over` (then it says whose names it takes).
+async fn check_names(names: &NameClient, prefix: &str, take_over: bool) -> Result<(), ServeError> {
+    let ours: Vec<String> = ServicePort::ALL.iter().map(|p| p.name(prefix)).collect();
+    let held = super::names::live_holders(names, &ours, super::names::HOLDER_TIMEOUT).await;
+    let Some(first) = held.first() else {
+        return Ok(());
+    };
+    if take_over {
+        for h in &held {
+            tracing::warn!(
+                "--take-over: registering {} over the port that holds it at {} and still \
+                 answers; that port goes on running, unreachable by name",
+                h.name,
+                h.addr
+            );
+        }
+        return Ok(());
+    }
+    Err(ServeError::NameTaken {
+        name: first.name.clone(),
+        holder: first.addr,
+        held: held.len(),
+        prefix: prefix.to_string(),
+    })
+}
+
+/// A key press for a path: the run watch's verdict and state, its envelope and arrival.
+struct KeyIn {
+    verdict: Verdict,
+    state: RunState,
+    envelope: Option<f64>,
+    arrival: f64,
+}
+
+/// Reads the key presses, asks the run watch about each, and hands them to both paths.
+async fn keys_loop(
+    keys_in: Arc<InputPort>,
+    paths: [mpsc::UnboundedSender<KeyIn>; 2],
+    status: Arc<Mutex<Status>>,
+    runs: Arc<Runs>,
+) {
+    while let Some(d) = keys_in.read().await {
+        let arrival = secs(d.arrival);
+        let envelope = d.stamp.map(|s| s.time);
+        let (verdict, state) = runs.observe(KEYS, envelope, arrival, &d.source);
+        status.lock().unwrap_or_else(|e| e.into_inner()).streams[0].arrived(arrival);
+        for p in &paths {
+            let _ = p.send(KeyIn {
+                verdict,
+                state: state.clone(),
+                envelope,
+                arrival,
+            });
+        }
+    }
+}
+
+/// How long to wait for the earlier of two deadlines (arrival clock), at most 1 s.
+fn wait_for(a: Option<f64>, b: Option<f64>) -> Duration {
+    let due = match (a, b) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
+    due.map_or(Duration::from_secs(1), |d| {
+        Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))
+    })
+}
+
+/// The MoCap path's task: MoCap frames from the port, key presses from the keys task, the run
+/// watch's changes and timers; its events to the answer thread.
+async fn mocap_loop(
+    mut path: AlignedPath<MocapPath>,
+    inputs: MocapInputs,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+) {
+    let MocapInputs {
+        port: mocap_in,
+        mut keys,
+        runs,
+    } = inputs;
+    let mut out = Vec::new();
+    let mut warned = OncePerPeer::default();
+    let (mut keys_open, mut changes_open) = (true, true);
+    let mut changed = runs.subscribe();
+    loop {
+        let wait = wait_for(path.next_deadline(), runs.next_deadline());
+        let mut envelope_time = f64::NAN;
+        // A frame's arrival, and whether it did not decode.
+        let mut frame: Option<(f64, bool)> = None;
+        tokio::select! {
+            k = keys.recv(), if keys_open => match k {
+                Some(k) => {
+                    envelope_time = k.envelope.unwrap_or(k.arrival);
+                    path.sync(&k.state, k.arrival, &mut out);
+                    path.key_as(k.verdict, k.arrival, &mut out);
+                }
+                None => keys_open = false,
+            },
+            m = mocap_in.read() => {
+                let Some(m) = m else { break };
+                let arrival = secs(m.arrival);
+                match decode_frame(&m) {
+                    Ok(f) => {
+                        let envelope = m.stamp.map(|s| s.time);
+                        envelope_time = envelope.unwrap_or(arrival);
+                        let (verdict, state) = runs.observe(MOCAP, envelope, arrival, &m.source);
+                        path.sync(&state, arrival, &mut out);
+                        path.sample_as(verdict, arrival, f, &mut out);
+                        frame = Some((arrival, false));
+                    }
+                    Err(what) => {
+                        warned.warn(mocap_in.name(), &m.source, what);
+                        frame = Some((arrival, true));
+                    }
+                }
+            }
+            c = changed.changed(), if changes_open => match c {
+                Ok(()) => path.sync(&runs.state(), now(), &mut out),
+                Err(_) => changes_open = false,
+            },
+            _ = tokio::time::sleep(wait) => {
+                let t = now();
+                path.sync(&runs.poll(t), t, &mut out);
+                path.poll(t, &mut out);
+            }
+        }
+        {
+            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((arrival, undecodable)) = frame {
+                let s = &mut st.streams[1];
+                s.arrived(arrival);
+                s.undecodable += u64::from(undecodable);
+            }
+            st.note_path(1, &path, true);
+        }
+        for ev in out.drain(..) {
+            let _ = events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
+        }
+    }
+    path.finish(&mut out);
+    for ev in out.drain(..) {
+        let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
     }
 }
 
@@ -587,95 +732,134 @@ fn pin(cpus: Option<&[usize]>, thread: &str) {
     }
 }
 
+/// A timer of the camera thread's own, so its waits never depend on the service's runtime still
+/// being there (a timer of a runtime that is shutting down panics); the port and the channels
+/// it waits on work from any thread.
+fn own_timer() -> Option<tokio::runtime::Runtime> {
+    match tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .build()
+    {
+        Ok(rt) => Some(rt),
+        Err(e) => {
+            tracing::error!("the camera path cannot start its timer ({e}); no flow answers");
+            None
+        }
+    }
+}
+
+/// What the MoCap task reads: its port, the key presses, the run watch.
+struct MocapInputs {
+    port: Arc<InputPort>,
+    keys: mpsc::UnboundedReceiver<KeyIn>,
+    runs: Arc<Runs>,
+}
+
+/// What the camera thread reads: its port, the key presses, the run watch.
+struct CameraInputs {
+    port: Arc<InputPort>,
+    keys: mpsc::UnboundedReceiver<KeyIn>,
+    runs: Arc<Runs>,
+}
+
+/// The camera path's thread: images from the port, key presses from the keys task, the run
+/// watch's changes and timers; its events to the answer thread.
 fn camera_loop(
     mut path: AlignedPath<CameraPath>,
-    camera_in: Arc<InputPort>,
-    mut keys: mpsc::UnboundedReceiver<(Option<f64>, f64)>,
+    inputs: CameraInputs,
     events: std::sync::mpsc::Sender<AnswerInput>,
     status: Arc<Mutex<Status>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
 ) {
     enum In {
-        Key(Option<f64>, f64),
+        Key(KeyIn),
         Image(Delivery),
+        Changed,
         Tick,
         Closed,
     }
+    let CameraInputs {
+        port: camera_in,
+        mut keys,
+        runs,
+    } = inputs;
     if let Err(e) = crate::flow::run_opencv_on_one_thread() {
         tracing::warn!("OpenCV keeps its thread pool ({e}); the flow may compete with the answers");
     }
     let mut out = Vec::new();
     let mut warned = OncePerPeer::default();
-    let mut undecodable = 0u64;
-    let mut keys_open = true;
-    // The thread's own timer, so its waits never depend on the service's runtime still being
-    // there (a timer of a runtime that is shutting down panics); the port and the channel it
-    // waits on work from any thread.
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_time()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(e) => {
-            tracing::error!("the camera path cannot start its timer ({e}); no flow answers");
-            return;
-        }
-    };
+    let (mut keys_open, mut changes_open) = (true, true);
+    let mut changed = runs.subscribe();
+    let mut port_dropped = camera_in.dropped();
+    let Some(rt) = own_timer() else { return };
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let wait = path.next_deadline().map_or(Duration::from_secs(1), |d| {
-            Duration::from_secs_f64((d - now()).clamp(0.0, 1.0))
-        });
+        let wait = wait_for(path.next_deadline(), runs.next_deadline());
         let next = rt.block_on(async {
             tokio::select! {
-                k = keys.recv(), if keys_open => k.map_or(In::Tick, |(e, a)| In::Key(e, a)),
+                k = keys.recv(), if keys_open => k.map_or(In::Tick, In::Key),
                 i = camera_in.read() => i.map_or(In::Closed, In::Image),
+                c = changed.changed(), if changes_open => match c {
+                    Ok(()) => In::Changed,
+                    Err(_) => In::Tick,
+                },
                 _ = tokio::time::sleep(wait) => In::Tick,
             }
         });
         let mut envelope_time = f64::NAN;
+        // An image's arrival, and whether it did not decode.
+        let mut image: Option<(f64, bool)> = None;
         match next {
-            In::Key(e, a) => {
-                envelope_time = e.unwrap_or(a);
-                path.key(e, a, &mut out);
+            In::Key(k) => {
+                envelope_time = k.envelope.unwrap_or(k.arrival);
+                path.sync(&k.state, k.arrival, &mut out);
+                path.key_as(k.verdict, k.arrival, &mut out);
             }
             In::Image(d) => {
                 let arrival = secs(d.arrival);
-                match d.image() {
-                    Ok(img) => {
-                        envelope_time = d.stamp.map_or(arrival, |s| s.time);
-                        path.sample(d.stamp.map(|s| s.time), arrival, img, &mut out);
-                    }
-                    Err(_) => {
-                        undecodable += 1;
-                        warned.warn(camera_in.name(), &d.source, "an image");
-                    }
+                let decoded = d.image();
+                image = Some((arrival, decoded.is_err()));
+                if let Ok(img) = decoded {
+                    let envelope = d.stamp.map(|s| s.time);
+                    envelope_time = envelope.unwrap_or(arrival);
+                    let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
+                    path.sync(&state, arrival, &mut out);
+                    path.sample_as(verdict, arrival, img, &mut out);
+                } else {
+                    warned.warn(camera_in.name(), &d.source, "an image");
                 }
-                let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-                let s = &mut st.streams[2];
-                s.arrived(arrival);
-                s.undecodable = undecodable;
-                s.dropped = camera_in.dropped();
             }
+            In::Changed => path.sync(&runs.state(), now(), &mut out),
             In::Tick => {
                 if keys.is_closed() {
                     keys_open = false;
                 }
-                path.poll(now(), &mut out);
+                if changed.has_changed().is_err() {
+                    changes_open = false;
+                }
+                let t = now();
+                path.sync(&runs.poll(t), t, &mut out);
+                path.poll(t, &mut out);
             }
             In::Closed => break,
         }
-        if !out.is_empty() {
-            status
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .note_path(2, &path);
-            for ev in out.drain(..) {
-                if events
-                    .send(AnswerInput::Event(Source::Flow, ev, envelope_time))
-                    .is_err()
-                {
-                    return;
-                }
+        {
+            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((arrival, undecodable)) = image {
+                let dropped = camera_in.dropped();
+                let s = &mut st.streams[2];
+                s.arrived(arrival);
+                s.undecodable += u64::from(undecodable);
+                s.dropped += dropped.saturating_sub(port_dropped);
+                port_dropped = dropped;
+            }
+            st.note_path(2, &path, false);
+        }
+        for ev in out.drain(..) {
+            if events
+                .send(AnswerInput::Event(Source::Flow, ev, envelope_time))
+                .is_err()
+            {
+                return;
             }
         }
     }
@@ -732,31 +916,29 @@ fn answer_loop(
                         crate::pipeline::Event::Frame { .. }
                             | crate::pipeline::Event::TransportStarted { .. }
                     ) {
-                        answers.source_seen(source);
+                        answers.source_seen(source, ev.run);
                     }
                     answers.on_event(source, &ev, &mut fresh, &mut published);
                     queue.extend(fresh.drain(..));
                 }
-                AnswerInput::Control(Control::Reset) => {
-                    answers.reset();
-                    queue.clear();
-                }
+                // A reset reaches the paths through the run watch; their events say the run.
+                AnswerInput::Control(Control::Reset) => {}
                 AnswerInput::Control(Control::Quit) => return,
             }
             publisher.publish(&mut published, answers.stale());
         }
         // Only the newest partial of a trial and source matters; finals all do.
-        let mut newest: BTreeMap<(u32, u8), u64> = BTreeMap::new();
+        let mut newest: BTreeMap<(u64, u32, u8), u64> = BTreeMap::new();
         for r in &queue {
             if r.purpose == Purpose::Partial {
-                newest.insert((r.trial, r.source as u8), r.id);
+                newest.insert((r.run, r.trial, r.source as u8), r.id);
             }
         }
         let before = queue.len();
         let mut superseded = Vec::new();
         queue.retain(|r| {
             let keep = r.purpose == Purpose::Final
-                || newest.get(&(r.trial, r.source as u8)) == Some(&r.id);
+                || newest.get(&(r.run, r.trial, r.source as u8)) == Some(&r.id);
             if !keep {
                 superseded.push(r.id);
             }
@@ -819,7 +1001,8 @@ impl Publisher {
             st.last.insert(
                 format!("{:?} {:?}", a.source, a.stage).to_lowercase(),
                 format!(
-                    "trial {} p_careful {} p_heavy {}{}",
+                    "run {} trial {} p_careful {} p_heavy {}{}",
+                    a.run,
                     a.trial,
                     a.p[0].map_or("-".into(), |p| format!("{p:.3}")),
                     a.p[1].map_or("-".into(), |p| format!("{p:.3}")),
@@ -829,7 +1012,8 @@ impl Publisher {
             if a.stage == super::answers::Stage::Final || a.stage == super::answers::Stage::Skipped
             {
                 tracing::info!(
-                    "trial {}{}: {:?} {:?} p_careful {} p_heavy {}{}",
+                    "run {} trial {}{}: {:?} {:?} p_careful {} p_heavy {}{}",
+                    a.run,
                     a.trial,
                     trial_no.map_or(String::new(), |n| format!(" (protocol trial {n})")),
                     a.source,
@@ -850,11 +1034,22 @@ async fn watch_registration(names: NameClient, ports: Vec<(String, SocketAddr)>,
     let mut tick = tokio::time::interval(every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut unreachable_logged = false;
+    let mut taken: HashSet<String> = HashSet::new();
     loop {
         tick.tick().await;
         for (name, addr) in &ports {
             match names.query(name).await {
-                Ok(Some(_)) => unreachable_logged = false,
+                Ok(Some(r)) => {
+                    unreachable_logged = false;
+                    let holder = yarp::remote::registration_addr(&r);
+                    if holder.port() != addr.port() && taken.insert(name.clone()) {
+                        tracing::warn!(
+                            "{name} is now registered at {holder} by another port (a service \
+                             started with --take-over?): this one, at {addr}, can no longer be \
+                             reached by that name"
+                        );
+                    }
+                }
                 Ok(None) => {
                     match names
                         .register_at(name, &addr.ip().to_string(), addr.port())

@@ -11,7 +11,8 @@
 //!   prints the first two finals under the new name, then exits by itself.
 //! - `read_predictions.py` with a thrift file that has one field more fails with status 1, naming
 //!   the file, the field and the counts.
-//! - `ask_status.py status models help` prints what our own rpc client reads from `/careful/rpc`.
+//! - `ask_status.py status models help` prints what our own rpc client reads from `/careful/rpc`;
+//!   a port that is not there, and a real `yarp rpcserver` that never replies, fail clearly.
 //! - `examples/python/tests/` (the thrift parser, the decoding and its errors) pass.
 //!
 //! Skipped, with a line saying so, when real YARP (and its Python bindings) is not installed.
@@ -635,6 +636,48 @@ fn check_mismatch(mismatch: &mut Proc, grown: &Path) {
     }
 }
 
+/// `ask_status.py` says what went wrong, with status 1: a port that is not there, and a real
+/// `yarp rpcserver` that never replies (nobody types on its stdin) within `--timeout`.
+fn check_ask_status_failures(world: &mut YarpWorld, ns: &NameServerHandle) {
+    world.spawn("yarp", &["rpcserver", "/test/silent"]);
+    let deadline = Instant::now() + BOUND;
+    let reg = loop {
+        if let Some(r) = ns.lookup("/test/silent") {
+            break r;
+        }
+        assert!(Instant::now() < deadline, "yarp rpcserver never registered");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    wait_for_port(reg.port, BOUND);
+    for (remote, want) in [
+        (
+            "/test/nothing",
+            "cannot connect /test/py/ask to /test/nothing: is careful serve running?",
+        ),
+        (
+            "/test/silent",
+            "no reply to `status` from /test/silent within 1 s",
+        ),
+    ] {
+        let mut ask = Proc::spawn(script(
+            world,
+            "ask_status.py",
+            &[
+                "--name",
+                "/test/py/ask",
+                "--remote",
+                remote,
+                "--timeout",
+                "1",
+            ],
+        ));
+        let status = ask.exit();
+        assert_eq!(status.code(), Some(1), "{remote}: {}", ask.err());
+        assert!(ask.err().contains(want), "{remote}: {}", ask.err());
+        assert!(ask.out().is_empty(), "{remote}: {:?}", ask.out());
+    }
+}
+
 #[test]
 fn python_examples_print_what_the_service_published() {
     let Some((bin, _python)) = yarp_python("python_examples_print_what_the_service_published")
@@ -651,7 +694,7 @@ fn python_examples_print_what_the_service_published() {
         .block_on(NameServer::bind(("127.0.0.1", port)))
         .expect("bind the name server");
     let names = NameClient::new("127.0.0.1", port);
-    let world = YarpWorld::new(bin, port);
+    let mut world = YarpWorld::new(bin, port);
     let dir = tempfile::tempdir().unwrap();
     let subject = session(dir.path());
     let service = start_service(&world, &ns);
@@ -688,6 +731,7 @@ fn python_examples_print_what_the_service_published() {
     check_stage_and_count(&mut readers.finals, &ours_final);
     check_mismatch(&mut readers.mismatch, &readers.grown);
     check_ask_status(&world, &rt, &names, answers.len());
+    check_ask_status_failures(&mut world, &ns);
 
     drop((readers, service));
     rt.block_on(async {

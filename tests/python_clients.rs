@@ -504,10 +504,17 @@ fn check_ask_status(
         client.close().await.unwrap();
         replies
     });
-    // The counters of the first status line are still once the replay is over (rates and
-    // presence further down move with the clock).
-    let first = &sections[0].1[0];
-    assert_eq!(first, &ours[0][0]);
+    // The counters line ("trials …, answers published …") is still once the replay is over
+    // (the run's age, rates and presence move with the clock).
+    let counters = |lines: &[String]| -> String {
+        lines
+            .iter()
+            .find(|l| l.starts_with("trials "))
+            .cloned()
+            .unwrap_or_else(|| panic!("no \"trials …\" line in {lines:?}"))
+    };
+    let first = &counters(&sections[0].1);
+    assert_eq!(first, &counters(&ours[0]));
     assert!(
         first.contains(&format!("answers published {published},")),
         "{first}: we read {published} answers"

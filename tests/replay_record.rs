@@ -29,7 +29,9 @@ use std::os::unix::process::CommandExt;
 mod common;
 use common::real_yarp;
 
-const WAIT: Duration = Duration::from_secs(20);
+// A bound on waits that end as soon as the work is done: generous, since a debug build recording
+// images on a loaded 2-core machine took over 20 s for one trial.
+const WAIT: Duration = Duration::from_secs(120);
 const T0: f64 = 1_600_000_000.25;
 
 async fn names() -> (NameServerHandle, NameClient) {

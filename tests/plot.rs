@@ -29,8 +29,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use yarp::nameclient::NameClient;
 use yarp::nameserver::NameServer;
-use yarp::rpc;
-use yarp::{InputPolicy, PortOptions};
+
+use yarp::port::{InputPolicy, PortOptions};
 use yarp_proto::carrier::Carrier;
 
 mod common;
@@ -205,7 +205,7 @@ async fn record_answers(subject: &Path, rec: &Path) {
             ports::KEYS_PORT => ServicePort::Keys,
             other => panic!("no service port for {other}"),
         };
-        rpc::connect(
+        yarp::remote::connect(
             &names,
             port.name(),
             &to.name(DEFAULT_PREFIX),

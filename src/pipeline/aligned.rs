@@ -402,20 +402,14 @@ where
         self.feed(released, now, out);
     }
 
-    /// End of input: everything held goes to the path, then the path ends its trial.
-    pub fn finish(&mut self, out: &mut Vec<PathEvent>) {
+    /// End of input at `now` (the caller's arrival clock): everything held goes to the path,
+    /// then the path ends its trial; what that ending emits is tagged as arriving at `now`.
+    pub fn finish(&mut self, now: f64, out: &mut Vec<PathEvent>) {
         let mut released = std::mem::take(&mut self.released);
         self.aligner.flush(&mut released);
-        let arrival = self.last_arrival();
-        self.feed(released, arrival, out);
+        self.feed(released, now, out);
         self.path.finish(&mut self.scratch);
-        Self::tag(&mut self.scratch, self.run, arrival, out);
-    }
-
-    fn last_arrival(&self) -> f64 {
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64())
+        Self::tag(&mut self.scratch, self.run, now, out);
     }
 
     fn tag(events: &mut Vec<Event>, run: u64, arrival: f64, out: &mut Vec<PathEvent>) {
@@ -695,7 +689,7 @@ mod tests {
             a.key(Some(key), 10.7, &mut ev);
             assert_eq!(a.refed_keys(), 1);
         }
-        a.finish(&mut ev);
+        a.finish(11.0, &mut ev);
         ev.iter()
             .rev()
             .find_map(|e| match &e.event {

@@ -53,8 +53,12 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime};
 use tokio::sync::mpsc;
+use yarp::input::InputPort;
+use yarp::message::Delivery;
 use yarp::nameclient::NameClient;
-use yarp::{Delivery, InputPolicy, InputPort, OutputPort, PortError, PortOptions};
+use yarp::output::OutputPort;
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::remote::PortError;
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
 
@@ -698,7 +702,7 @@ async fn mocap_loop(
             let _ = events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
         }
     }
-    path.finish(&mut out);
+    path.finish(now(), &mut out);
     for ev in out.drain(..) {
         let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
     }
@@ -863,7 +867,7 @@ fn camera_loop(
             }
         }
     }
-    path.finish(&mut out);
+    path.finish(now(), &mut out);
     for ev in out.drain(..) {
         let _ = events.send(AnswerInput::Event(Source::Flow, ev, f64::NAN));
     }

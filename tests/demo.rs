@@ -3,7 +3,13 @@
 
 use std::process::Command;
 
+/// Runs the demo; returns success, stdout, stderr and the log file it wrote.
 fn demo(args: &[&str]) -> (bool, String, String) {
+    let (ok, out, err, _log) = demo_with_log(args);
+    (ok, out, err)
+}
+
+fn demo_with_log(args: &[&str]) -> (bool, String, String, String) {
     let home = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_careful"))
         .arg("demo")
@@ -18,12 +24,16 @@ fn demo(args: &[&str]) -> (bool, String, String) {
                 .unwrap_or_default(),
         )
         .env_remove("YARP_NAMESPACE")
+        // The demo's log goes to the temporary folder: this test's own.
+        .env("TMPDIR", home.path())
         .output()
         .expect("run careful demo");
+    let log = std::fs::read_to_string(home.path().join("careful-demo.log")).unwrap_or_default();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
+        log,
     )
 }
 
@@ -62,7 +72,7 @@ fn demo_exchanges_bottles_and_images_over_every_carrier() {
 
 #[test]
 fn demo_segments_a_replayed_synthetic_session_live() {
-    let (ok, out, err) = demo(&[
+    let (ok, out, err, log) = demo_with_log(&[
         "--bottles",
         "100",
         "--images",
@@ -104,6 +114,26 @@ fn demo_segments_a_replayed_synthetic_session_live() {
     assert!(out.contains("mocap finals  3: careful "), "{out}");
     assert!(out.contains("dropped 0; undecodable answers 0"), "{out}");
     assert!(out.contains("`quit` over rpc: [bye]"), "{out}");
+    // A readable terminal: no log line and no colour code inside the view; the log is in its file.
+    for level in [" INFO ", " WARN ", " ERROR ", " DEBUG "] {
+        assert!(
+            !out.contains(level),
+            "a log line in the demo's view:\n{out}"
+        );
+    }
+    assert!(
+        !out.contains('\x1b') && !err.contains('\x1b'),
+        "colour codes off a terminal"
+    );
+    assert!(
+        err.contains("careful-demo.log"),
+        "the demo does not say where its log goes: {err}"
+    );
+    assert!(
+        log.contains("INFO"),
+        "the demo's log file is empty or missing: {log:?}"
+    );
+    assert!(!log.contains('\x1b'), "colour codes in the log file");
 }
 
 #[test]

@@ -314,3 +314,20 @@ fn a_second_serve_under_the_same_name_is_refused_and_the_first_still_answers() {
     assert!(ok.success(), "{}", first_log.lock().unwrap());
     rt.block_on(server.shutdown());
 }
+
+#[test]
+fn a_log_level_that_is_not_one_is_refused_saying_what_to_give() {
+    let out = Command::new(env!("CARGO_BIN_EXE_careful"))
+        .args([
+            "--log",
+            "careful=loud",
+            "segment-report",
+            "/nonexistent-session",
+        ])
+        .output()
+        .expect("run careful");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--log \"careful=loud\""), "{err}");
+    assert!(err.contains("error, warn, info, debug or trace"), "{err}");
+}

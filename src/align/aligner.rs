@@ -159,29 +159,38 @@ impl<T> Stream<T> {
         }
         self.logged |= flag;
         let name = &self.config.name;
-        // What happened, what became of the item, and what the user can do about it.
-        let what = match flag {
-            logged::LATE => {
-                "late item (behind items already released), handed on flagged late or dropped as                  the stream is set up; if this is frequent, raise --align-lateness-ms"
-            }
-            logged::DUPLICATE => {
-                "duplicate item (same envelope time) dropped, nothing else lost; if the sender                  means them as distinct, it must give each its own Stamp"
-            }
-            logged::OUT_OF_ORDER => {
-                "item older than the stream's newest (the sender's envelopes went back), placed by                  its time; check the sender's clock and Stamp if it keeps happening"
-            }
-            logged::ARRIVAL_TIMED => {
-                "item without a valid envelope, timed by its arrival (less exact); give the                  sender's port a Stamp (setEnvelope) for exact alignment"
-            }
-            _ => {
-                "buffer full: items released before their time, so order across streams may                  break; raise --align-max-buffered, or check that every stream still sends"
-            }
-        };
+        let what = anomaly(flag);
         tracing::warn!(
             stream = %name,
             time,
             "align: {what} on stream {name}; further ones are counted, not logged"
         );
+    }
+}
+
+/// What happened, what became of the item, and what the user can do about it.
+fn anomaly(flag: u8) -> &'static str {
+    match flag {
+        logged::LATE => {
+            "late item (behind items already released), handed on flagged late or dropped as \
+             the stream is set up; if this is frequent, raise --align-lateness-ms"
+        }
+        logged::DUPLICATE => {
+            "duplicate item (same envelope time) dropped, nothing else lost; if the sender \
+             means them as distinct, it must give each its own Stamp"
+        }
+        logged::OUT_OF_ORDER => {
+            "item older than the stream's newest (the sender's envelopes went back), placed by \
+             its time; check the sender's clock and Stamp if it keeps happening"
+        }
+        logged::ARRIVAL_TIMED => {
+            "item without a valid envelope, timed by its arrival (less exact); give the \
+             sender's port a Stamp (setEnvelope) for exact alignment"
+        }
+        _ => {
+            "buffer full: items released before their time, so order across streams may \
+             break; raise --align-max-buffered, or check that every stream still sends"
+        }
     }
 }
 
@@ -605,6 +614,27 @@ impl<T> Aligner<T> {
             let released = self.released;
             self.deadlines
                 .retain(|d| released.is_none_or(|r| d.key > r));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{anomaly, logged};
+
+    #[test]
+    fn anomaly_lines_read_as_sentences() {
+        let flags = [
+            logged::LATE,
+            logged::DUPLICATE,
+            logged::OUT_OF_ORDER,
+            logged::ARRIVAL_TIMED,
+            logged::FORCED,
+        ];
+        for flag in flags {
+            let text = anomaly(flag);
+            assert!(!text.contains("  "), "a run of spaces in {text:?}");
+            assert!(text.contains("; "), "no advice in {text:?}");
         }
     }
 }

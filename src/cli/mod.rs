@@ -23,6 +23,10 @@ use std::process::ExitCode;
     about = "Careful with that: object properties from human movement, over YARP"
 )]
 pub struct Cli {
+    /// Log level or filter (`error`, `warn`, `info`, `debug`, `trace`, or `RUST_LOG`'s syntax,
+    /// e.g. `info,careful::align=debug`); default `RUST_LOG`, else `info`.
+    #[arg(long, global = true, value_name = "LEVEL")]
+    pub log: Option<String>,
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
@@ -55,21 +59,70 @@ pub enum Command {
     Serve(serve::ServeArgs),
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default: info, with ONNX Runtime's own chatter at warn).
-fn init_tracing() {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,ort=warn")),
-        )
-        .with_writer(std::io::stderr)
-        .try_init();
+/// Where the log goes: stderr, or a file (the demo's, so it stays out of its trial-by-trial view).
+enum LogTo {
+    Stderr,
+    File(std::path::PathBuf),
+}
+
+/// Logs filtered by `--log`, else `RUST_LOG`, else info (ONNX Runtime's own chatter at warn).
+/// Colour only on a terminal and without `NO_COLOR`: redirected to a file, escape codes are noise.
+fn init_tracing(to: &LogTo, level: Option<&str>) -> anyhow::Result<()> {
+    use std::io::IsTerminal;
+    use tracing_subscriber::EnvFilter;
+    let filter = match level {
+        Some(level) => EnvFilter::try_new(level).map_err(|e| {
+            anyhow::anyhow!(
+                "--log {level:?}: {e} (give error, warn, info, debug or trace, or a filter like \
+                 info,careful::align=debug)"
+            )
+        })?,
+        None => {
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,ort=warn"))
+        }
+    };
+    let colour = std::env::var_os("NO_COLOR").is_none() && std::io::stderr().is_terminal();
+    match to {
+        LogTo::File(path) => match std::fs::File::create(path) {
+            Ok(file) => {
+                let _ = tracing_subscriber::fmt()
+                    .with_env_filter(filter)
+                    .with_ansi(false)
+                    .with_writer(std::sync::Mutex::new(file))
+                    .try_init();
+                eprintln!("careful: the log goes to {}", path.display());
+            }
+            Err(e) => {
+                eprintln!(
+                    "careful: cannot write the log to {} ({e}); logging to stderr",
+                    path.display()
+                );
+                return init_tracing(&LogTo::Stderr, level);
+            }
+        },
+        LogTo::Stderr => {
+            let _ = tracing_subscriber::fmt()
+                .with_env_filter(filter)
+                .with_ansi(colour)
+                .with_writer(std::io::stderr)
+                .try_init();
+        }
+    }
+    Ok(())
 }
 
 /// Entry point of the binary: parses arguments, runs the command, maps errors to an exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_tracing();
+    let to = match cli.command {
+        // The demo prints a trial-by-trial view; its service's log lines would break it up.
+        Command::Demo(_) => LogTo::File(std::env::temp_dir().join("careful-demo.log")),
+        _ => LogTo::Stderr,
+    };
+    if let Err(e) = init_tracing(&to, cli.log.as_deref()) {
+        eprintln!("careful: {e:#}");
+        return ExitCode::from(2);
+    }
     let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let (what, result) = match cli.command {
         Command::Demo(args) => ("demo", done(demo::run(&args))),

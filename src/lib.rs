@@ -19,6 +19,7 @@ pub mod experiment;
 pub mod features;
 pub mod flow;
 pub mod infer;
+pub mod install;
 pub mod kinematics;
 pub mod mocap;
 pub mod pipeline;

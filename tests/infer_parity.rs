@@ -610,7 +610,14 @@ const CHILD_VAR: &str = "CAREFUL_INFER_TEST_CHILD";
 /// Runs [`child_without_onnx_runtime`] in a fresh process of this test binary, where no ONNX
 /// Runtime has been loaded, with `ORT_DYLIB_PATH` as given (`None`: unset).
 fn run_child(scenario: &str, ort_path: Option<&Path>) {
+    run_child_in(scenario, ort_path, None);
+}
+
+/// [`run_child`] with `CAREFUL_CACHE` as given and `HOME` an empty folder, so the only place an
+/// unset `ORT_DYLIB_PATH` can be made good is that cache.
+fn run_child_in(scenario: &str, ort_path: Option<&Path>, cache: Option<&Path>) {
     let exe = std::env::current_exe().unwrap();
+    let home = tempfile::tempdir().unwrap();
     let mut cmd = Command::new(exe);
     cmd.args([
         "--exact",
@@ -619,10 +626,15 @@ fn run_child(scenario: &str, ort_path: Option<&Path>) {
         "--test-threads=1",
     ])
     .env(CHILD_VAR, scenario)
-    .env("CAREFUL_MODELS_DIR", models_dir());
+    .env("CAREFUL_MODELS_DIR", models_dir())
+    .env("HOME", home.path());
     match ort_path {
         Some(p) => cmd.env("ORT_DYLIB_PATH", p),
         None => cmd.env_remove("ORT_DYLIB_PATH"),
+    };
+    match cache {
+        Some(c) => cmd.env("CAREFUL_CACHE", c),
+        None => cmd.env_remove("CAREFUL_CACHE"),
     };
     let out = cmd.output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -653,16 +665,55 @@ fn a_missing_onnx_runtime_is_a_clear_error_in_a_fresh_process() {
     run_child("not_a_library", Some(&junk));
 }
 
+#[test]
+fn without_ort_dylib_path_the_runtime_is_found_in_the_cache_setup_fills() {
+    let Some(real) = std::env::var_os("ORT_DYLIB_PATH") else {
+        println!("SKIPPED: ORT_DYLIB_PATH unset, no library to lay out");
+        return;
+    };
+    let cache = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(cache.path().join("lib")).unwrap();
+    std::os::unix::fs::symlink(
+        std::fs::canonicalize(&real).unwrap(),
+        cache.path().join("lib/libonnxruntime.so.1.31.1"),
+    )
+    .unwrap();
+    run_child_in("found", None, Some(cache.path()));
+    // The same empty HOME and no cache: the error lists where it looked.
+    let empty = tempfile::tempdir().unwrap();
+    run_child_in("unset_cache", None, Some(empty.path()));
+}
+
 /// The child side: nothing unless [`CHILD_VAR`] is set.
 #[test]
 fn child_without_onnx_runtime() {
     let Ok(scenario) = std::env::var(CHILD_VAR) else {
         return;
     };
+    if scenario == "found" {
+        let rt = Runtime::from_env().unwrap_or_else(|e| panic!("found: {e}"));
+        let cache = std::env::var_os("CAREFUL_CACHE").unwrap();
+        assert!(
+            rt.path().starts_with(&cache),
+            "{} not from the cache",
+            rt.path().display()
+        );
+        let dir = models_dir();
+        if card_files(&dir).is_ok_and(|c| !c.is_empty()) {
+            Models::load(&dir).unwrap_or_else(|e| panic!("found: {e}"));
+        }
+        return;
+    }
     let check = |e: &InferError| {
         let ok = match scenario.as_str() {
             "missing" => matches!(e, InferError::RuntimeMissing { .. }),
-            "unset" => matches!(e, InferError::RuntimeUnset),
+            "unset" => matches!(e, InferError::RuntimeUnset { .. }),
+            "unset_cache" => match e {
+                InferError::RuntimeUnset { looked } => looked
+                    .iter()
+                    .any(|p| p.starts_with(std::env::var_os("CAREFUL_CACHE").unwrap())),
+                _ => false,
+            },
             "not_a_library" => matches!(e, InferError::RuntimeLoad { .. }),
             s => panic!("unknown scenario {s}"),
         };

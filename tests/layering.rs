@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 
 /// The top-level modules from the bottom layer up. A module may import those before it.
 const LAYERS: &[&str] = &[
+    "install",
     "experiment",
     "dsp",
     "resample",

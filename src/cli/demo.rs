@@ -31,7 +31,7 @@ use crate::synth::{self, SynthConfig};
 use anyhow::{bail, Context};
 use clap::Args;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
 use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
@@ -65,7 +65,8 @@ pub struct DemoArgs {
     /// Replay speed of the synthetic session (1 = real time).
     #[arg(long, default_value_t = 4.0)]
     pub speed: f64,
-    /// Folder of ONNX models with their cards (default: the repository's models/).
+    /// Folder of ONNX models with their cards (default: models/ here, else the installed or
+    /// the source tree's: see `careful serve --help`).
     #[arg(long, default_value = "models", value_name = "DIR")]
     pub models: PathBuf,
     /// Also synthesise and replay the camera, for flow and fused answers (the optical flow costs
@@ -320,18 +321,6 @@ impl Drop for Scratch {
     }
 }
 
-/// The models folder: `--models` as given, or, for the relative default run from outside the
-/// repository, the repository's own `models/`.
-fn models_dir(arg: &Path) -> PathBuf {
-    if arg.is_relative() && !arg.exists() {
-        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join(arg);
-        if repo.exists() {
-            return repo;
-        }
-    }
-    arg.to_path_buf()
-}
-
 /// What the service said about one trial.
 #[derive(Default)]
 struct TrialAnswers {
@@ -377,7 +366,7 @@ async fn live_session(
     if !(args.speed.is_finite() && args.speed > 0.0) {
         bail!("--speed {}: expected a positive number", args.speed);
     }
-    let models = models_dir(&args.models);
+    let models = crate::install::models_dir(&args.models);
     let loaded = Models::load_for(&models, args.flow).with_context(|| {
         format!(
             "loading the models in {} (the repository ships them in models/; --models DIR names another folder)",
@@ -415,9 +404,10 @@ async fn live_session(
     .context("starting the service")?;
     let prefix = crate::experiment::ports::DEFAULT_PREFIX;
     println!(
-        "\nservice: {} with {} models",
+        "\nservice: {} with {} models from {}",
         service.port_names().join(" "),
-        model_lines.len()
+        model_lines.len(),
+        models.display()
     );
     for l in &model_lines {
         println!("  {l}");

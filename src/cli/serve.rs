@@ -28,6 +28,8 @@ pub struct ServeArgs {
     #[arg(long, default_value = ports::DEFAULT_PREFIX, value_name = "NAME")]
     pub name: String,
     /// Folder of ONNX models with their cards (docs/models.md); the service picks them by card.
+    /// A relative folder not found here is looked for beside the installed binary
+    /// (PREFIX/share/careful/, scripts/install.sh) and in the source tree it was built from.
     #[arg(long, default_value = "models", value_name = "DIR")]
     pub models: PathBuf,
     /// Reads options from a YARP-style .ini file (`key value`, `[group]` → `--group-key`,
@@ -301,8 +303,9 @@ fn own_argv() -> Vec<OsString> {
 pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     let args = resolve(args, &own_argv())?;
     let config = args.config()?;
-    let engine = crate::service::engine::ModelEngine::load_for(&args.models, args.flow)
-        .with_context(|| format!("loading the models in {}", args.models.display()))?;
+    let models = crate::install::models_dir(&args.models);
+    let engine = crate::service::engine::ModelEngine::load_for(&models, args.flow)
+        .with_context(|| format!("loading the models in {}", models.display()))?;
     if let Some(plan) = &config.cpus {
         // Before the runtime starts, so its workers inherit the mask.
         cpus::pin_current_thread(&plan.rest).context("--camera-cpus")?;

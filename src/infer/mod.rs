@@ -3,7 +3,8 @@
 //! once, and [`ModelInput`]s become `P(positive)`.
 //!
 //! ONNX Runtime is a shared library loaded at run time ([`Runtime`], from `ORT_DYLIB_PATH`,
-//! which `scripts/setup.sh` writes into `~/.cache/careful/env.sh`). It is loaded eagerly, before
+//! which `scripts/setup.sh` writes into `~/.cache/careful/env.sh`, else from where an
+//! installed `careful` keeps it: [`crate::install`]). It is loaded eagerly, before
 //! any model, because the `ort` crate otherwise loads it lazily on first use and panics when it
 //! is missing: here a missing library is an [`InferError`] saying what to do.
 //!
@@ -27,8 +28,9 @@ use std::sync::Mutex;
 pub const ORT_DYLIB_VAR: &str = "ORT_DYLIB_PATH";
 
 /// What to do when the library is missing.
-const GET_RUNTIME: &str = "run scripts/setup.sh (it installs ONNX Runtime and writes \
-     ~/.cache/careful/env.sh; source that file) or set ORT_DYLIB_PATH to a libonnxruntime.so";
+const GET_RUNTIME: &str = "run scripts/setup.sh (it installs ONNX Runtime into \
+     ~/.cache/careful and writes ~/.cache/careful/env.sh), scripts/install.sh (it puts the library \
+     beside the installed binary), or set ORT_DYLIB_PATH to a libonnxruntime.so";
 
 /// What to do when there are no models.
 const GET_MODELS: &str = "the shipped models live in the repository's models/ folder; \
@@ -38,9 +40,19 @@ const GET_MODELS: &str = "the shipped models live in the repository's models/ fo
 /// Why models could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
 pub enum InferError {
-    /// `ORT_DYLIB_PATH` is not set.
-    #[error("ONNX Runtime: {ORT_DYLIB_VAR} is not set; {GET_RUNTIME}")]
-    RuntimeUnset,
+    /// `ORT_DYLIB_PATH` is not set and the library is in none of the places an installed
+    /// `careful` keeps it.
+    #[error(
+        "ONNX Runtime: {ORT_DYLIB_VAR} is not set and {} is not in {}; {GET_RUNTIME}",
+        crate::install::ORT_LIBRARY,
+        if looked.is_empty() { "any known place".to_string() } else {
+            looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" or ")
+        }
+    )]
+    RuntimeUnset {
+        /// Where it was looked for.
+        looked: Vec<PathBuf>,
+    },
     /// The library file is not there.
     #[error("ONNX Runtime: no library at {}; {GET_RUNTIME}", path.display())]
     RuntimeMissing {
@@ -152,11 +164,19 @@ impl std::fmt::Debug for Runtime {
 static RUNTIME: Mutex<Option<Runtime>> = Mutex::new(None);
 
 impl Runtime {
-    /// Loads the library named by `ORT_DYLIB_PATH`.
+    /// Loads the library named by `ORT_DYLIB_PATH`; without it, the first of
+    /// [`crate::install::runtime_candidates`] that is there (beside the installed binary, then
+    /// scripts/setup.sh's cache).
     pub fn from_env() -> Result<Runtime, InferError> {
         match std::env::var_os(ORT_DYLIB_VAR) {
             Some(p) if !p.is_empty() => Runtime::from_path(Path::new(&p)),
-            _ => Err(InferError::RuntimeUnset),
+            _ => {
+                let looked = crate::install::runtime_candidates();
+                match looked.iter().find(|p| p.is_file()) {
+                    Some(found) => Runtime::from_path(found),
+                    None => Err(InferError::RuntimeUnset { looked }),
+                }
+            }
         }
     }
 

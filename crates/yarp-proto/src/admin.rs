@@ -57,14 +57,19 @@ pub struct Route {
 }
 
 impl Route {
-    /// The `(from A) (to B) (carrier C)` description of `[list] [in|out] NAME`.
+    /// The `(from A) (to B) (carrier C)` description of `[list] [in|out] NAME`, with
+    /// `(connectionless 1)` after it for udp and mcast, as YARP's `describeRoute`.
     pub fn describe(&self) -> Bottle {
         let pair = |k: &str, v: &str| Value::List(Bottle::new().with(k).with(v));
-        Bottle(vec![
+        let mut b = Bottle(vec![
             pair("from", &self.from),
             pair("to", &self.to),
             pair("carrier", self.carrier.name()),
-        ])
+        ]);
+        if self.carrier.is_connectionless() {
+            b.0.push(Value::List(Bottle::new().with("connectionless").with(1)));
+        }
+        b
     }
 }
 
@@ -262,6 +267,24 @@ pub fn reply_is_ok(reply: &Bottle) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn connectionless_routes_say_so() {
+        let route = |carrier| Route {
+            from: "/w".into(),
+            to: "/r".into(),
+            carrier,
+        };
+        // As YARP 3.5's describeRoute: the flag follows the carrier, as an int.
+        assert_eq!(
+            route(Carrier::Udp).describe().to_text(),
+            "(from \"/w\") (to \"/r\") (carrier udp) (connectionless 1)"
+        );
+        assert_eq!(
+            route(Carrier::Tcp).describe().to_text(),
+            "(from \"/w\") (to \"/r\") (carrier tcp)"
+        );
+    }
 
     #[test]
     fn destinations() {

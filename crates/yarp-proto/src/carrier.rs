@@ -116,6 +116,9 @@ pub enum FrameError {
         /// The configured maximum.
         max: usize,
     },
+    /// A udp acceptor answered with a number that is not a UDP port.
+    #[error("udp header reply holds {0}, not a UDP port")]
+    BadUdpPort(i32),
     /// A message with zero payload bytes (YARP never sends one; it has no port command).
     #[error("empty message (index announces 0 payload bytes)")]
     EmptyMessage,
@@ -148,7 +151,8 @@ pub enum Carrier {
     NameSer,
     /// A web browser (`GET /`).
     Http,
-    /// Datagrams after a tcp header (recognised, not supported).
+    /// Datagrams after a tcp header: the receiver answers with its UDP port, the sender then
+    /// sends each message as datagrams (see [`crate::datagram`]); no acks, no replies.
     Udp,
     /// Multicast datagrams (recognised, not supported).
     Mcast,
@@ -160,11 +164,12 @@ pub enum Carrier {
 
 impl Carrier {
     /// The carriers this crate speaks on its ports.
-    pub const SUPPORTED: [Carrier; 4] = [
+    pub const SUPPORTED: [Carrier; 5] = [
         Carrier::Tcp,
         Carrier::FastTcp,
         Carrier::Text,
         Carrier::TextAck,
+        Carrier::Udp,
     ];
 
     /// YARP's name for the carrier (`tcp`, `fast_tcp`, `text`, …).
@@ -213,6 +218,12 @@ impl Carrier {
     /// Whether the receiver acks every message (tcp, text_ack).
     pub fn requires_ack(&self) -> bool {
         matches!(self, Carrier::Tcp | Carrier::TextAck)
+    }
+
+    /// Whether messages go as datagrams after the header (udp, mcast): YARP's connectionless
+    /// carriers, which `[list]` marks `(connectionless 1)` and which are closed out of band.
+    pub fn is_connectionless(&self) -> bool {
+        matches!(self, Carrier::Udp | Carrier::Mcast)
     }
 
     /// Whether the receiver may send a reply to a `d` message (tcp, fast_tcp, text_ack).
@@ -340,7 +351,8 @@ pub fn encode_text_sender(name: &str) -> Vec<u8> {
 }
 
 /// The acceptor's reply to a connection header: tcp-family carriers send the acceptor's TCP
-/// port as a YARP number, text carriers `Welcome <sender>` CR LF.
+/// port as a YARP number, udp the port of the UDP socket it opened for this connection (pass
+/// that as `listen_port`), text carriers `Welcome <sender>` CR LF.
 pub fn encode_header_reply(carrier: Carrier, listen_port: u16, sender: &str) -> Vec<u8> {
     if carrier.is_text() {
         format!("Welcome {sender}\r\n").into_bytes()
@@ -363,6 +375,18 @@ pub fn decode_header_reply(carrier: Carrier, buf: &[u8]) -> Result<Progress<()>,
             Progress::Need(n) => Progress::Need(n),
         }),
     }
+}
+
+/// Reads the udp acceptor's header reply: a YARP number holding the UDP port the datagrams go
+/// to (1…65535; anything else is refused, as YARP refuses −1).
+pub fn decode_udp_port(buf: &[u8]) -> Result<Progress<u16>, FrameError> {
+    Ok(match decode_yarp_number(buf, "udp port")? {
+        Progress::Done(v, n) => match u16::try_from(v) {
+            Ok(p) if p > 0 => Progress::Done(p, n),
+            _ => return Err(FrameError::BadUdpPort(v)),
+        },
+        Progress::Need(n) => Progress::Need(n),
+    })
 }
 
 /// Everything an initiator sends before the first message: the magic and the sender name
@@ -410,7 +434,7 @@ pub fn decode_connection_header(buf: &[u8]) -> Result<Progress<ConnectionHeader>
             Progress::Done(s, n) => (s, n),
             Progress::Need(n) => return Ok(Progress::Need(n)),
         }
-    } else if matches!(carrier, Carrier::Tcp | Carrier::FastTcp) {
+    } else if matches!(carrier, Carrier::Tcp | Carrier::FastTcp | Carrier::Udp) {
         match decode_sender_name(rest) {
             Progress::Done(s, n) => (s, n),
             Progress::Need(n) => return Ok(Progress::Need(n)),

@@ -12,6 +12,7 @@
 //! | [`image`] | `yarp::sig::Image` headers and pixels |
 //! | [`command`] | port commands (`d`, `a`, `q`, `/port`, `*`, …) and their envelopes |
 //! | [`carrier`] | connection framing: carrier magics, headers, the tcp index, acks, text lines |
+//! | [`datagram`] | the udp carrier's datagrams: CRC-32, numbering, strict reassembly with counted drops |
 //! | [`admin`] | the admin dialogue every port answers (`[add]`, `[del]`, `[list]`, `[ver]`) |
 //! | [`names`] | the name-server dialogue: requests, registrations, replies, both sides' framing |
 //! | [`name_db`] | `NameDb`, a name server's decisions (registrations, numbers, properties) |
@@ -53,6 +54,7 @@ pub mod bottle;
 pub mod carrier;
 pub mod command;
 pub mod conf;
+pub mod datagram;
 pub mod floattext;
 pub mod image;
 pub mod ini;

@@ -216,3 +216,41 @@ proptest! {
         prop_assert!(decode_line(&long, 100).is_err());
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// The udp reassembler loses nothing it need not: whatever datagrams are lost, exactly the
+    /// messages whose every datagram arrived come out, in order and unchanged; each message
+    /// that arrived in part is counted as dropped at most once.
+    #[test]
+    fn udp_reassembly_keeps_exactly_the_whole_messages(
+        lens in proptest::collection::vec(1usize..5000, 1..12),
+        size in 9usize..3000,
+        keep in proptest::collection::vec(proptest::bool::weighted(0.85), 0..400),
+    ) {
+        use yarp_proto::datagram::{encode_datagrams, Reassembler};
+        let mut r = Reassembler::new(Limits::default());
+        let (mut expected, mut got, mut partial) = (Vec::new(), Vec::new(), 0u64);
+        let mut mask = keep.iter().copied().chain(std::iter::repeat(true));
+        for (i, len) in lens.iter().enumerate() {
+            let body: Vec<u8> = (0..*len).map(|j| (i * 7 + j) as u8).collect();
+            let msg = encode_message(&[b"\x02\0\0\0\x7e\0\0\x01d\0", &body]);
+            let mut out = Vec::new();
+            let ranges = encode_datagrams(&[&msg], size, &mut out);
+            let kept: Vec<bool> = ranges.iter().map(|_| mask.next().unwrap()).collect();
+            if kept.iter().all(|&k| k) {
+                expected.push(msg.clone());
+            } else if kept.iter().any(|&k| k) {
+                partial += 1;
+            }
+            for (range, k) in ranges.into_iter().zip(kept) {
+                if k {
+                    got.extend(r.push(&out[range]).message.map(|m| m.bytes));
+                }
+            }
+        }
+        prop_assert_eq!(got, expected);
+        prop_assert!(r.stats().dropped <= partial);
+    }
+}

@@ -1,6 +1,7 @@
 //! One YARP connection over TCP (tcp, fast_tcp, text, text_ack), either side: the acceptor reads
 //! the header and messages and writes replies and acks; the initiator writes the header and
-//! messages and reads replies and acks. Framing is the sans-IO [`yarp_proto::carrier`] code;
+//! messages and reads replies and acks. For udp it carries the handshake only (the datagrams
+//! are [`crate::udp`]'s). Framing is the sans-IO [`yarp_proto::carrier`] code;
 //! this file only moves bytes, buffered, with `TCP_NODELAY` on as YARP does.
 
 use bytes::{Buf, BufMut, Bytes, BytesMut};
@@ -13,9 +14,9 @@ use yarp_proto::bottle::{Bottle, DecodeError};
 use yarp_proto::bottle::{BottleExtent, BottleLimits};
 use yarp_proto::carrier::{
     self, decode_connection_header, decode_header_reply, decode_message, decode_tcp_ack,
-    decode_text_ack, encode_connection_header, encode_header_reply, encode_index, sender_port_name,
-    Carrier, ConnectionHeader, FrameError, Limits, Progress, TextMessage, TextReader,
-    PROTOCOL_NOT_FOUND, TCP_ACK, TEXT_ACK,
+    decode_text_ack, decode_udp_port, encode_connection_header, encode_header_reply, encode_index,
+    sender_port_name, Carrier, ConnectionHeader, FrameError, Limits, Progress, TextMessage,
+    TextReader, PROTOCOL_NOT_FOUND, TCP_ACK, TEXT_ACK,
 };
 use yarp_proto::command::{CommandError, PortCommand};
 
@@ -154,12 +155,15 @@ pub struct Connection {
     moved: u64,
     /// Reads from the socket (system calls, counting those that found nothing yet).
     reads: u64,
+    /// udp, initiator side: the UDP port the acceptor's header reply named.
+    udp_port: Option<u16>,
 }
 
 impl Connection {
     /// Accepts a connection as a listening port at `listen_port`: reads the carrier magic and
     /// the sender name within `timeout`, answers with the header reply. Unknown magic gets
-    /// YARP's "Protocol not found" text; known but unsupported carriers are refused.
+    /// YARP's "Protocol not found" text; known but unsupported carriers are refused. On udp
+    /// the reply names a UDP port, so it is left to [`Self::answer_udp`].
     pub async fn accept(
         stream: TcpStream,
         listen_port: u16,
@@ -179,6 +183,7 @@ impl Connection {
             last_frame: 0,
             moved: 0,
             reads: 0,
+            udp_port: None,
         };
         let header =
             tokio::time::timeout(timeout, c.read_frame("header", decode_connection_header))
@@ -192,6 +197,14 @@ impl Connection {
             }
             ConnectionHeader::Known { carrier, .. } if !carrier.is_supported() => {
                 Err(ConnectionError::Unsupported(carrier))
+            }
+            ConnectionHeader::Known {
+                carrier: Carrier::Udp,
+                sender,
+            } => {
+                c.carrier = Carrier::Udp;
+                c.peer = sender;
+                Ok(c)
             }
             ConnectionHeader::Known { carrier, sender } => {
                 c.carrier = carrier;
@@ -238,16 +251,42 @@ impl Connection {
             last_frame: 0,
             moved: 0,
             reads: 0,
+            udp_port: None,
         };
         let header = encode_connection_header(carrier, sender).expect("supported carrier");
         c.stream.write_all(&header).await?;
-        tokio::time::timeout(
-            timeout,
-            c.read_frame("header reply", |b| decode_header_reply(carrier, b)),
-        )
-        .await
-        .map_err(|_| ConnectionError::Timeout("header reply"))??;
+        let reply = async {
+            if carrier == Carrier::Udp {
+                c.udp_port = Some(c.read_frame("udp port", decode_udp_port).await?);
+                Ok(())
+            } else {
+                c.read_frame("header reply", |b| decode_header_reply(carrier, b))
+                    .await
+            }
+        };
+        tokio::time::timeout(timeout, reply)
+            .await
+            .map_err(|_| ConnectionError::Timeout("header reply"))??;
         Ok(c)
+    }
+
+    /// Acceptor side of udp: answers the header with the UDP port the datagrams are to go to,
+    /// and closes the TCP connection, as YARP's receiver does.
+    pub async fn answer_udp(mut self, udp_port: u16) -> Result<()> {
+        let reply = encode_header_reply(Carrier::Udp, udp_port, &self.peer);
+        self.stream.write_all(&reply).await?;
+        let _ = self.stream.shutdown().await;
+        Ok(())
+    }
+
+    /// udp, initiator side: the UDP port the acceptor named in its header reply.
+    pub fn udp_port(&self) -> Option<u16> {
+        self.udp_port
+    }
+
+    /// The local end of the socket.
+    pub fn local_addr(&self) -> Result<SocketAddr> {
+        Ok(self.stream.local_addr()?)
     }
 
     /// The carrier of this connection.

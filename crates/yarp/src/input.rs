@@ -66,6 +66,12 @@ impl InputPort {
         self.inbox.dropped.load(Ordering::Relaxed)
     }
 
+    /// What this port's udp inputs received and lost (datagrams, messages, drops by reason),
+    /// summed over its udp connections since it opened.
+    pub fn udp_stats(&self) -> crate::udp::UdpStats {
+        self.handle.core.udp.stats()
+    }
+
     /// Names of the ports currently writing to this one.
     pub fn sources(&self) -> Vec<String> {
         self.handle

@@ -2,7 +2,7 @@
 //! library linked): output and input ports, RPC servers and clients, a name-server client, an
 //! embedded name server, and the admin calls YARP's tools make. They interoperate with
 //! `yarpserver`, `yarp read`/`write`/`rpc`, `yarpdatadumper` and C++ or Python YARP programs, over
-//! the tcp, fast_tcp, text and text_ack carriers. The protocol itself is the sans-IO
+//! the tcp, fast_tcp, text, text_ack and udp carriers. The protocol itself is the sans-IO
 //! `yarp_proto` crate; this one moves its bytes and owns the connections.
 //!
 //! | module | holds |
@@ -17,6 +17,7 @@
 //! | [`nameserver`] | `NameServer`: an embedded name server |
 //! | [`conf`] | where the name server is: `yarp.conf` and the environment, as YARP finds them |
 //! | [`connection`] | one framed YARP connection on a TCP socket, either side |
+//! | [`udp`] | the udp carrier's datagram sockets, and what they lost (`UdpStats`) |
 //! | [`warnings`] | rate-limited warnings about misbehaving peers |
 //!
 //! A peer that breaks the protocol loses its own connection, with one rate-limited `tracing`
@@ -61,6 +62,7 @@ pub mod output;
 pub mod port;
 pub mod remote;
 pub mod rpc;
+pub mod udp;
 pub mod warnings;
 
 /// The README's example, compiled as a doc test.

@@ -650,9 +650,9 @@ async fn bad_input_closes_one_connection_and_the_port_keeps_serving() {
         "{text}"
     );
 
-    // Recognised but unsupported carrier (udp): closed without a header reply.
+    // Recognised but unsupported carrier (mcast): closed without a header reply.
     let mut s = TcpStream::connect(("127.0.0.1", port)).await.unwrap();
-    s.write_all(b"YA\x61\x1e\x00\x00RP\x03\x00\x00\x00/u\x00")
+    s.write_all(b"YA\x62\x1e\x00\x00RP\x03\x00\x00\x00/u\x00")
         .await
         .unwrap();
     assert!(read_to_close(&mut s).await.is_empty());

@@ -3,12 +3,13 @@
 //! commands, and clean close.
 
 use super::input_unit::{serve, InputRecord};
-use super::output_unit::{close_unit, run_output, OutputUnit};
+use super::output_unit::{close_unit, run_output, Link, OutputUnit};
 use super::queue::{Inbox, SendQueue};
 use super::PortOptions;
 use crate::connection::Connection;
 use crate::nameclient::NameClient;
 use crate::remote::{registration_addr, validate_name, PortError, RouteError};
+use crate::udp::UdpOutput;
 use crate::warnings::PeerWarnings;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -63,6 +64,8 @@ pub(crate) struct Core {
     pub(crate) shutdown: watch::Sender<bool>,
     /// Rate-limited warnings about misbehaving peers.
     pub(crate) warnings: PeerWarnings,
+    /// What the udp inputs received and lost.
+    pub(crate) udp: crate::udp::UdpCounters,
 }
 
 /// The running machinery of a port: its core and its accept task.
@@ -128,6 +131,7 @@ impl PortHandle {
             next_id: AtomicU64::new(1),
             shutdown,
             warnings: PeerWarnings::default(),
+            udp: Default::default(),
         });
         let accept = tokio::spawn(accept_loop(core.clone(), listener));
         tracing::debug!(port = name, "active at tcp://{addr}/");
@@ -401,13 +405,21 @@ impl Core {
                 return Err(RouteError::CannotConnect { shown, source: e });
             }
         };
+        let link = if carrier == Carrier::Udp {
+            match UdpOutput::open(conn, self.opts.udp_pacing).await {
+                Ok(u) => Link::Datagrams(u),
+                Err(e) => return Err(RouteError::CannotConnect { shown, source: e }),
+            }
+        } else {
+            Link::Stream(conn)
+        };
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let queue = Arc::new(SendQueue::new(self.opts.reader_queue));
         let task = tokio::spawn(run_output(
             Arc::downgrade(self),
             id,
             name.clone(),
-            conn,
+            link,
             queue.clone(),
         ));
         self.state

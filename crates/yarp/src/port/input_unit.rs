@@ -6,6 +6,7 @@ use super::core::{Core, HandlerThread, Role, RpcHandler};
 use crate::connection::{Connection, ConnectionError, Incoming};
 use crate::message::Delivery;
 use crate::remote::RouteError;
+use crate::udp::{drop_warning, Received, UdpInput};
 use bytes::Bytes;
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -64,6 +65,9 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
     let source = conn.sender_port().to_string();
     let carrier = conn.carrier();
     core.register_input(id, &source, carrier);
+    if carrier == Carrier::Udp {
+        return serve_udp(&core, conn, &source, peer).await;
+    }
     if source.starts_with('/') {
         tracing::debug!(port = %core.name, "receiving input from {source} using {carrier}");
     }
@@ -105,6 +109,75 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
         tracing::debug!(port = %core.name, "removing input from {source}");
     }
     conn.shutdown().await;
+}
+
+/// Serves a udp input: opens its UDP socket, answers the header with its port (which closes
+/// the TCP connection), then delivers messages until the input is removed (admin `[del]`, or
+/// `~SOURCE` out of band, as YARP disconnects a connectionless input) or the writer sends `q`.
+/// A lost message is counted and warned about (rate-limited) and the connection carries on.
+async fn serve_udp(core: &Arc<Core>, conn: Connection, source: &str, peer: SocketAddr) {
+    let refuse = |e: &dyn std::fmt::Display| {
+        core.warnings.warn(
+            &core.name,
+            peer.ip(),
+            "udp",
+            &format!(
+                "refusing udp connection from {source} ({peer}): {e}; the port keeps serving \
+                 the others (connect with tcp if udp cannot work here)"
+            ),
+        );
+    };
+    let local = match conn.local_addr() {
+        Ok(a) => a.ip(),
+        Err(e) => return refuse(&e),
+    };
+    let mut input = match UdpInput::open(local, peer.ip(), core.opts.limits) {
+        Ok(i) => i,
+        Err(e) => return refuse(&e),
+    };
+    let answered = match input.port() {
+        Ok(port) => conn.answer_udp(port).await,
+        Err(e) => Err(e.into()),
+    };
+    if let Err(e) = answered {
+        return refuse(&e);
+    }
+    tracing::debug!(port = %core.name, "receiving input from {source} using udp");
+    loop {
+        match input.next(&core.udp).await {
+            Ok(Received::Message(m)) => match m.command {
+                PortCommand::Data { envelope, .. } => {
+                    // No replies and no acks on udp: the answer is dropped.
+                    if let Err(e) = data_answer(core, Carrier::Udp, source, envelope, m.body).await
+                    {
+                        tracing::debug!(port = %core.name, "udp message from {source}: {e}");
+                    }
+                }
+                PortCommand::Quit => break,
+                other => {
+                    tracing::debug!(port = %core.name, "udp input from {source}: ignoring {other:?}")
+                }
+            },
+            Ok(Received::Dropped(reason)) => {
+                core.warnings.warn(
+                    &core.name,
+                    peer.ip(),
+                    "udp message dropped",
+                    &drop_warning(source, &reason, core.udp.stats(), input.granted()),
+                );
+            }
+            Err(e) => {
+                core.warnings.warn(
+                    &core.name,
+                    peer.ip(),
+                    e.kind(),
+                    &format!("dropping udp input from {source} ({peer}): {e}"),
+                );
+                break;
+            }
+        }
+    }
+    tracing::debug!(port = %core.name, "removing udp input from {source}");
 }
 
 /// Handles one message; `Ok(false)` ends the connection.

@@ -59,6 +59,8 @@ pub struct PortOptions {
     pub input_policy: InputPolicy,
     /// Time close waits for queued messages and `q` acks per connection.
     pub close_timeout: Duration,
+    /// Output ports: how fast a udp output sends its datagrams.
+    pub udp_pacing: crate::udp::UdpPacing,
 }
 
 impl Default for PortOptions {
@@ -71,6 +73,7 @@ impl Default for PortOptions {
             reader_queue: 16,
             input_policy: InputPolicy::KeepNewest,
             close_timeout: Duration::from_secs(2),
+            udp_pacing: crate::udp::UdpPacing::default(),
         }
     }
 }

@@ -1,16 +1,19 @@
 //! One connection to a reader (YARP's `PortCoreOutputUnit`): a task that sends the reader's
 //! queue in order (one message and its ack at a time on tcp, batched writes on carriers without
-//! acks), and on close drains it and sends `q`.
+//! acks, datagrams on udp), and on close drains it and sends `q` (on udp, asks the reader out of
+//! band to drop the input, as YARP does).
 
 use super::core::Core;
 use super::queue::SendQueue;
 use crate::connection::{Connection, ConnectionError};
 use crate::message::Outgoing;
+use crate::udp::UdpOutput;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::task::JoinHandle;
 use yarp_proto::carrier::Carrier;
+use yarp_proto::command::PortCommand;
 
 /// A connection from this port to a reader.
 #[derive(Debug)]
@@ -32,18 +35,37 @@ pub(crate) async fn close_unit(mut o: OutputUnit, timeout: Duration) {
     }
 }
 
+/// How an output reaches its reader.
+#[derive(Debug)]
+pub(crate) enum Link {
+    /// A TCP connection (tcp, fast_tcp, text, text_ack).
+    Stream(Connection),
+    /// Datagrams (udp), after a handshake on TCP.
+    Datagrams(UdpOutput),
+}
+
 /// One reader's task: sends queued messages in order, awaiting the ack of each on tcp; on close
 /// drains the queue and sends `q`.
 pub(crate) async fn run_output(
     core: std::sync::Weak<Core>,
     id: u64,
     to: String,
-    mut conn: Connection,
+    link: Link,
     queue: Arc<SendQueue>,
 ) {
     let port = core.upgrade().map(|c| c.name.clone()).unwrap_or_default();
-    let result = send_queue(&mut conn, &queue).await;
-    report_end(&port, &to, conn, result).await;
+    match link {
+        Link::Stream(mut conn) => {
+            let result = send_queue(&mut conn, &queue).await;
+            report_end(&port, &to, conn, result).await;
+        }
+        Link::Datagrams(mut out) => {
+            let result = send_datagrams(&mut out, &queue).await;
+            if let Some(c) = core.upgrade() {
+                close_udp(&c, &to, result).await;
+            }
+        }
+    }
     let dropped = queue.dropped.load(Ordering::Relaxed);
     if dropped > 0 {
         tracing::info!(port = %port, "output to {to} dropped {dropped} messages for a slow reader");
@@ -82,6 +104,65 @@ async fn send_queue(conn: &mut Connection, queue: &SendQueue) -> Result<(), Conn
             _ = waiter => {}
             r = conn.readable() => r?,
         }
+    }
+}
+
+/// Sends the queue's messages as datagrams until it is closed and empty (`Ok`), or sending
+/// fails (a reader whose host answers "port unreachable" is gone).
+async fn send_datagrams(out: &mut UdpOutput, queue: &SendQueue) -> Result<(), ConnectionError> {
+    loop {
+        let waiter = queue.notify.notified();
+        if let Some(m) = queue.pop() {
+            let blocks: Vec<&[u8]> = m.payload.blocks().iter().map(|b| b.as_ref()).collect();
+            let r = out.send(&m.command, &blocks).await;
+            queue.sent();
+            r?;
+            continue;
+        }
+        if queue.closing.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        waiter.await;
+    }
+}
+
+/// Ends a udp output: asks the reader, over a `text` connection from `admin`, to drop its
+/// input from this port (`~/PORT`, then `q`), as YARP's `closeBasic` does for connectionless
+/// carriers; the reader cannot tell otherwise.
+async fn close_udp(core: &Core, to: &str, result: Result<(), ConnectionError>) {
+    match &result {
+        Ok(()) => {}
+        Err(ConnectionError::Io(e)) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+            tracing::info!(port = %core.name, "udp reader {to} went away (port unreachable)");
+            return;
+        }
+        Err(e) => tracing::warn!(
+            port = %core.name,
+            "dropping udp output to {to}: {e}; other readers are not affected"
+        ),
+    }
+    let told = async {
+        let addr = crate::remote::lookup(&core.names, to)
+            .await
+            .map_err(|e| std::io::Error::other(e.to_string()))?;
+        let mut conn = Connection::connect(
+            addr,
+            Carrier::Text,
+            "admin",
+            core.opts.limits,
+            core.opts.connect_timeout,
+        )
+        .await?;
+        conn.write_message(&PortCommand::RemoveInput(core.name.clone()), &[])
+            .await?;
+        conn.close().await
+    };
+    match tokio::time::timeout(core.opts.close_timeout, told).await {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            tracing::debug!(port = %core.name, "could not tell {to} to drop udp input: {e}")
+        }
+        Err(_) => tracing::debug!(port = %core.name, "telling {to} to drop udp input timed out"),
     }
 }
 

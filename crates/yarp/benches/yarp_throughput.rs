@@ -15,6 +15,13 @@
 //! The Bottle round trips are timed again from a spawned task (the port's own tasks then wake
 //! within the runtime) and on a current-thread runtime (no cross-thread wake-ups at all).
 //!
+//! udp (320×240 rgb images, one way): YARP's own C++ (`tests/peers/udp_peer.cpp`, linked against
+//! the pip build: `BufferedPort<ImageOf<PixelRgb>>`, strict writes, a strict reader that checks
+//! every pixel) writer to reader, then ours to ours, at full speed and at YARP's measured rate,
+//! and each of ours against YARP's other end. Rates are images per second at the reader (first
+//! arrival to last); losses are images written and never delivered (udp drops, no retries).
+//! `BENCH_UDP=0` skips it.
+//!
 //! Run: `cargo bench --bench yarp_throughput` (set `BENCH_QUICK=1` for a short run).
 
 use std::process::{Command, Stdio};
@@ -28,7 +35,10 @@ use yarp::rpc::{RpcClient, RpcServer};
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
+use yarp_proto::stamp::Stamp;
 
+#[path = "../tests/common/cpp_peer.rs"]
+mod cpp_peer;
 #[path = "../tests/common/real_yarp.rs"]
 mod real_yarp;
 use std::time::{Duration, Instant};
@@ -374,8 +384,252 @@ fn print_rtt_row(label: &str, p50: Duration, p99: Duration, raw: &Row) {
     );
 }
 
+/// One udp measurement: images delivered of those written, and the reader's rate.
+#[derive(Clone, Copy, Debug)]
+struct UdpRun {
+    received: u64,
+    written: u64,
+    per_sec: f64,
+}
+
+impl UdpRun {
+    fn loss(&self) -> f64 {
+        1.0 - self.received as f64 / self.written as f64
+    }
+
+    fn from_cpp(r: cpp_peer::Received) -> UdpRun {
+        UdpRun {
+            received: r.received - r.bad,
+            written: r.expected,
+            per_sec: (r.received.max(2) - 1) as f64 / r.seconds.max(1e-9),
+        }
+    }
+}
+
+/// The image the C++ peer draws for count `k` (r = x + k, g = y, b = x·y + k, mod 256; it
+/// repeats every 8 counts: pass `k % 8`).
+fn pattern(k: u32) -> Image {
+    let mut packed = Vec::with_capacity(320 * 240 * 3);
+    for y in 0..240u32 {
+        for x in 0..320u32 {
+            packed.extend_from_slice(&[(x + k) as u8, y as u8, (x * y + k) as u8]);
+        }
+    }
+    Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap()
+}
+
+/// Our writer: `n` pattern images as fast as it can, or at `rate` per second.
+async fn udp_write(w: &OutputPort, frames: &[Payload], n: usize, rate: Option<f64>) {
+    let mut tick = rate.map(|r| tokio::time::interval(Duration::from_secs_f64(1.0 / r)));
+    for k in 0..n {
+        if let Some(t) = tick.as_mut() {
+            t.tick().await;
+        }
+        w.write(
+            frames[k % frames.len()].clone(),
+            Some(Stamp::new(k as i32, 1.7e9 + k as f64)),
+        );
+        // The reader queue holds every image: a full-speed writer waits only for the socket.
+        if k % 64 == 63 {
+            w.flush(Duration::from_secs(30)).await;
+        }
+    }
+    w.flush(Duration::from_secs(30)).await;
+}
+
+/// Our reader: images until `n` or none for 3 s after the first (60 s before), each compared
+/// with the pattern of its envelope's count.
+async fn udp_read(r: &InputPort, frames: &[Vec<u8>], n: usize) -> UdpRun {
+    let (mut got, mut first, mut last) = (0u64, None, Instant::now());
+    while got < n as u64 {
+        let wait = if first.is_some() { 3 } else { 60 };
+        let Some(d) = r.read_timeout(Duration::from_secs(wait)).await else {
+            break;
+        };
+        last = Instant::now();
+        first.get_or_insert(last);
+        let k = d.stamp.map_or(0, |s| s.count) as usize;
+        if d.body == frames[k % frames.len()] {
+            got += 1;
+        }
+    }
+    let secs = first.map_or(0.0, |f| (last - f).as_secs_f64());
+    UdpRun {
+        received: got,
+        written: n as u64,
+        per_sec: (got.max(2) - 1) as f64 / secs.max(1e-9),
+    }
+}
+
+/// The udp section: YARP C++ both ends, ours both ends, and the mixed pairs.
+fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
+    let n = if quick { 300 } else { 2000 };
+    println!("\nudp, 320×240 rgb images one way ({n} written per run; loss = never delivered):");
+    let yarp = match RealYarp::start() {
+        Ok(y) => y,
+        Err(why) => return println!("udp section skipped: real YARP 3.5 not available: {why}"),
+    };
+    let peer = match cpp_peer::udp_peer(&yarp.world.bin) {
+        Ok(p) => p,
+        Err(why) => return println!("udp section skipped: the C++ peer did not build: {why}"),
+    };
+    let names = NameClient::new("127.0.0.1", yarp.world.port);
+    let frames: Vec<Payload> = (0..8).map(|k| Payload::from(&pattern(k))).collect();
+    let bodies: Vec<Vec<u8>> = frames.iter().map(|f| f.blocks().concat()).collect();
+    // `BENCH_UDP_BURST=BYTES` (and `BENCH_UDP_PAUSE_US`) try another pacing of our writer.
+    let mut pacing = yarp::udp::UdpPacing::default();
+    if let Some(b) = std::env::var("BENCH_UDP_BURST")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        pacing.burst = b;
+    }
+    if let Some(us) = std::env::var("BENCH_UDP_PAUSE_US")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        pacing.pause = Duration::from_micros(us);
+    }
+    println!(
+        "our writer's pacing: bursts of {} bytes, {} µs apart",
+        pacing.burst,
+        pacing.pause.as_micros()
+    );
+    let udp_opts = PortOptions {
+        reader_queue: n + 1,
+        input_policy: InputPolicy::Fifo { bound: n + 1 },
+        udp_pacing: pacing,
+        ..PortOptions::default()
+    };
+    let count = n.to_string();
+    let cpp = |args: &[&str]| {
+        let mut c = yarp.world.command(peer.to_str().unwrap());
+        c.args(args).env("YARP_QUIET", "1").stderr(Stdio::null());
+        c
+    };
+    // A C++ reader ("ready", then its summary line) while `write` runs.
+    let cpp_reader = |tag: &str, write: &mut dyn FnMut(&str)| -> Option<UdpRun> {
+        let name = format!("/ub/{tag}/yr");
+        let mut child = cpp(&["recv", "--name", &name, "--n", &count])
+            .stdout(Stdio::piped())
+            .spawn()
+            .ok()?;
+        let mut out = std::io::BufReader::new(child.stdout.take()?);
+        let mut line = String::new();
+        use std::io::BufRead;
+        out.read_line(&mut line).ok()?;
+        write(&name);
+        line.clear();
+        out.read_line(&mut line).ok()?;
+        real_yarp::kill_group(&mut child);
+        cpp_peer::Received::parse(&line).map(UdpRun::from_cpp)
+    };
+    let cpp_write = |tag: &str, to: &str, carrier: &str| {
+        let name = format!("/ub/{tag}/yw");
+        let _ = cpp(&[
+            "send",
+            "--name",
+            &name,
+            "--to",
+            to,
+            "--carrier",
+            carrier,
+            "--n",
+            &count,
+        ])
+        .stdout(Stdio::null())
+        .status();
+    };
+    let ours_write = |tag: &str, to: &str, rate: Option<f64>| {
+        rt.block_on(async {
+            let w = OutputPort::open(&format!("/ub/{tag}/w"), &names, udp_opts.clone())
+                .await
+                .unwrap();
+            w.connect(to, Carrier::Udp).await.unwrap();
+            udp_write(&w, &frames, n, rate).await;
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            w.close().await.unwrap();
+        })
+    };
+    let yarp_tcp = cpp_reader("yt", &mut |to| cpp_write("yt", to, "tcp"));
+    let yarp_udp = cpp_reader("yu", &mut |to| cpp_write("yu", to, "udp"));
+    let Some(yarp_udp) = yarp_udp else {
+        return println!("udp section skipped: the C++ peer gave no result");
+    };
+    let ours = |tag: &str, rate: Option<f64>| {
+        rt.block_on(async {
+            let r = InputPort::open(&format!("/ub/{tag}/r"), &names, udp_opts.clone())
+                .await
+                .unwrap();
+            let w = OutputPort::open(&format!("/ub/{tag}/w"), &names, udp_opts.clone())
+                .await
+                .unwrap();
+            w.connect(r.name(), Carrier::Udp).await.unwrap();
+            let (run, ()) = tokio::join!(udp_read(&r, &bodies, n), udp_write(&w, &frames, n, rate));
+            w.close().await.unwrap();
+            r.close().await.unwrap();
+            run
+        })
+    };
+    let ours_max = ours("om", None);
+    let ours_at_yarp = ours("oy", Some(yarp_udp.per_sec));
+    let to_cpp_max = cpp_reader("cm", &mut |to| ours_write("cm", to, None));
+    let to_cpp_at_yarp = cpp_reader("cy", &mut |to| ours_write("cy", to, Some(yarp_udp.per_sec)));
+    let from_cpp = {
+        let r = rt
+            .block_on(InputPort::open("/ub/fc/r", &names, udp_opts.clone()))
+            .unwrap();
+        let reading = rt.spawn({
+            let bodies = bodies.clone();
+            async move {
+                let run = udp_read(&r, &bodies, n).await;
+                (run, r)
+            }
+        });
+        cpp_write("fc", "/ub/fc/r", "udp");
+        let (run, r) = rt.block_on(reading).unwrap();
+        rt.block_on(r.close()).unwrap();
+        run
+    };
+    println!(
+        "{:<44} {:>10} {:>9} {:>8}",
+        "writer → reader", "images/s", "vs YARP", "lost"
+    );
+    let row = |label: &str, run: Option<UdpRun>| match run {
+        Some(u) => println!(
+            "{:<44} {:>10.0} {:>8.2}× {:>7.1}%",
+            label,
+            u.per_sec,
+            u.per_sec / yarp_udp.per_sec,
+            100.0 * u.loss()
+        ),
+        None => println!("{label:<44} {:>10}", "failed"),
+    };
+    row("YARP C++ → YARP C++, tcp (reference)", yarp_tcp);
+    row("YARP C++ → YARP C++, udp (the baseline)", Some(yarp_udp));
+    row("ours → ours, udp, full speed", Some(ours_max));
+    row(
+        &format!("ours → ours, udp, at YARP's {:.0}/s", yarp_udp.per_sec),
+        Some(ours_at_yarp),
+    );
+    row("ours → YARP C++, udp, full speed", to_cpp_max);
+    row(
+        &format!("ours → YARP C++, udp, at YARP's {:.0}/s", yarp_udp.per_sec),
+        to_cpp_at_yarp,
+    );
+    row("YARP C++ → ours, udp", Some(from_cpp));
+}
+
 fn main() {
     let quick = std::env::var_os("BENCH_QUICK").is_some();
+    if std::env::var("BENCH_UDP").as_deref() == Ok("only") {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        return udp_section(&rt, quick);
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -549,4 +803,12 @@ fn main() {
         }
         ns.shutdown().await;
     });
+    if std::env::var("BENCH_UDP").as_deref() != Ok("0") {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        udp_section(&rt, quick);
+    }
 }

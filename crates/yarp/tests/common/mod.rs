@@ -1,2 +1,3 @@
+pub mod cpp_peer;
 pub mod real_yarp;
 pub mod wire;

@@ -53,7 +53,7 @@ pub struct DemoArgs {
     /// 320×240 rgb images to send.
     #[arg(long, default_value_t = 200)]
     pub images: usize,
-    /// Carrier between the demo's writer and reader (tcp, fast_tcp, text, text_ack).
+    /// Carrier between the demo's writer and reader (tcp, fast_tcp, text, text_ack, udp).
     #[arg(long, default_value = "tcp")]
     pub carrier: String,
     /// Always start the embedded name server, even if the YARP conf file names a live one.
@@ -83,7 +83,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let carrier = match Carrier::from_name(&args.carrier) {
         Some(c) if c.is_supported() => c,
         _ => bail!(
-            "carrier {:?} is not supported (use tcp, fast_tcp, text or text_ack)",
+            "carrier {:?} is not supported (use tcp, fast_tcp, text, text_ack or udp)",
             args.carrier
         ),
     };

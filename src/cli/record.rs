@@ -24,7 +24,7 @@ pub struct RecordArgs {
     /// Our input ports are named PREFIX + PORT.
     #[arg(long, default_value = "/careful/record")]
     pub prefix: String,
-    /// Carrier of the connections (tcp, fast_tcp, text, text_ack).
+    /// Carrier of the connections (tcp, fast_tcp, text, text_ack, udp).
     #[arg(long, default_value = "tcp")]
     pub carrier: String,
     /// What to store: auto (from the first message), bottle, image, image_png, image_jpg.
@@ -82,7 +82,7 @@ async fn record(args: RecordArgs) -> anyhow::Result<ExitCode> {
     let carrier = match Carrier::from_name(&args.carrier) {
         Some(c) if c.is_supported() => c,
         _ => bail!(
-            "--carrier {:?}: expected tcp, fast_tcp, text or text_ack",
+            "--carrier {:?}: expected tcp, fast_tcp, text, text_ack or udp",
             args.carrier
         ),
     };

@@ -44,7 +44,7 @@ impl NameServerArg {
 fn parse_carrier(name: &str) -> anyhow::Result<Carrier> {
     match Carrier::from_name(name) {
         Some(c) if c.is_supported() => Ok(c),
-        _ => bail!("carrier {name:?} is not supported (use tcp, fast_tcp, text or text_ack)"),
+        _ => bail!("carrier {name:?} is not supported (use tcp, fast_tcp, text, text_ack or udp)"),
     }
 }
 

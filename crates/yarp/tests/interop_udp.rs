@@ -272,7 +272,7 @@ fn our_writer_reaches_yarp_read_over_udp() {
     for i in 0..3 {
         let stamp = Stamp::new(7 + i, 1600000000.1234567);
         writer.write(
-            &Bottle::new().with(i + 10).with(0.5).with("from_us"),
+            Bottle::new().with(i + 10).with(0.5).with("from_us"),
             Some(stamp),
         );
         let env = lines.until(WAIT, |l| {

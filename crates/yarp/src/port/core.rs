@@ -411,7 +411,7 @@ impl Core {
                 Err(e) => return Err(RouteError::CannotConnect { shown, source: e }),
             }
         } else {
-            Link::Stream(conn)
+            Link::Stream(Box::new(conn))
         };
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let queue = Arc::new(SendQueue::new(self.opts.reader_queue));

@@ -38,8 +38,8 @@ pub(crate) async fn close_unit(mut o: OutputUnit, timeout: Duration) {
 /// How an output reaches its reader.
 #[derive(Debug)]
 pub(crate) enum Link {
-    /// A TCP connection (tcp, fast_tcp, text, text_ack).
-    Stream(Connection),
+    /// A TCP connection (tcp, fast_tcp, text, text_ack); boxed, it is the larger.
+    Stream(Box<Connection>),
     /// Datagrams (udp), after a handshake on TCP.
     Datagrams(UdpOutput),
 }
@@ -57,7 +57,7 @@ pub(crate) async fn run_output(
     match link {
         Link::Stream(mut conn) => {
             let result = send_queue(&mut conn, &queue).await;
-            report_end(&port, &to, conn, result).await;
+            report_end(&port, &to, *conn, result).await;
         }
         Link::Datagrams(mut out) => {
             let result = send_datagrams(&mut out, &queue).await;

@@ -319,7 +319,10 @@ impl Reassembler {
             }
         }
         self.buf.extend_from_slice(data);
-        self.state = State::Assembling { next: next + 1 };
+        // Wrapping: a peer could send 2³¹ empty datagrams; the numbers then no longer match.
+        self.state = State::Assembling {
+            next: next.wrapping_add(1),
+        };
         if self.framing.is_none() {
             match decode_index(&self.buf, self.limits)? {
                 Progress::Done(index, head) => {

@@ -202,6 +202,8 @@ impl UdpInput {
                         }))
                     }
                     Err(e) => {
+                        // Whole, but no message: a drop, not a delivery.
+                        counters.messages.fetch_sub(1, Ordering::Relaxed);
                         counters.malformed.fetch_add(1, Ordering::Relaxed);
                         counters.dropped.fetch_add(1, Ordering::Relaxed);
                         return Ok(Received::Dropped(DropReason::Malformed(e.into())));

@@ -275,3 +275,51 @@ async fn our_udp_writer_sends_yarps_datagrams_and_closes_out_of_band() {
     w.close().await.unwrap();
     assert!(ns.lookup("/o/w").is_none());
 }
+
+#[tokio::test]
+async fn garbage_and_foreign_datagrams_are_counted_and_never_delivered() {
+    let (_ns, names) = loopback_names().await;
+    let r = fifo_reader("/g/r", &names, 16).await;
+    let mut tcp = TcpStream::connect(r.addr()).await.unwrap();
+    let mut header = b"YA\x61\x1e\x00\x00RP".to_vec();
+    header.extend_from_slice(&5i32.to_le_bytes());
+    header.extend_from_slice(b"/g/w\0");
+    tcp.write_all(&header).await.unwrap();
+    let reply = read_exact(&mut tcp, 8).await;
+    let udp_port = u16::try_from(i32::from_le_bytes(reply[2..6].try_into().unwrap())).unwrap();
+    let udp = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    udp.connect(("127.0.0.1", udp_port)).await.unwrap();
+    // Well framed, but no port command inside; a runt; an index claiming 1 GiB.
+    for d in yarp_datagrams(&message(b"\xff\xff\xff\xff", b"junk")) {
+        udp.send(&d).await.unwrap();
+    }
+    udp.send(&[1, 2, 3]).await.unwrap();
+    let mut huge = b"YA\x0a\x00\x00\x00RP\x01\x01".to_vec();
+    huge.extend_from_slice(&[0xFF; 8]);
+    huge.extend_from_slice(&(1i32 << 30).to_le_bytes());
+    huge.extend_from_slice(&0i32.to_le_bytes());
+    for d in yarp_datagrams(&huge) {
+        udp.send(&d).await.unwrap();
+    }
+    // Another host (127.0.0.2 is not the writer's 127.0.0.1): a valid message, ignored.
+    let stranger = UdpSocket::bind("127.0.0.2:0").await.unwrap();
+    let bottle = Bottle::parse_text("from elsewhere");
+    for d in yarp_datagrams(&message(&KEY_D, &bottle.to_bytes())) {
+        stranger.send_to(&d, ("127.0.0.1", udp_port)).await.unwrap();
+    }
+    // Then the writer's own message comes through.
+    let ok = Bottle::parse_text("still here");
+    for d in yarp_datagrams(&message(&KEY_D, &ok.to_bytes())) {
+        udp.send(&d).await.unwrap();
+    }
+    let got = r.read_timeout(WAIT).await.expect("the good message");
+    assert_eq!(got.bottle().unwrap(), ok);
+    assert!(r.try_read().is_none());
+    let s = r.udp_stats();
+    assert_eq!(
+        (s.messages, s.dropped, s.malformed, s.foreign),
+        (1, 3, 3, 1),
+        "{s:?}"
+    );
+    r.close().await.unwrap();
+}

@@ -56,7 +56,7 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
                 e.kind(),
                 &format!(
                     "refusing connection from {peer}: {e}; the port keeps serving the others \
-                     (check that {peer} speaks YARP: tcp, fast_tcp or text carrier)"
+                     (check that {peer} speaks YARP: tcp, fast_tcp, text or udp carrier)"
                 ),
             );
             return;

@@ -314,3 +314,34 @@ pub(crate) fn drop_warning(
         RECV_BUFFER,
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_drop_says_what_was_lost_and_how_to_raise_the_buffer() {
+        let stats = UdpStats {
+            messages: 90,
+            dropped: 10,
+            crc_errors: 1,
+            gaps: 9,
+            ..UdpStats::default()
+        };
+        let reason = DropReason::Gap {
+            expected: 2,
+            got: 0,
+        };
+        let line = drop_warning("/icub/cam/left", &reason, stats, 212_992);
+        for part in [
+            "udp input from /icub/cam/left",
+            "datagram 0 arrived where 2 was due",
+            "10 of 100 messages dropped",
+            "1 CRC errors, 9 lost datagrams",
+            "this socket got 208 KiB of the 8192 KiB",
+            "sysctl -w net.core.rmem_max=8388608",
+        ] {
+            assert!(line.contains(part), "{part:?} missing from: {line}");
+        }
+    }
+}

@@ -436,3 +436,68 @@ fn a_yarp_cpp_writer_streams_images_to_our_reader_over_udp() {
     println!("{delivered} of 40 images from YARP's C++ writer arrived: {stats:?}");
     rt.block_on(reader.close()).unwrap();
 }
+
+#[test]
+fn our_images_reach_a_yarp_cpp_reader_over_udp() {
+    let Some((w, names)) = world("our_images_reach_a_yarp_cpp_reader_over_udp") else {
+        return;
+    };
+    let peer = common::cpp_peer::udp_peer(&w.bin).unwrap_or_else(|e| panic!("{e}"));
+    let rt = runtime();
+    let writer = rt
+        .block_on(OutputPort::open(
+            "/iudp/ours/cppw",
+            &names,
+            PortOptions::default(),
+        ))
+        .unwrap();
+    // YARP's C++ strict BufferedPort<ImageOf<PixelRgb>> reader, with the kernel's default
+    // receive buffer (YARP sizes it only when told to), checking every pixel of every image.
+    let n = 20u32;
+    let mut reader = w
+        .command(peer.to_str().unwrap())
+        .args(["recv", "--name", "/iudp/cppr", "--n", &n.to_string()])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn the C++ reader");
+    let lines = Lines::of(&mut reader);
+    lines
+        .until(Duration::from_secs(30), |l| l == "ready")
+        .expect("C++ reader ready");
+    wait_registered(&rt, &names, "/iudp/cppr");
+    rt.block_on(yarp::remote::connect(
+        &names,
+        "/iudp/ours/cppw",
+        "/iudp/cppr",
+        Some(Carrier::Udp),
+    ))
+    .unwrap();
+    assert!(eventually(|| !writer.outputs().is_empty()), "no udp output");
+    for k in 0..n {
+        let mut packed = Vec::with_capacity(320 * 240 * 3);
+        for y in 0..240 {
+            for x in 0..320 {
+                packed.extend_from_slice(&peer_rgb(x, y, k % 8));
+            }
+        }
+        let img = Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap();
+        writer.write(&img, Some(Stamp::new(k as i32, 1600000003.5 + k as f64)));
+    }
+    assert!(
+        rt.block_on(writer.flush(Duration::from_secs(30))),
+        "not all sent"
+    );
+    let line = lines
+        .until(Duration::from_secs(70), |l| l.starts_with("received "))
+        .expect("the C++ reader's summary");
+    let got = common::cpp_peer::Received::parse(&line).unwrap_or_else(|| panic!("{line}"));
+    // udp may lose images; what arrives must be YARP's image of its envelope's count.
+    assert!(got.received > 0, "nothing arrived: {line}");
+    assert_eq!(got.bad, 0, "images that differ from what we sent: {line}");
+    assert!(got.first >= 0 && got.last < n as i64, "{line}");
+    println!("{} of {n} images reached YARP's C++ reader", got.received);
+    rt.block_on(writer.close()).unwrap();
+    common::real_yarp::kill_group(&mut reader);
+}

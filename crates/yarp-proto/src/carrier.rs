@@ -418,8 +418,9 @@ pub enum ConnectionHeader {
 }
 
 /// Decodes a connection header on the acceptor side: the magic, then for the carriers we speak
-/// the sender name. Other recognised carriers (name_ser, http, udp, …) are returned with an
-/// empty sender after the magic, so the caller can refuse them.
+/// (and mcast, whose 6-byte group follows: [`crate::mcast::McastGroup::decode`]) the sender
+/// name. Other recognised carriers (name_ser, http, …) are returned with an empty sender after
+/// the magic, so the caller can refuse them.
 pub fn decode_connection_header(buf: &[u8]) -> Result<Progress<ConnectionHeader>, FrameError> {
     let magic = match first8(buf) {
         Ok(m) => m,
@@ -434,7 +435,10 @@ pub fn decode_connection_header(buf: &[u8]) -> Result<Progress<ConnectionHeader>
             Progress::Done(s, n) => (s, n),
             Progress::Need(n) => return Ok(Progress::Need(n)),
         }
-    } else if matches!(carrier, Carrier::Tcp | Carrier::FastTcp | Carrier::Udp) {
+    } else if matches!(
+        carrier,
+        Carrier::Tcp | Carrier::FastTcp | Carrier::Udp | Carrier::Mcast
+    ) {
         match decode_sender_name(rest) {
             Progress::Done(s, n) => (s, n),
             Progress::Need(n) => return Ok(Progress::Need(n)),

@@ -13,6 +13,7 @@
 //! | [`command`] | port commands (`d`, `a`, `q`, `/port`, `*`, …) and their envelopes |
 //! | [`carrier`] | connection framing: carrier magics, headers, the tcp index, acks, text lines |
 //! | [`datagram`] | the udp carrier's datagrams: CRC-32, numbering, strict reassembly with counted drops |
+//! | [`mcast`] | the mcast carrier's group header; a sender name's qualifiers (`(recv bayer) (method nearest)`) |
 //! | [`admin`] | the admin dialogue every port answers (`[add]`, `[del]`, `[list]`, `[ver]`) |
 //! | [`names`] | the name-server dialogue: requests, registrations, replies, both sides' framing |
 //! | [`name_db`] | `NameDb`, a name server's decisions (registrations, numbers, properties) |
@@ -58,6 +59,7 @@ pub mod datagram;
 pub mod floattext;
 pub mod image;
 pub mod ini;
+pub mod mcast;
 pub mod name_db;
 pub mod names;
 pub mod stamp;

@@ -437,6 +437,54 @@ mod tests {
         assert_eq!(spec.recv().unwrap().unwrap().method, BayerMethod::Nearest);
     }
 
+    #[test]
+    fn real_yarps_mcast_header_decodes() {
+        use crate::carrier::{decode_connection_header, Carrier, ConnectionHeader};
+        // Recorded from real YARP 3.5.0 (`yarp write /mc/w`, then `yarp connect /mc/w /mc/fake
+        // mcast+recv.bayer+method.nearest` to a listening socket registered as /mc/fake); its
+        // yarpserver had just handed out the group 224.1.1.3:10374 as /tmp/port/1.
+        let real: &[u8] = &[
+            0x59, 0x41, 0x62, 0x1e, 0x00, 0x00, 0x52, 0x50, 0x24, 0x00, 0x00, 0x00, 0x2f, 0x6d,
+            0x63, 0x2f, 0x77, 0x20, 0x28, 0x72, 0x65, 0x63, 0x76, 0x20, 0x62, 0x61, 0x79, 0x65,
+            0x72, 0x29, 0x20, 0x28, 0x6d, 0x65, 0x74, 0x68, 0x6f, 0x64, 0x20, 0x6e, 0x65, 0x61,
+            0x72, 0x65, 0x73, 0x74, 0x29, 0x00, 0xe0, 0x01, 0x01, 0x03, 0x28, 0x86,
+        ];
+        let Progress::Done(header, used) = decode_connection_header(real).unwrap() else {
+            panic!("real header undecoded");
+        };
+        let ConnectionHeader::Known {
+            carrier: Carrier::Mcast,
+            sender,
+        } = header
+        else {
+            panic!("not mcast: {header:?}");
+        };
+        assert_eq!(sender, "/mc/w (recv bayer) (method nearest)");
+        assert_eq!(
+            McastGroup::decode(&real[used..]),
+            Ok(Progress::Done(
+                McastGroup {
+                    addr: Ipv4Addr::new(224, 1, 1, 3),
+                    port: 10374
+                },
+                6
+            ))
+        );
+        assert_eq!(used + 6, real.len());
+        // What we would send for the same connection is what YARP sent.
+        let ours = SenderSpec::from_carrier("/mc/w", "mcast+recv.bayer+method.nearest");
+        assert_eq!(ours.to_string(), sender);
+        assert_eq!(
+            SenderSpec::parse(&sender)
+                .unwrap()
+                .recv()
+                .unwrap()
+                .unwrap()
+                .method,
+            BayerMethod::Nearest
+        );
+    }
+
     proptest::proptest! {
         #[test]
         fn any_sender_name_parses_or_is_refused_without_panic(sender in "\\PC{0,200}") {

@@ -91,12 +91,18 @@
 //! in front of the aligners, says whether a new run began (the consumers start over) or one
 //! stream's clock changed (it is re-timed), before the aligner ever sees those items.
 //!
+//! # Clocks
+//! The envelopes are the senders' clocks. [`clock::ClockWatch`] estimates each stream's offset
+//! from this host's clock (smallest delay over a sliding window), classifies it, and gives the
+//! time to align an item by when the service corrects clocks (`--align-clock auto`).
+//!
 //! # Driving it
 //! On each message: [`Aligner::push`] then [`Aligner::poll`] with the same time; on a timer at
 //! [`Aligner::next_deadline`]: [`Aligner::poll`]; at end of input: [`Aligner::flush`]. Both
 //! `push` and `poll` may add items to `out`; the caller drains it.
 
 mod aligner;
+pub mod clock;
 pub mod runs;
 
 #[cfg(test)]

@@ -5,9 +5,11 @@
 //! `key value` in `[group]` is `--group-key` (underscores read as dashes), a flag takes
 //! `true`/`false`. The command line overrides the file, as ResourceFinder does.
 
+use crate::align::clock::ClockConfig;
 use crate::experiment::ports::{self, ServicePort};
 use crate::flow::FlowMethod;
 use crate::pipeline::{AlignParams, CameraParams, MocapParams};
+use crate::service::clocks::{AlignClock, ClockParams};
 use crate::service::cpus::{self, CameraCpus};
 use crate::service::serve::{Control, ServeConfig, Service};
 use anyhow::{bail, Context};
@@ -96,6 +98,18 @@ pub struct ServeArgs {
     /// goes on running, unreachable by name.
     #[arg(long)]
     pub take_over: bool,
+    /// What to do about a source whose clock disagrees with this host's (each stream's offset is
+    /// estimated from its envelopes and arrivals, shown in `status` and warned about either
+    /// way). `off`: align by the envelopes as they come (for hosts on NTP, and for replays,
+    /// which keep a recording's envelopes). `auto`: a stream off by more than
+    /// --align-clock-bound-ms and up to 2 s is corrected by its estimate; one off by more
+    /// (seconds or hours, YARP 3.5's Windows epoch) is aligned by arrival until `reset`.
+    #[arg(long, default_value = "off", value_name = "off|auto")]
+    pub align_clock: AlignClock,
+    /// Most clock offset of a synchronised stream, ms: beyond it the stream is warned about
+    /// (and corrected under --align-clock auto).
+    #[arg(long, default_value_t = 50.0, value_name = "MS")]
+    pub align_clock_bound_ms: f64,
 }
 
 /// `careful serve` parsed alone, for re-reading the command line after a configuration file.
@@ -259,6 +273,14 @@ impl ServeArgs {
                 self.align_lateness_ms
             );
         }
+        let unsynchronised_ms = ClockConfig::default().unsynchronised_s * 1e3;
+        if !(self.align_clock_bound_ms >= 0.0 && self.align_clock_bound_ms < unsynchronised_ms) {
+            bail!(
+                "--align-clock-bound-ms {}: expected 0 or more, below {unsynchronised_ms} (beyond \
+                 that a clock is unsynchronised)",
+                self.align_clock_bound_ms
+            );
+        }
         if !self.name.starts_with('/') {
             bail!("--name {:?}: a YARP port prefix starts with /", self.name);
         }
@@ -286,6 +308,13 @@ impl ServeArgs {
             )
             .with_context(|| format!("--camera-cpus {}", self.camera_cpus))?,
             take_over: self.take_over,
+            clock: ClockParams {
+                mode: self.align_clock,
+                config: ClockConfig {
+                    synchronised_s: self.align_clock_bound_ms / 1e3,
+                    ..ClockConfig::default()
+                },
+            },
         })
     }
 }

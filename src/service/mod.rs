@@ -4,6 +4,7 @@
 //! port.
 
 pub mod answers;
+pub mod clocks;
 pub mod cpus;
 pub mod engine;
 pub mod names;

@@ -300,6 +300,7 @@ pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
     for (i, s) in st.streams.iter().enumerate() {
         lines.push(stream_line(i, s, &st.keys));
     }
+    lines.extend(super::clocks::status_lines(st, STREAMS));
     // Sorted once each (the lock on the status is held while this runs).
     let sorted = |v: &std::collections::VecDeque<f64>| {
         let mut v: Vec<f64> = v.iter().copied().collect();

@@ -2,8 +2,11 @@
 //! [`RunWatch`] (shared by the keys task, the MoCap task and the camera thread) before its path,
 //! which is told the verdict and the watch's state. This shell logs what the watch concludes,
 //! keeps `status` in step, and wakes the paths when something changed (a reset, a new run, a
-//! stream re-timed), so held items and the trial under way are dealt with at once.
+//! stream re-timed), so held items and the trial under way are dealt with at once. With its
+//! [`Clocks`], each item placed in the run gives its stream's clock a sample, and under
+//! `--align-clock auto` its time is corrected (or taken from its arrival) before the paths see it.
 
+use super::clocks::Clocks;
 use super::status::Status;
 use crate::align::runs::{
     RunConfig, RunConfigError, RunEvent, RunState, RunStream, RunWatch, Verdict,
@@ -25,6 +28,7 @@ pub struct Runs {
     changed: tokio::sync::watch::Sender<u64>,
     status: Arc<Mutex<Status>>,
     decide_s: f64,
+    clocks: Option<Clocks>,
 }
 
 impl Runs {
@@ -50,7 +54,15 @@ impl Runs {
             changed: tokio::sync::watch::channel(0).0,
             status,
             decide_s: params.decide_s,
+            clocks: None,
         })
+    }
+
+    /// The same watch, estimating (and under `--align-clock auto` correcting) the streams'
+    /// clocks with `clocks`.
+    pub fn with_clocks(mut self, clocks: Clocks) -> Runs {
+        self.clocks = Some(clocks);
+        self
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, RunWatch> {
@@ -69,7 +81,13 @@ impl Runs {
         let mut w = self.lock();
         let verdict = w.observe(stream, envelope, arrival, sender, &mut events);
         self.report(&w, events, arrival);
-        (verdict, w.state())
+        let state = w.state();
+        drop(w);
+        let verdict = match &self.clocks {
+            Some(c) => c.take(stream, verdict, arrival, sender),
+            None => verdict,
+        };
+        (verdict, state)
     }
 
     /// Time passed: decides what is due; the state to sync to.
@@ -109,9 +127,12 @@ impl Runs {
             return;
         }
         let mut st = self.status.lock().unwrap_or_else(|e| e.into_inner());
+        // Clocks to learn again (after the status lock is released: they keep it too).
+        let (mut all_clocks, mut clocks) = (false, Vec::new());
         for e in events {
             match e {
                 RunEvent::NewRun { run, cause } => {
+                    all_clocks = true;
                     tracing::info!(
                         "run {run} begins: {cause}; the service starts over as after a reset \
                          (trials count from 0 again; the trial under way, if any, is skipped \
@@ -140,6 +161,7 @@ impl Runs {
                         tracing::info!("{line}");
                     }
                     st.clock_changed(stream.0, offset);
+                    clocks.push(stream);
                 }
                 RunEvent::DidNotGoBack {
                     stream,
@@ -153,6 +175,7 @@ impl Runs {
                          {offset:+.3} s onto the new run"
                     );
                     st.clock_changed(stream.0, offset);
+                    clocks.push(stream);
                 }
                 RunEvent::SecondTimeline { stream, by, sender } => {
                     let name = w.name(stream);
@@ -168,6 +191,13 @@ impl Runs {
             }
         }
         drop(st);
+        if let Some(c) = &self.clocks {
+            if all_clocks {
+                c.reset();
+            } else {
+                clocks.into_iter().for_each(|s| c.reset_stream(s));
+            }
+        }
         self.changed.send_modify(|v| *v = v.wrapping_add(1));
     }
 }

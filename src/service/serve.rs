@@ -31,6 +31,10 @@
 //!   MoCap path never waits for it. Its input port keeps the newest image when the thread is
 //!   behind (counted: at ten times the nominal rate the flow cannot keep up on one core); MoCap
 //!   frames and key presses are kept in order with back-pressure (every one of them counts).
+//! - Each item placed in the run gives its stream's clock a sample ([`super::clocks`]): offsets
+//!   are estimated, shown in `status` and warned about once per change; under
+//!   `--align-clock auto` an offset stream is corrected and an unsynchronised one aligned by
+//!   arrival.
 //! - Messages that do not decode are counted and logged once per sender, and skipped.
 //! - Every few seconds the name server is asked for the service's ports; when one is missing (the
 //!   server restarted, or a service that took the names over stopped) they are registered again at
@@ -39,6 +43,7 @@
 //!   output's own), as YARP modules copy their input's envelope.
 
 use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
+use super::clocks::{ClockParams, Clocks};
 use super::cpus::{list_text, pin_current_thread, CpuPlan};
 use super::runs::{Runs, CAMERA, KEYS, MOCAP};
 pub use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
@@ -94,6 +99,8 @@ pub struct ServeConfig {
     pub cpus: Option<CpuPlan>,
     /// Register the port names even when ports that still answer hold them (`--take-over`).
     pub take_over: bool,
+    /// The streams' clocks: estimated always, corrected under `--align-clock auto`.
+    pub clock: ClockParams,
 }
 
 impl Default for ServeConfig {
@@ -108,6 +115,7 @@ impl Default for ServeConfig {
             check_registration: Duration::from_secs(2),
             cpus: None,
             take_over: false,
+            clock: ClockParams::default(),
         }
     }
 }
@@ -129,6 +137,9 @@ pub enum ServeError {
     /// The run watch refused its bounds.
     #[error("--align-jump-s / --align-decide-s: {0}")]
     Runs(#[from] crate::align::runs::RunConfigError),
+    /// The clock watch refused its bounds.
+    #[error("--align-clock-bound-ms: {0}")]
+    Clocks(#[from] crate::align::clock::ClockConfigError),
     /// A thread could not be started.
     #[error("starting the {0} thread: {1}")]
     Thread(&'static str, std::io::Error),
@@ -265,11 +276,11 @@ impl Service {
             [keys_in.name(), mocap_in.name(), camera_in.name()],
             now(),
         )));
-        let runs = Arc::new(Runs::new(
-            [keys_in.name(), mocap_in.name(), camera_in.name()],
-            &config.align,
-            status.clone(),
-        )?);
+        let inputs = [keys_in.name(), mocap_in.name(), camera_in.name()];
+        let (clocks, clock_warnings) =
+            Clocks::new(inputs, &config.clock, status.clone(), names.clone())?;
+        let clock_warnings = tokio::spawn(clock_warnings);
+        let runs = Arc::new(Runs::new(inputs, &config.align, status.clone())?.with_clocks(clocks));
         let (control_tx, control_rx) = mpsc::unbounded_channel::<Control>();
         let rpc_port = match rpc {
             Some(hook) => {
@@ -373,7 +384,13 @@ impl Service {
                 answers_thread,
                 camera_thread,
                 camera_stop,
-                tasks: vec![control_forward, watchdog, keys_task, mocap_task],
+                tasks: vec![
+                    control_forward,
+                    watchdog,
+                    keys_task,
+                    mocap_task,
+                    clock_warnings,
+                ],
                 out,
                 keys_in,
                 mocap_in,

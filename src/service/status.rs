@@ -121,6 +121,8 @@ pub struct Status {
     pub inference_ms: VecDeque<f64>,
     /// Loaded models.
     pub models: Vec<String>,
+    /// The streams' clocks (key presses, MoCap, camera): offset, uncertainty, state.
+    pub clocks: [super::clocks::ClockStatus; 3],
 }
 
 impl Status {

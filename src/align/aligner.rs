@@ -184,8 +184,10 @@ fn anomaly(flag: u8) -> &'static str {
              its time; check the sender's clock and Stamp if it keeps happening"
         }
         logged::ARRIVAL_TIMED => {
-            "item without a valid envelope, timed by its arrival (less exact); give the \
-             sender's port a Stamp (setEnvelope) for exact alignment"
+            "item without a valid envelope, or from a clock unsynchronised under \
+             --align-clock auto (see the clock warning), timed by its arrival (less exact); \
+             for exact alignment give the sender's port a Stamp (setEnvelope), or synchronise \
+             its clock"
         }
         _ => {
             "buffer full: items released before their time, so order across streams may \

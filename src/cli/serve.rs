@@ -530,6 +530,28 @@ mod tests {
     }
 
     #[test]
+    fn align_clock_defaults_to_off_and_its_bound_is_checked() {
+        let config = parse(&[]).config().unwrap();
+        assert_eq!(config.clock.mode, AlignClock::Off);
+        assert_eq!(config.clock.config.synchronised_s, 0.05);
+        let auto = parse(&["--align-clock", "auto", "--align-clock-bound-ms", "20"])
+            .config()
+            .unwrap();
+        assert_eq!(auto.clock.mode, AlignClock::Auto);
+        assert!((auto.clock.config.synchronised_s - 0.02).abs() < 1e-12);
+        for bad in ["-1", "2000", "NaN"] {
+            let flag = format!("--align-clock-bound-ms={bad}");
+            let e = parse(&[&flag]).config().unwrap_err();
+            assert!(e.to_string().contains("--align-clock-bound-ms"), "{e}");
+        }
+        let refused = ServeCli::try_parse_from(["serve", "--align-clock", "on"]).unwrap_err();
+        assert!(
+            refused.to_string().contains("expected off or auto"),
+            "{refused}"
+        );
+    }
+
+    #[test]
     fn the_flow_defaults_to_farneback_and_reaches_the_camera_path() {
         let config = parse(&[]).config().unwrap();
         assert_eq!(config.camera.flow.method, FlowMethod::Farneback);
@@ -555,6 +577,8 @@ mod tests {
                     "/p"
                 } else if long == "flow" {
                     "dis"
+                } else if long == "align-clock" {
+                    "auto"
                 } else {
                     "3"
                 }

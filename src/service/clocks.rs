@@ -5,9 +5,8 @@
 //! `status` shows each stream's offset, uncertainty and state.
 
 use super::status::Status;
-use crate::align::clock::{
-    ClockChange, ClockConfig, ClockConfigError, ClockState, ClockWatch, Estimate,
-};
+pub use super::status::{ClockStatus, Timed};
+use crate::align::clock::{ClockChange, ClockConfig, ClockConfigError, ClockState, ClockWatch};
 use crate::align::runs::Verdict;
 use crate::align::StreamId;
 use std::collections::HashMap;
@@ -55,33 +54,6 @@ pub struct ClockParams {
     pub mode: AlignClock,
     /// The estimator's window and bounds.
     pub config: ClockConfig,
-}
-
-/// How a stream's items are timed for alignment now.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Timed {
-    /// By their envelopes as they come.
-    #[default]
-    Envelope,
-    /// By their envelopes plus the offset estimate.
-    Corrected,
-    /// By their arrival.
-    Arrival,
-}
-
-/// One stream's clock, for `status`.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct ClockStatus {
-    /// Its state.
-    pub state: ClockState,
-    /// The estimate (`None` before its first message).
-    pub estimate: Option<Estimate>,
-    /// How its items are timed.
-    pub timed: Timed,
-    /// The sender of its newest message.
-    pub sender: String,
-    /// The sender's host as the name server has it (empty until asked).
-    pub host: String,
 }
 
 /// A state change for the warning task.

@@ -122,7 +122,7 @@ pub struct Status {
     /// Loaded models.
     pub models: Vec<String>,
     /// The streams' clocks (key presses, MoCap, camera): offset, uncertainty, state.
-    pub clocks: [super::clocks::ClockStatus; 3],
+    pub clocks: [ClockStatus; 3],
 }
 
 impl Status {
@@ -216,4 +216,31 @@ impl Status {
             s.offset_s = offset;
         }
     }
+}
+
+/// How a stream's items are timed for alignment now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Timed {
+    /// By their envelopes as they come.
+    #[default]
+    Envelope,
+    /// By their envelopes plus the offset estimate.
+    Corrected,
+    /// By their arrival.
+    Arrival,
+}
+
+/// One stream's clock, for `status`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ClockStatus {
+    /// Its state.
+    pub state: crate::align::clock::ClockState,
+    /// The estimate (`None` before its first message).
+    pub estimate: Option<crate::align::clock::Estimate>,
+    /// How its items are timed.
+    pub timed: Timed,
+    /// The sender of its newest message.
+    pub sender: String,
+    /// The sender's host as the name server has it (empty until asked).
+    pub host: String,
 }

@@ -10,9 +10,9 @@ use careful::align::clock::ClockState;
 use careful::experiment::protocol::Protocol;
 use careful::infer::Models;
 use careful::service::answers::{AnswerSource, Stage};
-use careful::service::clocks::{AlignClock, Timed};
+use careful::service::clocks::{AlignClock, ClockStatus, Timed};
 use careful::service::engine::ModelEngine;
-use careful::service::serve::{ServeConfig, Service, Status};
+use careful::service::serve::{Control, ServeConfig, Service, Status};
 use careful::service::wire::{self, Prediction};
 use careful::session::dumper::{DumpFolder, Payload};
 use careful::session::format::SessionFile;
@@ -114,6 +114,8 @@ struct Outcome {
     finals: Vec<Prediction>,
     skipped: usize,
     status: Status,
+    /// The MoCap clock's status after a `reset` at the end.
+    after_reset: ClockStatus,
 }
 
 /// Plays the session as live sources would, the MoCap host's clock `mocap_ahead` seconds ahead
@@ -195,6 +197,18 @@ fn play(subject: &Path, prefix: &str, mode: AlignClock, mocap_ahead: f64) -> Out
         let status = service.status.lock().unwrap().clone();
         let lines = careful::service::rpc::status_lines(&status, now());
         eprintln!("{prefix} status:\n  {}", lines.join("\n  "));
+        // `reset` (as the rpc call sends it): every clock is learnt again. The wait is bounded
+        // in count; what is asserted is the state, not how soon.
+        service.control().send(Control::Reset).unwrap();
+        let mut after_reset = None;
+        for _ in 0..200 {
+            let st = service.status.lock().unwrap().clone();
+            if st.run.resets == 1 {
+                after_reset = Some(st.clocks[1].clone());
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
         sink.close(Duration::from_secs(5)).await.unwrap();
         service.stop();
         service.wait().await;
@@ -234,6 +248,7 @@ fn play(subject: &Path, prefix: &str, mode: AlignClock, mocap_ahead: f64) -> Out
             finals,
             skipped,
             status,
+            after_reset: after_reset.expect("the reset reached the run watch"),
         }
     })
 }
@@ -347,6 +362,8 @@ fn a_mocap_clock_3_h_ahead_is_unsynchronised_and_aligned_by_arrival() {
     ]);
     assert_eq!(warned.len(), 1, "{warned:?}");
     assert!(warned[0].contains("unsynchronised") && warned[0].contains("by their arrival"));
+    // Until told otherwise: after `reset` the clock is learnt again, nothing remembered.
+    assert_eq!(run.after_reset, ClockStatus::default());
     // Aligned by arrival, the trials are still answered (the key presses are on this host's
     // clock, so arrival is the right time base for the frames, to a loopback delay).
     assert!(run.finals.len() >= 2, "{} finals", run.finals.len());

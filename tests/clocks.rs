@@ -331,6 +331,37 @@ fn a_mocap_clock_250_ms_ahead_is_warned_once_and_corrected_under_auto() {
     // 10 ms MoCap frame either way is allowed for a detector decision on the other frame).
     same_answers(&base, &ahead, 0.025);
     assert_eq!(ahead.skipped, base.skipped);
+
+    // By default (`off`) the same source is warned about but not corrected: its frames are
+    // placed 250 ms late against the key presses, and the transports it reports are 250 ms off
+    // those of the run without the offset (what the comparison above would have caught).
+    let off = play(&subject, "/clk250off", AlignClock::Off, 0.25);
+    let c = &off.status.clocks[1];
+    assert_eq!(
+        (c.state, c.timed),
+        (ClockState::Offset, Timed::Envelope),
+        "{c:?}"
+    );
+    let warned = log_lines(&["WARN", "/clk250off/mocap:i: the clock of"]);
+    assert_eq!(warned.len(), 1, "{warned:?}");
+    assert!(
+        warned[0].contains("run with --align-clock auto"),
+        "{warned:?}"
+    );
+    let mut compared = 0;
+    for o in &off.finals {
+        let Some(b) = base.finals.iter().find(|b| b.trial == o.trial) else {
+            continue;
+        };
+        let shift = o.transport_start - b.transport_start;
+        eprintln!(
+            "trial {}: uncorrected, the transport starts {shift:+.3} s off",
+            o.trial
+        );
+        assert!((shift - 0.25).abs() < 0.025, "{o:?} vs {b:?}");
+        compared += 1;
+    }
+    assert!(compared >= 1, "no trial answered in both runs");
 }
 
 #[test]

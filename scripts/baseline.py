@@ -14,9 +14,18 @@ the peak as a fraction of the duration, the mean speed over the first fifth of t
 lift-off, where the synthetic weight effect lives), the mean log curvature and the peak angular
 velocity.
 
+With `--prefix` it learns on prefixes instead (issue 16): for every k, a logistic regression on
+twelve summaries of the first k frames (`PREFIX_FEATURE_NAMES`: elapsed time, mean, peak and current
+speed, the speed's last change, where the peak was, path length, mean and current log curvature,
+mean and peak log angular velocity, current over peak speed), fitted on the training transports
+that last at least k frames (those that still give an answer after k frames), LOSO. It prints the
+accuracy after 10 … 100 % of each transport and after 100 ms, 200 ms, … from its start (a transport
+that has ended by then answers with the nine-number model above, as the service's final answer
+would). `scripts/train.py` draws the networks' curves against these.
+
 It needs only NumPy (present in both the service's and the training venv):
 
-    python scripts/baseline.py DATASET_DIR [--source mocap|flow] [--json OUT.json] [--l2 1.0]
+    python scripts/baseline.py DATASET_DIR [--source mocap|flow] [--prefix] [--json OUT.json] [--l2 1.0]
 
 Why it exists: a synthetic experiment on which this baseline beats the paper's deep models by far
 (weight 54-62 %, carefulness 88-95 % on the real data) is easier than the real one; the synthetic
@@ -132,6 +141,122 @@ def loso(x: np.ndarray, y: np.ndarray, subject: np.ndarray, l2: float) -> dict:
 
 SOURCES = ("mocap", "flow")
 
+PREFIX_FEATURE_NAMES = [
+    "elapsed_s",
+    "mean_speed",
+    "peak_speed",
+    "current_speed",
+    "speed_change",
+    "peak_fraction",
+    "path_length",
+    "mean_log_curvature",
+    "current_log_curvature",
+    "mean_log_angular_velocity",
+    "peak_log_angular_velocity",
+    "current_over_peak",
+]
+MIN_PREFIX_ROWS = 20  # fewer training transports of a k than this: the previous k's model answers
+
+
+def prefix_features(padded: np.ndarray, n: np.ndarray, k: int) -> np.ndarray:
+    """The twelve summaries of the first min(k, n) frames of each row (`padded` N × T × 4, `n` the
+    rows' frames): N × 12, in `PREFIX_FEATURE_NAMES` order."""
+    padded = np.asarray(padded, np.float64)
+    n = np.asarray(n, np.int64)
+    kk = np.minimum(k, n)
+    if np.any(kk < 1):
+        bad = int(np.flatnonzero(kk < 1)[0])
+        raise ValueError(f"row {bad}: no frame to summarise")
+    seen = np.arange(padded.shape[1])[None, :] < kk[:, None]
+    speed = np.where(seen, padded[:, :, 0], 0.0)
+    log_curv = np.where(seen, np.log1p(np.maximum(padded[:, :, 1], 0.0)), 0.0)
+    log_omega = np.where(seen, np.log1p(np.maximum(padded[:, :, 3], 0.0)), 0.0)
+    r = np.arange(len(n))
+    last = kk - 1
+    current = speed[r, last]
+    peak = speed.max(axis=1)
+    return np.column_stack(
+        [
+            kk / RATE_HZ,
+            speed.sum(axis=1) / kk,
+            peak,
+            current,
+            current - speed[r, np.maximum(last - 1, 0)],
+            speed.argmax(axis=1) / np.maximum(kk - 1, 1),
+            speed.sum(axis=1) / RATE_HZ,
+            log_curv.sum(axis=1) / kk,
+            log_curv[r, last],
+            log_omega.sum(axis=1) / kk,
+            log_omega.max(axis=1),
+            current / np.maximum(peak, 1e-9),
+        ]
+    )
+
+
+def _fit_standardised(x: np.ndarray, y: np.ndarray, l2: float):
+    mean = x.mean(axis=0)
+    std = x.std(axis=0)
+    std[std == 0] = 1.0
+    return mean, std, fit_logistic((x - mean) / std, y, l2)
+
+
+def _probability(model, x: np.ndarray) -> np.ndarray:
+    mean, std, w = model
+    z = ((x - mean) / std) @ w[:-1] + w[-1]
+    return 1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))
+
+
+def prefix_loso(padded: np.ndarray, n: np.ndarray, y: np.ndarray, subject: np.ndarray, l2: float = 1.0,
+                subjects=None) -> tuple:
+    """Leave-one-subject-out prefix baseline. Returns (P after k frames, N × T with NaN past each row's
+    length; P of the whole transport from the nine summary numbers, N) for the rows of the held-out
+    `subjects` (default all); other rows stay NaN."""
+    padded = np.asarray(padded, np.float64)
+    n = np.asarray(n, np.int64)
+    y = np.asarray(y, int)
+    t = padded.shape[1]
+    prefix = np.full((len(n), t), np.nan)
+    final = np.full(len(n), np.nan)
+    feats = {k: prefix_features(padded, n, k) for k in range(1, int(n.max()) + 1)}
+    whole = summary_features(padded, np.arange(t)[None, :] < n[:, None])
+    for s in (np.unique(subject) if subjects is None else subjects):
+        test = subject == s
+        train = ~test
+        if not test.any() or len(np.unique(y[train])) < 2:
+            continue
+        model = None
+        for k in range(1, int(n[test].max()) + 1):
+            fit = train & (n >= k)
+            if fit.sum() >= MIN_PREFIX_ROWS and len(np.unique(y[fit])) == 2:
+                model = _fit_standardised(feats[k][fit], y[fit], l2)
+            ask = test & (n >= k)
+            if model is not None and ask.any():
+                prefix[ask, k - 1] = _probability(model, feats[k][ask])
+        final[test] = _probability(_fit_standardised(whole[train], y[train], l2), whole[test])
+    return prefix, final
+
+
+def prefix_curves(prefix: np.ndarray, final: np.ndarray, n: np.ndarray, y: np.ndarray, subject: np.ndarray,
+                  fractions=None, ms=None) -> dict:
+    """Accuracy (mean over held-out subjects) after each fraction of the transports (ceil(f · n) frames)
+    and after each time from their start (floor(ms · 22 / 1000) frames; an ended transport answers
+    with `final`)."""
+    fractions = [round(0.1 * i, 1) for i in range(1, 11)] if fractions is None else fractions
+    ms = list(range(100, int(np.ceil(n.max() / RATE_HZ * 10)) * 100 + 1, 100)) if ms is None else ms
+    held = [s for s in np.unique(subject) if not np.all(np.isnan(final[subject == s]))]
+    r = np.arange(len(n))
+    by_fraction, by_ms = [], []
+    for f in fractions:
+        k = np.maximum(1, np.ceil(f * n - 1e-9).astype(np.int64))
+        right = (prefix[r, np.minimum(k, n) - 1] >= 0.5).astype(int) == y
+        by_fraction.append([f, float(np.mean([right[subject == s].mean() for s in held]))])
+    for m in ms:
+        k = max(1, int(np.floor(m * RATE_HZ / 1000.0 + 1e-9)))
+        p = np.where(n >= k, prefix[r, np.minimum(k, n) - 1], final)
+        right = (p >= 0.5).astype(int) == y
+        by_ms.append([m, float(np.mean([right[subject == s].mean() for s in held]))])
+    return {"accuracy_by_fraction": by_fraction, "accuracy_by_ms": by_ms}
+
 
 def load(dataset_dir: Path, source: str = "mocap") -> dict:
     """The arrays of `dataset.npz` that the baseline uses (rows with a transport of `source` only)."""
@@ -150,6 +275,7 @@ def load(dataset_dir: Path, source: str = "mocap") -> dict:
         return {
             "padded": z[f"{source}_padded"][ok],
             "mask": z[f"{source}_mask"][ok],
+            "frames": z[f"{source}_mask"][ok].sum(axis=1).astype(np.int64),
             "careful": z["careful"][ok].astype(int),
             "heavy": z["heavy"][ok].astype(int),
             "subject": z["subject"][ok].astype(int),
@@ -175,6 +301,30 @@ def evaluate(data: dict, l2: float = 1.0) -> dict:
     return out
 
 
+def evaluate_prefix(data: dict, l2: float = 1.0) -> dict:
+    """The prefix baseline's curves for both tasks."""
+    out = {"rows": int(len(data["frames"])), "subjects": int(len(np.unique(data["subject"]))),
+           "features": PREFIX_FEATURE_NAMES, "l2": l2}
+    if np.any(data["frames"] < 2):
+        bad = int(np.flatnonzero(data["frames"] < 2)[0])
+        raise ValueError(f"row {bad}: {int(data['frames'][bad])} real frame(s), a transport needs at least 2")
+    for task in TASKS:
+        prefix, final = prefix_loso(data["padded"], data["frames"], data[task], data["subject"], l2)
+        out[task] = prefix_curves(prefix, final, data["frames"], data[task], data["subject"])
+    return out
+
+
+def print_prefix(result: dict) -> None:
+    """The prefix curves as two lines per task."""
+    print(f"{result['rows']} {result['source']} transports, {result['subjects']} subjects; logistic regression "
+          f"(L2 {result['l2']}) per k on {len(PREFIX_FEATURE_NAMES)} summaries of the first k frames, "
+          "leave-one-subject-out, test accuracy (mean over folds)")
+    for task, label in (("careful", "carefulness"), ("heavy", "weight")):
+        r = result[task]
+        print(f"  {label} by fraction: " + ", ".join(f"{int(100 * f)} % {100 * a:.1f}" for f, a in r["accuracy_by_fraction"]))
+        print(f"  {label} by time:     " + ", ".join(f"{m} ms {100 * a:.1f}" for m, a in r["accuracy_by_ms"][:25]))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder with dataset.npz")
@@ -182,16 +332,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--l2", type=float, default=1.0, help="L2 penalty on the standardised weights (default 1)")
     ap.add_argument("--source", choices=SOURCES, default="mocap",
                     help="the features of which source (default mocap; flow: the camera's optical flow)")
+    ap.add_argument("--prefix", action="store_true",
+                    help="learn on prefixes: the accuracy after each part of the transports (see above)")
     args = ap.parse_args(argv)
     if not args.l2 >= 0:
         ap.error("--l2 must be ≥ 0")
     try:
         data = load(args.dataset, args.source)
-        result = evaluate(data, args.l2)
+        result = evaluate_prefix(data, args.l2) if args.prefix else evaluate(data, args.l2)
         result["source"] = args.source
     except (OSError, KeyError, ValueError) as e:
         print(f"baseline: {e}", file=sys.stderr)
         return 1
+    if args.prefix:
+        print_prefix(result)
+        if args.json:
+            args.json.write_text(json.dumps(result, indent=1) + "\n")
+        return 0
     print(f"{result['rows']} {args.source} transports, {result['subjects']} subjects; logistic regression (L2 {args.l2}) on "
           f"{len(FEATURE_NAMES)} summary numbers, leave-one-subject-out, test accuracy mean ± std over folds")
     for key, label in (("careful", "carefulness"), ("heavy", "weight"), ("heavy_scale_to_shelf", "weight, scale→shelf")):

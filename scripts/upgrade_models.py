@@ -4,9 +4,9 @@
     scripts/upgrade_models.py models/
 
 No retraining: the weights and every other node are kept. For each `*.json` card it
-- gives an LSTM graph without them its recurrent state as inputs and outputs (`train.add_lstm_state`),
-- rewrites Log(1 + x) in the normalisation to the exact form of `train.log1p_exact`
-  (`train.exact_log1p_graph`; ONNX Runtime then agrees with PyTorch to ~1e-7 instead of ~1e-5),
+- gives an LSTM graph without them its recurrent state as inputs and outputs (`export.add_lstm_state`),
+- rewrites Log(1 + x) in the normalisation to the exact form of `models.log1p_exact`
+  (`export.exact_log1p_graph`; ONNX Runtime then agrees with PyTorch to ~1e-7 instead of ~1e-5),
 - checks the result: the contract's inputs and outputs, the card's parity vectors (PyTorch's
   probabilities, zero initial state) within the card's tolerance, and for an LSTM the sequence fed
   in pieces against one call,
@@ -15,6 +15,7 @@ No retraining: the weights and every other node are kept. For each `*.json` card
 Needs the training environment (`scripts/setup.sh --train`; `$CAREFUL_TRAIN_PYTHON`).
 """
 
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -22,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import train  # noqa: E402
+from careful_train import export as X  # noqa: E402
+from careful_train.common import TrainError  # noqa: E402
 
 
 def parity_cases(path: Path) -> tuple:
@@ -36,13 +38,13 @@ def parity_cases(path: Path) -> tuple:
 
 
 def check_parity(onnx_bytes: bytes, cases: list, tolerance: float, where: Path) -> float:
-    sess = train.ort_session(onnx_bytes)
+    sess = X.ort_session(onnx_bytes)
     worst = 0.0
     for name, inputs, want in cases:
-        got = sess.run(["probabilities"], train.with_zero_state(sess, inputs))[0]
+        got = sess.run(["probabilities"], X.with_zero_state(sess, inputs))[0]
         diff = float(np.max(np.abs(got - want)))
         if diff > tolerance:
-            raise train.TrainError(f"{where}: case {name}: the upgraded graph differs from PyTorch by {diff:.3g}")
+            raise TrainError(f"{where}: case {name}: the upgraded graph differs from PyTorch by {diff:.3g}")
         worst = max(worst, diff)
     return worst
 
@@ -53,19 +55,21 @@ def upgrade(models: Path) -> int:
         if card_path.name.endswith(".parity.json"):
             continue
         card = json.loads(card_path.read_text())
+        if card.get("kind") == "fusion":
+            continue  # a fusion card has no graph
         onnx_path = card_path.with_name(card["file"])
         data = original = onnx_path.read_bytes()
         what = []
         if card.get("kind") == "lstm" and card["input"]["names"] == ["features", "mask"]:
-            data = train.add_lstm_state(data)
-            card["input"]["names"] = ["features", "mask"] + train.LSTM_STATE_INPUTS
+            data = X.add_lstm_state(data)
+            card["input"]["names"] = ["features", "mask"] + X.LSTM_STATE_INPUTS
             what.append("state inputs added")
-        data, logs = train.exact_log1p_graph(data)
+        data, logs = X.exact_log1p_graph(data)
         if logs:
             what.append(f"{logs} Log(1 + x) made exact")
         if not what:
             continue
-        train.check_onnx_graph(data, card["kind"])
+        X.check_onnx_graph(data, card["kind"])
         parity = card_path.with_name(card_path.stem + ".parity.json")
         cases, tolerance = parity_cases(parity)
         worst = check_parity(data, cases, tolerance, parity)
@@ -73,10 +77,10 @@ def upgrade(models: Path) -> int:
         pieces = ""
         if card["kind"] == "lstm":
             longest = max((c[1]["features"] for c in cases if c[0].endswith("_unpadded")), key=lambda x: x.shape[1])
-            pieces = f", in pieces {train.check_lstm_steps(data, longest):.2g}"
-        card["onnx_sha256"] = train.hashlib.sha256(data).hexdigest()
-        train.atomic_write(onnx_path, data)
-        train.atomic_write(card_path, (json.dumps(card, indent=1) + "\n").encode())
+            pieces = f", in pieces {X.check_lstm_steps(data, longest):.2g}"
+        card["onnx_sha256"] = hashlib.sha256(data).hexdigest()
+        X.atomic_write(onnx_path, data)
+        X.atomic_write(card_path, (json.dumps(card, indent=1) + "\n").encode())
         print(f"{card_path.name}: {', '.join(what)}; parity {before:.2g} -> {worst:.2g}{pieces}")
         done += 1
     return done
@@ -89,7 +93,7 @@ def main(argv=None) -> int:
         return 2
     try:
         n = upgrade(Path(args[0]))
-    except (train.TrainError, OSError, KeyError, ValueError) as e:
+    except (TrainError, OSError, KeyError, ValueError) as e:
         print(f"upgrade_models: {e}", file=sys.stderr)
         return 1
     print(f"{n} model(s) upgraded")

@@ -110,6 +110,56 @@ class Loso(unittest.TestCase):
         self.assertLess(abs(r["careful"]["test_mean"] - 50.0), 10.0, r["careful"])
 
 
+class Prefix(unittest.TestCase):
+    def test_prefix_numbers_of_a_known_transport(self):
+        rows = transport(22, 1000.0, 0.5)[None]
+        s = rows[0, :22, 0].astype(np.float64)
+        for k in (1, 5, 22, 40):  # 40: past the end, the whole transport
+            f = dict(zip(B.PREFIX_FEATURE_NAMES, B.prefix_features(rows, np.array([22]), k)[0]))
+            kk = min(k, 22)
+            seen = s[:kk]
+            self.assertAlmostEqual(f["elapsed_s"], kk / 22.0)
+            self.assertAlmostEqual(f["mean_speed"], seen.mean(), places=3)
+            self.assertAlmostEqual(f["peak_speed"], seen.max(), places=3)
+            self.assertAlmostEqual(f["current_speed"], seen[-1], places=3)
+            self.assertAlmostEqual(f["speed_change"], seen[-1] - seen[max(kk - 2, 0)], places=3)
+            self.assertAlmostEqual(f["path_length"], seen.sum() / 22.0, places=3)
+            self.assertAlmostEqual(f["mean_log_curvature"], np.log1p(0.001), places=6)
+            self.assertAlmostEqual(f["current_over_peak"], seen[-1] / seen.max(), places=6)
+
+    def test_prefix_baseline_answers_from_the_first_frames_when_they_carry_the_class(self):
+        # Carefulness sets the first frames' speed (slow starts), weight is a coin toss.
+        rng = np.random.default_rng(8)
+        data = made_up(6, 30, rng, careful_sets_duration=False, heavy_random=True)
+        for i, c in enumerate(data["careful"]):
+            data["padded"][i, :3, 0] = (20.0 if c else 60.0) * rng.uniform(0.9, 1.1, 3)
+        n = data["mask"].sum(axis=1)
+        prefix, final = B.prefix_loso(data["padded"], n, data["careful"], data["subject"])
+        self.assertFalse(np.isnan(prefix[:, 0]).any())
+        self.assertTrue(np.isnan(prefix[np.arange(len(n)), n]).all())  # nothing past each row's end
+        curves = B.prefix_curves(prefix, final, n, data["careful"], data["subject"])
+        by_fraction = dict(curves["accuracy_by_fraction"])
+        self.assertEqual(by_fraction[0.1], 1.0)
+        self.assertEqual(dict(curves["accuracy_by_ms"])[100], 1.0)
+        # Once every transport has ended, the nine-number model answers (the duration: all right).
+        both = made_up(6, 30, rng, careful_sets_duration=True, heavy_random=True)
+        nb = both["mask"].sum(axis=1)
+        p2, f2 = B.prefix_loso(both["padded"], nb, both["careful"], both["subject"])
+        self.assertEqual(B.prefix_curves(p2, f2, nb, both["careful"], both["subject"], ms=[5000])["accuracy_by_ms"],
+                         [[5000, 1.0]])
+        prefix, final = B.prefix_loso(data["padded"], n, data["heavy"], data["subject"])
+        chance = B.prefix_curves(prefix, final, n, data["heavy"], data["subject"])
+        self.assertLess(abs(dict(chance["accuracy_by_fraction"])[0.5] - 0.5), 0.15)
+
+    def test_only_the_asked_subjects_are_held_out(self):
+        rng = np.random.default_rng(9)
+        data = made_up(4, 12, rng, careful_sets_duration=True, heavy_random=True)
+        n = data["mask"].sum(axis=1)
+        prefix, final = B.prefix_loso(data["padded"], n, data["careful"], data["subject"], subjects=[2])
+        self.assertFalse(np.isnan(final[data["subject"] == 2]).any())
+        self.assertTrue(np.isnan(final[data["subject"] != 2]).all())
+
+
 def write_dataset(d: Path, mocap: dict, flow: dict | None = None, flow_ok: np.ndarray | None = None) -> None:
     """A `dataset.npz` in `d` with `mocap`'s rows and labels, and `flow`'s transports when given
     (all rows usable unless `flow_ok` says otherwise)."""
@@ -137,6 +187,22 @@ class Command(unittest.TestCase):
             got = json.loads((d / "b.json").read_text())
             self.assertEqual(got["rows"], 80)
             self.assertEqual(got["careful"]["test_mean"], 100.0)
+
+    def test_prefix_mode_prints_both_curves_and_writes_json(self):
+        rng = np.random.default_rng(5)
+        data = made_up(4, 20, rng, careful_sets_duration=True, heavy_random=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            write_dataset(d, data)
+            out = io.StringIO()
+            with redirect_stdout(out):
+                self.assertEqual(B.main([str(d), "--prefix", "--json", str(d / "p.json")]), 0)
+            self.assertIn("carefulness by fraction", out.getvalue())
+            got = json.loads((d / "p.json").read_text())
+            self.assertEqual([f for f, _ in got["careful"]["accuracy_by_fraction"]][-1], 1.0)
+            # 100 ms steps up to the longest transport (46 frames: 2.1 s).
+            self.assertEqual([m for m, _ in got["careful"]["accuracy_by_ms"]], list(range(100, 2101, 100)))
+            self.assertTrue(all(0.0 <= a <= 1.0 for _, a in got["heavy"]["accuracy_by_ms"]))
 
     def test_the_flow_source_reads_the_flow_arrays_and_only_those(self):
         rng = np.random.default_rng(6)

@@ -4,7 +4,8 @@ package next to this file; `train.py --help` and docs/models.md say what it writ
 
     scripts/train.py DATASET_DIR --out DIR [--quick] [--seed N] [--threads N] [--jobs N] [--no-publish]
                      [--folds N] [--analyses KEY,...] [--sources SRC,...] [--export SRC,...]
-                     [--also-evaluate DIR ...] [--note TEXT] [--reports-subdir NAME]
+                     [--also-evaluate DIR ...] [--reuse-loso FILE] [--note TEXT]
+                     [--reports-subdir NAME]
 """
 import sys
 from pathlib import Path

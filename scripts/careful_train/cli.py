@@ -4,7 +4,7 @@ the contract).
 
     scripts/train.py DATASET_DIR --out DIR [--quick] [--seed N] [--threads N] [--jobs N] [--no-publish]
                      [--folds N] [--analyses KEY,...] [--sources SRC,...] [--export SRC,...]
-                     [--also-evaluate DIR ...] [--note TEXT] [--reports-subdir NAME]
+                     [--also-evaluate DIR ...] [--reuse-loso FILE] [--note TEXT] [--reports-subdir NAME]
 
 DATASET_DIR holds `dataset.npz` and `dataset.json` as `careful dataset` writes them. Into DIR go
 `models/` (per task, source and kind: `NAME.onnx`, its card `NAME.json`, and `NAME.parity.json`, the
@@ -15,7 +15,9 @@ both sources, the fusion cards `<task>-fused[-<flow>].json`) and `reports/` (Mar
 epochs, a subset of the rows; it still exports, checks and writes everything (never publishes).
 `--also-evaluate DIR` has each LOSO fold's model answer the held-out subject's transports of another
 dataset of the same sessions too (e.g. `careful dataset --bounds online`, the bounds the service sees),
-and the report says how its answers hold there.
+and the report says how its answers hold there. Every run saves its folds' answers in `DIR/loso.pickle`;
+`--reuse-loso DIR/loso.pickle` measures, exports and reports from them again without training the
+folds (the final models are trained again).
 
 PyTorch is for training only: install it with `scripts/setup.sh --train` (the service and the demo run
 the exported models through ONNX Runtime and never need it).
@@ -79,6 +81,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--also-evaluate", action="append", default=[], metavar="DATASET_DIR",
                    help="another dataset of the same sessions (e.g. `careful dataset --bounds online`) whose "
                         "held-out transports each LOSO fold model answers too, for the report; repeatable")
+    p.add_argument("--reuse-loso", metavar="FILE",
+                   help="measure and export from the fold answers an earlier run saved (its DIR/loso.pickle: "
+                        "same dataset, options and code settings) instead of training the folds again")
     p.add_argument("--note", help="added to the cards' training.note and the report (e.g. the data's "
                                   "calibration status)")
     p.add_argument("--reports-subdir", metavar="NAME",

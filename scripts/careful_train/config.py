@@ -32,6 +32,10 @@ class Config:
     # The model for every moment (recipe `lstm`): its own early stopping and validation split.
     every_frame_patience: int = 15
     every_frame_dropout: float = 0.2
+    # Faster than the paper's 1e-3: the first frames' answers hang on small differences of the
+    # (globally standardised) inputs, which need large input weights; at 1e-3 the network had not
+    # even fitted its training transports' first frames when the later ones stopped improving.
+    every_frame_learning_rate: float = 3e-3
     # The loss after every frame: (1 - w) of it spread over the transport's frames (1/n each), w on
     # its last frame, the answer the paper trains alone (without it, the last frames' answers, where
     # the movement ends, were the least accurate).
@@ -49,11 +53,16 @@ class Config:
         if recipe is not None and recipe.objective == "every_frame":
             out["patience"] = self.every_frame_patience
             out["dropout"] = self.every_frame_dropout
+            out["learning_rate"] = self.every_frame_learning_rate
             del out["validation_fraction"]
             out.update(validation_subjects=self.validation_subjects, last_frame_weight=self.last_frame_weight,
                        early_stopping="validation Brier score of the answers after every frame",
                        head_reads_current_frame=True)
         return out
+
+    def learning_rate_for(self, recipe: "Recipe") -> float:
+        """Adam's learning rate for the recipe."""
+        return self.every_frame_learning_rate if recipe.objective == "every_frame" else self.learning_rate
 
     def patience_for(self, recipe: "Recipe") -> int:
         """Epochs without a better validation loss before training stops."""

@@ -165,7 +165,7 @@ def fit_model(recipe: Recipe, inp: Inputs, y: np.ndarray, fit_rows: np.ndarray, 
                                     recipe.transforms)
     torch.manual_seed(seed)
     model = build_model(recipe.kind, cfg, mean, std, recipe.transforms, recipe.objective == "every_frame")
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate_for(recipe))
     gen = np.random.default_rng(seed)
     y_t = torch.from_numpy(y.astype(np.int64))
     epoch_fn = _epoch_final if recipe.objective == "final" else _epoch_every_frame

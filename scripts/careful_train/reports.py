@@ -234,7 +234,8 @@ def write_reports(out: Path, ds: Dataset, cfg: Config, summary: dict, results: d
     for a in ANALYSES:
         L.append(f"## {a.title}\n")
         if not any((a.key, source, r.key) in summary for source in SOURCES for r in RECIPES):
-            L.append("Not run (`--analyses`).\n")
+            L.append("Not in this run (`--analyses`); `reports/mocap-other-analyses/` holds the paper's other "
+                     "analyses of the MoCap experiment.\n")
             continue
         L.append("| model | source | folds | train | test | paper (test) |")
         L.append("|---|---|---|---|---|---|")
@@ -262,7 +263,7 @@ def write_reports(out: Path, ds: Dataset, cfg: Config, summary: dict, results: d
     if mo.partial:
         L.append("## Answers during the movement\n")
         L.append("The partial answers are the LSTM's (every moment) after each frame, calibrated per bucket of k "
-                 f"(frames_max {', '.join(str(b) for b in FRAME_BUCKETS)}) with Platt scaling fitted on the "
+                 f"(frames_max {', '.join(str(b) for b in FRAME_BUCKETS[:-1])} and the rest) with Platt scaling fitted on the "
                  "validation folds; on test each held-out subject is calibrated with a fit without it. "
                  "Baseline: `scripts/baseline.py --prefix`, a logistic regression per k on twelve summaries of "
                  "the frames so far, LOSO. Before: the paper's LSTM (loss at the end only), uncalibrated, as "

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 import time
 from pathlib import Path
 
@@ -162,6 +163,36 @@ def before_curves(ds: Dataset, a, source: str, results: dict) -> dict | None:
             "accuracy_by_ms": E.accuracy_by_ms([(f.prefix_p, f.n, f.y, f.p) for f in per], int(test.n.max()))}
 
 
+LOSO_FORMAT = 1
+
+
+def save_loso(path: Path, ds: Dataset, others: list, cfg: Config, jobs: list, answers: list):
+    """Every LOSO fold's answers (and learning curves), so that `--reuse-loso` can measure and export
+    again without training the folds again."""
+    doc = {"format": LOSO_FORMAT, "dataset_sha256": ds.sha256, "others": {n: o.sha256 for n, o in others},
+           "config": dataclasses.asdict(cfg), "jobs": [j[:3] for j in jobs], "answers": answers}
+    atomic_write(path, pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def reused_loso(path: Path, ds: Dataset, others: list, cfg: Config, jobs: list) -> list:
+    """The fold answers a run saved (`DIR/loso.pickle`), if they are this run's: the same dataset,
+    the same other datasets, the same settings and the same jobs; a clear error otherwise. Only
+    files this training wrote belong here (a pickle runs code when loaded)."""
+    try:
+        doc = pickle.loads(path.read_bytes())
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError) as e:
+        raise TrainError(f"--reuse-loso {path}: cannot be read ({e})") from e
+    if not isinstance(doc, dict) or doc.get("format") != LOSO_FORMAT:
+        raise TrainError(f"--reuse-loso {path}: not a loso.pickle written by this train.py")
+    want = {"dataset_sha256": ds.sha256, "others": {n: o.sha256 for n, o in others},
+            "config": dataclasses.asdict(cfg), "jobs": [j[:3] for j in jobs]}
+    for key, value in want.items():
+        if doc.get(key) != value:
+            raise TrainError(f"--reuse-loso {path}: its `{key}` is not this run's ({doc.get(key)!r:.120} "
+                             f"against {value!r:.120}); train the folds again")
+    return doc["answers"]
+
+
 def partial_calibration_cases(pe, seed: int) -> list:
     """Calibration cases of a partial model: validation answers after k frames, with the card's fit."""
     from .calibration import prefix_rows
@@ -231,8 +262,12 @@ def run(args) -> int:
     n_folds = 0
     jobs = [(a.key, source, r.key, cfg) for a in analyses for r in RECIPES for source in ds.sources]
     other_dirs = [str(o) for o in args.also_evaluate]
-    for (key, source, rk, _), folds in zip(jobs, run_jobs(_loso_job, jobs, args.jobs, args.dataset, other_dirs,
-                                                           cfg.threads)):
+    if args.reuse_loso is not None:
+        answers = reused_loso(Path(args.reuse_loso), ds, others, cfg, jobs)
+    else:
+        answers = run_jobs(_loso_job, jobs, args.jobs, args.dataset, other_dirs, cfg.threads)
+        save_loso(out / "loso.pickle", ds, others, cfg, jobs, answers)
+    for (key, source, rk, _), folds in zip(jobs, answers):
         if not folds:
             continue
         results[(key, source, rk)] = folds

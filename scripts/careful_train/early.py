@@ -75,6 +75,23 @@ def early_stats(k: np.ndarray, p: np.ndarray, n: np.ndarray, y: np.ndarray) -> d
     return out
 
 
+# The precision a threshold is credited with is the lower end of the Wilson interval at z = 1 (a
+# one-sided 84 % bound) of the answers' share right, not the share itself: the lowest threshold that
+# just reaches the target on validation is chosen because it did, and a bucket's few answers can
+# reach it by luck (a weight rule of 32 answers, 90.6 % right on validation, was 75 % right on test).
+PRECISION_Z = 1.0
+
+
+def precision_bound(right: int, answers: int, z: float = PRECISION_Z) -> float | None:
+    """The lower end of the Wilson score interval of right / answers (None without answers)."""
+    if answers == 0:
+        return None
+    p = right / answers
+    centre = p + z * z / (2 * answers)
+    half = z * math.sqrt(p * (1 - p) / answers + z * z / (4 * answers * answers))
+    return (centre - half) / (1 + z * z / answers)
+
+
 def min_support(transports: int) -> int:
     """The fewest answers a threshold must be measured on before its precision counts."""
     return max(10, int(math.ceil(0.01 * transports)))
@@ -85,7 +102,8 @@ def choose_thresholds(prefix_p: np.ndarray, n: np.ndarray, y: np.ndarray, target
     """A threshold (or None) per bucket of k, bucket by bucket from the first: among the transports
     not answered in an earlier bucket, the lowest grid confidence such that the first answers within
     the bucket reaching it, and those reaching every higher grid point measured on enough answers,
-    were right at least `target` of the time. None where no grid point qualifies."""
+    were right at least `target` of the time (by `precision_bound`: the share right, less its
+    uncertainty). None where no grid point qualifies."""
     support = min_support(len(n))
     conf = np.maximum(prefix_p, 1 - prefix_p)
     conf = np.where(np.arange(prefix_p.shape[1])[None, :] < n[:, None], np.nan_to_num(conf, nan=-1.0), -1.0)
@@ -107,7 +125,7 @@ def choose_thresholds(prefix_p: np.ndarray, n: np.ndarray, y: np.ndarray, target
             any_hit = hit.any(axis=1)
             first = hit.argmax(axis=1)
             right = right_w[np.arange(len(rows)), first][any_hit]
-            stats.append((t, int(any_hit.sum()), float(right.mean()) if any_hit.any() else None))
+            stats.append((t, int(any_hit.sum()), precision_bound(int(right.sum()), int(any_hit.sum()))))
         pick = None
         for t, count, precision in reversed(stats):
             if count < support:

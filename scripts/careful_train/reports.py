@@ -272,10 +272,16 @@ def write_reports(out: Path, ds: Dataset, cfg: Config, summary: dict, results: d
             if a.main and any(k == a.key for k, _ in mo.partial):
                 moments_section(L, mo, a, figures)
     L.append("## Run time\n")
+    reused = timings.get("reused_loso")
+    loso_s = timings["loso_s"] if reused is None else (reused["trained_s"] or math.nan)
+    loso = (f"LOSO {loso_s:.0f} s over {timings['folds']} fold trainings (mean "
+            f"{loso_s / max(timings['folds'], 1):.1f} s per fold)")
+    if reused is not None:
+        loso = (f"the LOSO folds' answers reused from `{Path(reused['file']).name}` (`--reuse-loso`; their "
+                f"training took {loso_s:.0f} s, {timings['folds']} fold trainings)")
     L.append(f"Total {timings['total_s']:.0f} s on this machine ({os.cpu_count()} cores, {cfg.threads} "
-             f"thread(s), {timings['jobs']} job(s)); LOSO {timings['loso_s']:.0f} s over {timings['folds']} fold "
-             f"trainings (mean {timings['loso_s'] / max(timings['folds'], 1):.1f} s per fold); calibration, early "
-             f"rules, baselines {timings['measure_s']:.0f} s; final models and export {timings['final_s']:.0f} s.\n")
+             f"thread(s), {timings['jobs']} job(s)); {loso}; calibration, early rules, baselines "
+             f"{timings['measure_s']:.0f} s; final models and export {timings['final_s']:.0f} s.\n")
     L.append("| model | mean s per fold | mean epochs |")
     L.append("|---|---|---|")
     titles = {r.key: r.title for r in RECIPES}

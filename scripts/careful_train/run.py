@@ -166,11 +166,12 @@ def before_curves(ds: Dataset, a, source: str, results: dict) -> dict | None:
 LOSO_FORMAT = 1
 
 
-def save_loso(path: Path, ds: Dataset, others: list, cfg: Config, jobs: list, answers: list):
+def save_loso(path: Path, ds: Dataset, others: list, cfg: Config, jobs: list, answers: list, seconds: float):
     """Every LOSO fold's answers (and learning curves), so that `--reuse-loso` can measure and export
     again without training the folds again."""
     doc = {"format": LOSO_FORMAT, "dataset_sha256": ds.sha256, "others": {n: o.sha256 for n, o in others},
-           "config": dataclasses.asdict(cfg), "jobs": [j[:3] for j in jobs], "answers": answers}
+           "config": dataclasses.asdict(cfg), "jobs": [j[:3] for j in jobs], "answers": answers,
+           "loso_s": seconds}
     atomic_write(path, pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL))
 
 
@@ -190,7 +191,7 @@ def reused_loso(path: Path, ds: Dataset, others: list, cfg: Config, jobs: list) 
         if doc.get(key) != value:
             raise TrainError(f"--reuse-loso {path}: its `{key}` is not this run's ({doc.get(key)!r:.120} "
                              f"against {value!r:.120}); train the folds again")
-    return doc["answers"]
+    return doc["answers"], doc.get("loso_s")
 
 
 def partial_calibration_cases(pe, seed: int) -> list:
@@ -262,11 +263,13 @@ def run(args) -> int:
     n_folds = 0
     jobs = [(a.key, source, r.key, cfg) for a in analyses for r in RECIPES for source in ds.sources]
     other_dirs = [str(o) for o in args.also_evaluate]
+    reused = None
     if args.reuse_loso is not None:
-        answers = reused_loso(Path(args.reuse_loso), ds, others, cfg, jobs)
+        answers, trained_s = reused_loso(Path(args.reuse_loso), ds, others, cfg, jobs)
+        reused = {"file": str(args.reuse_loso), "trained_s": trained_s}
     else:
         answers = run_jobs(_loso_job, jobs, args.jobs, args.dataset, other_dirs, cfg.threads)
-        save_loso(out / "loso.pickle", ds, others, cfg, jobs, answers)
+        save_loso(out / "loso.pickle", ds, others, cfg, jobs, answers, time.monotonic() - t_loso)
     for (key, source, rk, _), folds in zip(jobs, answers):
         if not folds:
             continue
@@ -321,7 +324,7 @@ def run(args) -> int:
             written.append(fusion_name(task, ds))
     final_s = time.monotonic() - t_final
     timings = {"total_s": time.monotonic() - t_start, "loso_s": loso_s, "measure_s": measure_s, "final_s": final_s,
-               "folds": n_folds, "jobs": args.jobs,
+               "folds": n_folds, "jobs": args.jobs, "reused_loso": reused,
                "per_model": {k: (v[0] / max(v[2], 1), v[1] / max(v[2], 1)) for k, v in per_model.items()}}
     write_reports(out, ds, cfg, summary, results, fused, mo, timings, args.data, args.note, written)
     log(f"[train] wrote {len(written)} models to {models_dir} and the report to {out / 'reports'} "

@@ -144,6 +144,14 @@ class PureParts(unittest.TestCase):
         self.assertAlmostEqual(s["mean_s_after_start"], 5 / 22)
         self.assertAlmostEqual(s["mean_s_before_end"], 7 / 22)
 
+    def test_precision_bound_is_the_lower_end_of_the_wilson_interval(self):
+        # The Wilson score interval of 90 right in 100 at z = 1.96 is (0.8256, 0.9448) (e.g.
+        # statsmodels.stats.proportion.proportion_confint(90, 100, method="wilson")).
+        self.assertAlmostEqual(E.precision_bound(90, 100, z=1.96), 0.8256, places=4)
+        self.assertIsNone(E.precision_bound(0, 0))
+        self.assertLess(E.precision_bound(29, 32), 0.9)  # 90.6 % right, but on 32 answers
+        self.assertGreater(E.precision_bound(920, 1000), 0.9)
+
     def test_thresholds_are_none_when_nothing_is_right_often_enough(self):
         n = np.full(30, 6)
         y = np.zeros(30, np.int64)

@@ -81,10 +81,17 @@ class FinalEvaluation:
     ece_test: float | None
     fold_calibrations: dict  # held-out subject -> FinalCalibration fitted without it
 
+    def calibrated_accuracy(self) -> float | None:
+        """LOSO test accuracy of the calibrated final answers (mean over folds): what the service says."""
+        accs = [float(np.mean((self.test_p[self.test.fold == s] >= 0.5) == self.test.y[self.test.fold == s]))
+                for s in np.unique(self.test.fold)]
+        return float(np.mean(accs)) if accs else None
+
     def card(self) -> dict:
-        """The card's `calibration.final` and the final answers' ECE."""
+        """The card's `calibration.final`, the final answers' ECE and their calibrated accuracy."""
         return {"final": self.calibration.card(), "ece_final": {"validation": self.ece_validation,
-                                                                 "test": self.ece_test}}
+                                                                 "test": self.ece_test},
+                "final_accuracy_test": self.calibrated_accuracy()}
 
 
 def evaluate_final(val: AnswerSet, test: AnswerSet) -> FinalEvaluation:

@@ -102,7 +102,8 @@ def moments_section(L: list, mo, a: Analysis, figures: dict):
         if r:
             fin = next(k for k, v in r.items() if v["final"])
             L.append(f"- {SOURCE_TITLE[source]}: partials from the `lstm` (every moment), finals from the `{fin}` "
-                     f"({r[fin]['final_reason']}).")
+                     f"({r[fin]['final_reason']}; calibrated, as the service publishes them: "
+                     f"{pct(mo.final[(a.key, source)].calibrated_accuracy())} %).")
     L.append("")
     L.append("LOSO test accuracy (%) after a fraction of each transport:\n")
     L.append("| model | " + " | ".join(f"{int(f * 100)} %" for f in EARLY_FRACTIONS) + " |")

@@ -75,6 +75,7 @@ mod answers {
             latency_ms: 1.0,
             inference_ms: 0.5,
             reason: String::new(),
+            task: None,
         }
     }
 

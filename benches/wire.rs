@@ -22,6 +22,7 @@ fn answer(skipped: bool) -> Answer {
         } else {
             Stage::Partial
         },
+        task: None,
         p: if skipped {
             [None, None]
         } else {

@@ -1,12 +1,12 @@
 // careful — what `careful serve` publishes on /careful/prediction:o and answers on /careful/rpc.
 //
 // Written for YARP 3.5's `yarpidl_thrift --gen yarp`. On the wire a Prediction is one Bottle of
-// 17 tagged values in the order below (a plain list, tag 256): i32 as int32, enums as int32,
+// 18 tagged values in the order below (a plain list, tag 256): i32 as int32, enums as int32,
 // bool as the vocab [ok] / [fail], double as float64, string as a length-prefixed string.
 // `yarp read /x /careful/prediction:o` prints each as one line, e.g. a partial and a skip
 // (floats with 21 significant digits, as YARP prints them):
-//   3 19 0 0 0.93000000000000004885 0.119999999999999995559 [ok] [fail] 0.93000000000000004885 1700000012.5 1700000013.125 -1.0 1700000013.5 9 4.25 1.5 ""
-//   7 23 1 3 -1.0 -1.0 [fail] [fail] -1.0 12.0 -1.0 -1.0 -1.0 0 0.5 0.0 "no movement: the hand never left rest"
+//   3 19 0 0 0.93000000000000004885 0.119999999999999995559 [ok] [fail] 0.93000000000000004885 1700000012.5 1700000013.125 -1.0 1700000013.5 9 4.25 1.5 "" 2
+//   7 23 1 3 -1.0 -1.0 [fail] [fail] -1.0 12.0 -1.0 -1.0 -1.0 0 0.5 0.0 "no movement: the hand never left rest" 2
 // Times are seconds on the envelope clock: the clock of the Stamps of the inputs (the
 // Optotrak/camera acquisition time), not the service's own clock.
 // "Not known" is -1 everywhere (times, probabilities, the protocol trial), never NaN: every real
@@ -29,15 +29,28 @@ enum Source {
     MOCAP = 0,
     /** The camera path's models (dense optical flow). */
     FLOW = 1,
-    /** Both sources' finals, averaged (published after both finals of a trial). */
+    /** Both sources' answers, averaged: the fused final after both finals of a trial; fused
+        partials (and a fused early answer) while both sources have partials, when the models
+        folder has a fusion card for the task. */
     FUSED = 2
+}
+
+/** Which task an answer is for. */
+enum Task {
+    /** Carefulness (an early answer for it). */
+    CAREFUL = 0,
+    /** Weight (an early answer for it). */
+    HEAVY = 1,
+    /** Both tasks: every partial, final and skipped answer. */
+    BOTH = 2
 }
 
 /** Which answer of the trial this is. */
 enum Stage {
     /** On the feature frames so far, while the transport goes on (one per 22 Hz frame). */
     PARTIAL = 0,
-    /** The first partial whose confidence reaches the careful model's threshold (once a trial). */
+    /** The first partial of a task whose calibrated confidence reaches its model card's threshold
+        for the frames so far (at most once per trial, task and source; `task` says which). */
     EARLY = 1,
     /** On the whole transport (one per trial and source). */
     FINAL = 2,
@@ -56,17 +69,19 @@ struct Prediction {
     3: Source source;
     /** Which answer. */
     4: Stage stage;
-    /** P(careful): the probability that the object needs care, in [0, 1]; -1 when no model for
-        the task is loaded (or the answer is skipped). */
+    /** P(careful): the probability that the object needs care, in [0, 1], calibrated on the
+        models' validation folds (docs/models.md); -1 when no model for the task is loaded (or the
+        answer is skipped). */
     5: double p_careful;
-    /** P(heavy): the probability that the object is heavy, in [0, 1]; -1 likewise. */
+    /** P(heavy): the probability that the object is heavy, in [0, 1], calibrated; -1 likewise. */
     6: double p_heavy;
     /** p_careful >= 0.5 (false when p_careful is -1). */
     7: bool careful;
     /** p_heavy >= 0.5 (false when p_heavy is -1). */
     8: bool heavy;
-    /** Confidence of the careful answer, max(p_careful, 1 - p_careful), in [0.5, 1]; -1 when
-        there is no careful answer. */
+    /** Confidence of the answer's task, max(p, 1 - p) of its calibrated P, in [0.5, 1]: of
+        p_heavy for an early answer for weight (task HEAVY), else of p_careful; -1 when there is
+        no answer for that task. */
     9: double confidence;
     /** Time of the trial's key press, s (envelope clock); -1 when not known. */
     10: double key_press;
@@ -87,6 +102,8 @@ struct Prediction {
     16: double inference_ms;
     /** Why the trial was skipped for this source (stage SKIPPED); empty otherwise. */
     17: string reason;
+    /** The task an early answer is for (CAREFUL or HEAVY); BOTH for partial, final, skipped. */
+    18: Task task;
 }
 
 /**

@@ -5,13 +5,20 @@
 //! The folder is `CAREFUL_MODELS_DIR` when set, else the repository's `models/`. A folder without
 //! models fails these tests: once models are shipped, their absence is a regression.
 //!
+//! The calibration (format-2 cards) against the Python side's numbers: each parity file's
+//! `calibration` cases (raw P and k of real validation rows, and the calibrated P `train.py`
+//! computed) through the card's calibrator, and the engine's answers against the raw graph
+//! output calibrated here by the contract's formula, written out in this file.
+//!
 //! Also here: cards that do not match the feature code's input are refused naming the field,
 //! and a missing ONNX Runtime library is a clear error, not a panic (in a child process, where
 //! no library has been loaded yet).
 
 use careful::features::{InputLayout, ModelInput};
 use careful::flow::FlowMethod;
-use careful::infer::{card_files, CardError, InferError, Kind, ModelCard, Models, Runtime};
+use careful::infer::{
+    card_files, fusion_card_files, CardError, InferError, Kind, ModelCard, Models, Runtime,
+};
 use careful::kinematics::Features;
 use careful::pipeline::FeatureFrame;
 use serde::Deserialize;
@@ -76,6 +83,96 @@ struct Parity {
     model: String,
     tolerance: f64,
     cases: Vec<Case>,
+    /// Format-2 models: raw and calibrated P of validation rows (`k`: frames; null: the final).
+    #[serde(default)]
+    calibration: Vec<CalibrationCase>,
+}
+
+#[derive(Debug, Deserialize)]
+struct CalibrationCase {
+    k: Option<usize>,
+    p_raw: f64,
+    p_calibrated: f64,
+}
+
+/// The contract's calibration, written independently of `careful::infer::calibration`: on the
+/// odds, `p' / (1 − p') = (p / (1 − p))^a · e^b`, p clipped to [1e-6, 1 − 1e-6].
+fn platt(p: f64, a: f64, b: f64) -> f64 {
+    let p = p.clamp(1e-6, 1.0 - 1e-6);
+    let odds = (p / (1.0 - p)).powf(a) * b.exp();
+    odds / (1.0 + odds)
+}
+
+/// The card JSON's scaling for a partial after `k` frames (`Some`) or the final (`None`);
+/// identity when the card has none (format 1).
+fn card_platt(card: &serde_json::Value, k: Option<usize>) -> (f64, f64) {
+    let cal = &card["calibration"];
+    let ab = |v: &serde_json::Value| (v["a"].as_f64().unwrap(), v["b"].as_f64().unwrap_or(0.0));
+    if card["format"] == 1 || cal.is_null() {
+        return (1.0, 0.0);
+    }
+    match k {
+        None => cal
+            .get("final")
+            .filter(|f| !f.is_null())
+            .map_or((1.0, 0.0), ab),
+        Some(k) => cal["partial"]
+            .as_array()
+            .and_then(|b| {
+                b.iter().find(|b| {
+                    b["frames_max"].is_null() || k as u64 <= b["frames_max"].as_u64().unwrap()
+                })
+            })
+            .map_or((1.0, 0.0), ab),
+    }
+}
+
+#[test]
+fn calibration_gives_the_python_sides_numbers() {
+    let mut checked = 0;
+    let mut worst = 0.0f64;
+    for card_path in shipped_cards() {
+        let card: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&card_path).unwrap()).unwrap();
+        let parity: Parity =
+            serde_json::from_slice(&std::fs::read(parity_path(&card_path)).unwrap()).unwrap();
+        let model = ModelCard::from_json(&std::fs::read(&card_path).unwrap()).unwrap();
+        model.check().unwrap();
+        let cal = model.calibrator();
+        if card["format"] == 1 {
+            assert!(cal.is_identity(), "{}", card_path.display());
+        }
+        for c in &parity.calibration {
+            let got = match c.k {
+                Some(k) => cal.partial(c.p_raw, k),
+                None => cal.final_answer(c.p_raw),
+            };
+            let (a, b) = card_platt(&card, c.k);
+            let here = platt(c.p_raw, a, b);
+            let d = (got - c.p_calibrated)
+                .abs()
+                .max((here - c.p_calibrated).abs());
+            worst = worst.max(d);
+            assert!(
+                d <= 1e-9,
+                "{} k {:?}: p_raw {} → ours {got}, by the formula {here}, Python {}",
+                card_path.display(),
+                c.k,
+                c.p_raw,
+                c.p_calibrated
+            );
+            checked += 1;
+        }
+    }
+    println!("{checked} calibration cases, worst |ours − Python| {worst:e}");
+    if shipped_cards().iter().any(|c| {
+        ModelCard::from_json(&std::fs::read(c).unwrap())
+            .unwrap()
+            .format
+            == 2
+    }) {
+        assert!(checked > 0, "format-2 cards without calibration cases");
+    }
 }
 
 fn parity_path(card: &Path) -> PathBuf {
@@ -552,6 +649,100 @@ fn a_card_that_does_not_match_the_input_is_refused_naming_the_field() {
 }
 
 #[test]
+fn a_format2_card_is_refused_naming_the_field_and_roles_are_one_per_task_and_source() {
+    let rt = runtime();
+    let cards = cards_for(FlowMethod::Farneback);
+    let find = |kind: &str, role: &str| {
+        cards.iter().find(|c| {
+            let v: serde_json::Value = serde_json::from_slice(&std::fs::read(c).unwrap()).unwrap();
+            v["format"] == 2 && v["kind"] == kind && v["role"][role] == true
+        })
+    };
+    let (Some(lstm), Some(final_card)) = (find("lstm", "partials"), find("cnn_lstm", "final"))
+    else {
+        println!("no format-2 cards with both roles here: nothing to check");
+        return;
+    };
+    let cases: Vec<(&Path, &str, CardEdit)> = vec![
+        (
+            lstm,
+            "role",
+            Box::new(|v| v["role"] = serde_json::Value::Null),
+        ),
+        (
+            lstm,
+            "calibration",
+            Box::new(|v| v["calibration"] = serde_json::Value::Null),
+        ),
+        (
+            lstm,
+            "calibration.method",
+            Box::new(|v| v["calibration"]["method"] = "isotonic".into()),
+        ),
+        (
+            lstm,
+            "calibration.partial",
+            Box::new(|v| {
+                let last = v["calibration"]["partial"]
+                    .as_array_mut()
+                    .unwrap()
+                    .pop()
+                    .unwrap();
+                v["calibration"]["partial"]
+                    .as_array_mut()
+                    .unwrap()
+                    .insert(0, last);
+            }),
+        ),
+        (
+            lstm,
+            "calibration.partial",
+            Box::new(|v| v["calibration"]["partial"][1]["a"] = (-1.0).into()),
+        ),
+        (
+            lstm,
+            "early.thresholds",
+            Box::new(|v| v["early"]["thresholds"][0]["threshold"] = 0.2.into()),
+        ),
+        (
+            lstm,
+            "early.rule",
+            Box::new(|v| v["early"]["rule"] = "teaser".into()),
+        ),
+        (
+            final_card,
+            "calibration.final",
+            Box::new(|v| v["calibration"]["final"] = serde_json::Value::Null),
+        ),
+        (
+            final_card,
+            "role.partials",
+            Box::new(|v| v["role"]["partials"] = true.into()),
+        ),
+    ];
+    for (card, field, edit) in cases {
+        let (got, msg) = refused_field(&rt, card, edit);
+        assert_eq!(got, field, "{msg}");
+        println!("{msg}");
+    }
+    // Two final models for one task and source: refused, naming both cards.
+    let tmp = tempfile::tempdir().unwrap();
+    let a = copy_model(final_card, tmp.path(), |_| {});
+    let b = copy_model(lstm, tmp.path(), |v| {
+        v["role"]["final"] = true.into();
+        v["calibration"]["final"] = serde_json::json!({"a": 1.0, "b": 0.0});
+    });
+    let e = Models::load_with(&rt, tmp.path()).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, InferError::DuplicateRole { .. }), "{msg}");
+    assert!(
+        msg.contains(&a.display().to_string()) && msg.contains(&b.display().to_string()),
+        "{msg}"
+    );
+    assert!(msg.contains("final"), "{msg}");
+}
+
+#[test]
 fn a_card_check_is_pure_and_names_the_field_without_models() {
     // Independent of the models folder: the docs' example card, then its layout changed.
     let mut v: serde_json::Value = serde_json::json!({
@@ -712,35 +903,86 @@ mod engine {
         let engine = ModelEngine::load_for(&dir, method).unwrap_or_else(|e| panic!("{e}"));
         let mut models = Models::load_for(&dir, method).unwrap();
         let plan = engine.plan();
+        let json = |c: &PathBuf| -> serde_json::Value {
+            serde_json::from_slice(&std::fs::read(c).unwrap()).unwrap()
+        };
         for (s, source) in Source::ALL.into_iter().enumerate() {
             for (t, task) in Task::ALL.into_iter().enumerate() {
-                let has = |kind| models.get(task, source, kind).is_some();
+                let group: Vec<serde_json::Value> = cards
+                    .iter()
+                    .map(json)
+                    .filter(|c| c["task"] == task.name() && c["source"] == source.name())
+                    .collect();
+                let kind = |k: &str| group.iter().find(|c| c["kind"] == k);
+                let format2 = group.iter().any(|c| c["format"] == 2);
+                // The contract's rule, from the JSON: roles in format 2, else the lstm for
+                // partials and the cnn_lstm (else the lstm) for finals.
+                let (partial, final_) = if format2 {
+                    let role = |r: &str| group.iter().find(|c| c["role"][r] == true);
+                    (role("partials"), role("final"))
+                } else {
+                    (kind("lstm"), kind("cnn_lstm").or(kind("lstm")))
+                };
                 assert_eq!(
                     plan.partial[s][t],
-                    has(Kind::Lstm),
+                    partial.is_some(),
                     "{task} {source} partial"
                 );
-                let want = if has(Kind::CnnLstm) {
-                    Some(InputLayout::Fixed32)
-                } else if has(Kind::Lstm) {
-                    Some(InputLayout::Padded132)
-                } else {
-                    None
+                let layout = |c: &serde_json::Value| match c["kind"].as_str().unwrap() {
+                    "cnn_lstm" => InputLayout::Fixed32,
+                    _ => InputLayout::Padded132,
                 };
-                assert_eq!(plan.final_layout[s][t], want, "{task} {source} final");
+                assert_eq!(
+                    plan.final_layout[s][t],
+                    final_.map(layout),
+                    "{task} {source} final"
+                );
+                // The early threshold at each k, from the JSON.
+                for k in 1..140usize {
+                    let want = match partial {
+                        None => None,
+                        Some(c) if c["format"] == 1 => (task == Task::Careful)
+                            .then(|| c["early"]["threshold"].as_f64())
+                            .flatten(),
+                        Some(c) => c["early"]["thresholds"].as_array().and_then(|b| {
+                            b.iter()
+                                .find(|b| {
+                                    b["frames_max"].is_null()
+                                        || k as u64 <= b["frames_max"].as_u64().unwrap()
+                                })
+                                .and_then(|b| b["threshold"].as_f64())
+                        }),
+                    };
+                    assert_eq!(
+                        plan.early[s][t].threshold(k),
+                        want,
+                        "{task} {source} early threshold at k = {k}"
+                    );
+                }
             }
-            let threshold = cards
-                .iter()
-                .map(|c| card_of(c))
-                .find(|c| c.task == "careful" && c.kind == "lstm" && c.source == source.name())
-                .and_then(|c| c.early_threshold());
-            assert_eq!(
-                plan.early_threshold[s], threshold,
-                "{source} early threshold"
-            );
+        }
+        let fusions = fusion_card_files(&dir).unwrap();
+        for (t, task) in Task::ALL.into_iter().enumerate() {
+            let card = fusions.iter().map(json).find(|c| {
+                c["task"] == task.name()
+                    && c["input"]["flow_method"].as_str().unwrap_or("farneback") == method.name()
+            });
+            assert_eq!(plan.fused[t].is_some(), card.is_some(), "{task} fused");
+            if let (Some(rule), Some(card)) = (&plan.fused[t], card) {
+                let first = &card["early"]["thresholds"][0];
+                let k = first["frames_max"].as_u64().unwrap_or(1) as usize;
+                assert_eq!(
+                    rule.threshold(k),
+                    first["threshold"].as_f64(),
+                    "{task} fused"
+                );
+            }
         }
         let lines = engine.describe();
-        assert_eq!(lines.len(), cards.len());
+        assert_eq!(
+            lines.len(),
+            cards.len() + plan.fused.iter().flatten().count()
+        );
         for m in models.iter() {
             assert!(
                 lines
@@ -793,12 +1035,20 @@ mod engine {
                         (None, None) => {}
                         (Some(input), Some(Ok(p))) => {
                             let kind = Kind::for_layout(input.layout());
-                            let want = models
-                                .get_mut(task, source, kind)
-                                .unwrap()
-                                .predict(input)
-                                .unwrap();
-                            assert_eq!(*p, want, "{task} {source} {purpose:?}");
+                            let model = models.get_mut(task, source, kind).unwrap();
+                            let raw = model.predict(input).unwrap();
+                            let card = json(&model.card_path().to_path_buf());
+                            let k = (purpose == Purpose::Partial).then(|| input.frames());
+                            let (a, b) = card_platt(&card, k);
+                            let want = platt(raw, a, b);
+                            // Format 1: the raw answer, untouched.
+                            if card["format"] == 1 {
+                                assert_eq!(*p, raw, "{task} {source} {purpose:?}");
+                            }
+                            assert!(
+                                (*p - want).abs() < 1e-6,
+                                "{task} {source} {purpose:?}: {p} against {want} (raw {raw})"
+                            );
                             assert!((0.0..=1.0).contains(p));
                         }
                         other => panic!("{task} {source} {purpose:?}: {other:?}"),
@@ -816,10 +1066,13 @@ mod engine {
             let card = card_of(&c);
             if card.kind == "lstm" {
                 // The careful card's threshold set (quick runs have none), the heavy one's
-                // too: the plan must take the careful one.
+                // too: the plan must take the careful one. Format 1, as before issue 16 (a
+                // format-2 card read as format 1 behaves as one: its roles are not read).
                 let threshold = if card.task == "careful" { 0.8 } else { 0.6 };
                 copy_model(&c, tmp.path(), |v| {
-                    v["early"]["threshold"] = threshold.into();
+                    v["format"] = 1.into();
+                    v["early"] =
+                        serde_json::json!({"target_precision": 0.9, "threshold": threshold});
                 });
                 copied += 1;
             }
@@ -832,7 +1085,12 @@ mod engine {
                 .models()
                 .get(Task::Careful, source, Kind::Lstm)
                 .is_some();
-            assert_eq!(plan.early_threshold[s], careful.then_some(0.8), "{source}");
+            assert_eq!(
+                plan.early[s][0].threshold(7),
+                careful.then_some(0.8),
+                "{source}"
+            );
+            assert_eq!(plan.early[s][1].threshold(7), None, "{source}");
         }
         for s in 0..2 {
             for t in 0..2 {

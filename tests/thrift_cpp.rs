@@ -10,7 +10,7 @@
 mod common;
 
 use careful::pipeline::SkipReason;
-use careful::service::answers::{Answer, AnswerSource, SkipCause, Stage};
+use careful::service::answers::{Answer, AnswerSource, SkipCause, Stage, Task};
 use careful::service::rpc;
 use careful::service::serve::{Control, Status};
 use careful::service::wire::{self, Prediction};
@@ -238,6 +238,7 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
         trial: 3,
         source: AnswerSource::Mocap,
         stage: Stage::Partial,
+        task: None,
         p: [Some(0.93), Some(0.12)],
         key_press: 1700000012.5,
         transport_start: 1700000013.125,
@@ -250,7 +251,14 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
     };
     let early = Answer {
         stage: Stage::Early,
+        task: Some(Task::Careful),
         p: [Some(0.1), None],
+        ..partial.clone()
+    };
+    let early_heavy = Answer {
+        stage: Stage::Early,
+        task: Some(Task::Heavy),
+        p: [Some(0.6), Some(0.04)],
         ..partial.clone()
     };
     let fused = Answer {
@@ -258,6 +266,7 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
         trial: 0,
         source: AnswerSource::Fused,
         stage: Stage::Final,
+        task: None,
         p: [Some(0.25), Some(0.75)],
         key_press: 100.0,
         transport_start: 101.0,
@@ -273,6 +282,7 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
         trial: 7,
         source: AnswerSource::Flow,
         stage: Stage::Skipped,
+        task: None,
         p: [None, None],
         key_press: 12.0,
         transport_start: f64::NAN,
@@ -286,6 +296,7 @@ fn answers() -> Vec<(Answer, Option<u32>, f64)> {
     vec![
         (partial, Some(19), 4.25),
         (early, Some(19), 0.1 + 0.2),
+        (early_heavy, Some(19), 2.0),
         (fused, None, 12.0),
         (skipped, Some(23), 0.5),
     ]
@@ -296,12 +307,12 @@ fn parse(line: &str) -> (Prediction, i32, f64) {
     let (head, reason) = line.split_once(" reason:").expect("reason");
     let f: Vec<&str> = head.split_whitespace().collect();
     assert_eq!(f[0], "prediction", "{line}");
-    assert_eq!(f.len(), 20, "{line}");
+    assert_eq!(f.len(), 22, "{line}");
     let i = |k: usize| f[k].parse::<i32>().unwrap();
     let d = |k: usize| f[k].parse::<f64>().unwrap();
     // The enums and bools as the generated code holds them, turned back into a Bottle's values.
     let b = Bottle::parse_text(&format!(
-        "{} {} {} {} {} {} {} {} {} {} {} {} {} {} {} {} {:?}",
+        "{} {} {} {} {} {} {} {} {} {} {} {} {} {} {} {} {:?} {}",
         i(1),
         i(2),
         i(3),
@@ -318,7 +329,8 @@ fn parse(line: &str) -> (Prediction, i32, f64) {
         i(14),
         f[15],
         f[16],
-        reason
+        reason,
+        i(18)
     ));
     let mut p = Prediction::from_bottle(&b).unwrap_or_else(|e| panic!("{e}: {line}"));
     // Float fields straight from the %.17g text, not through our text parser.
@@ -336,8 +348,9 @@ fn parse(line: &str) -> (Prediction, i32, f64) {
         *x = d(k);
     }
     p.reason = reason.to_string();
-    assert_eq!(f[17], "envelope", "{line}");
-    (p, i(18), d(19))
+    assert_eq!(f[17], "task", "{line}");
+    assert_eq!(f[19], "envelope", "{line}");
+    (p, i(20), d(21))
 }
 
 #[test]

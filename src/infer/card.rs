@@ -3,10 +3,18 @@
 //! feature code makes ([`ModelInput`](crate::features::ModelInput)): a model trained on other
 //! numbers than the ones it would be fed is refused, naming the field, before it ever runs.
 //!
+//! Two formats load: `1` (before issue 16: partials from the `lstm`, finals from the better LOSO
+//! score, no calibration, one early threshold) and `2` (`role`, `calibration` per bucket of k and
+//! the early rule per bucket: [`calibration`](super::calibration)). A format-2 card is checked
+//! for those fields too, each error naming its field.
+//!
 //! Readers ignore fields they do not know (the contract lets `train.py` add some); the task,
 //! source and kind stay strings in the card so that an unknown one is a [`CardError`] naming its
 //! field rather than a parse failure.
 
+use super::calibration::{
+    check_buckets, Calibrator, EarlyRule, Platt, PlattBucket, ThresholdBucket,
+};
 use crate::features::{InputLayout, FEATURES, FEATURE_NAMES, FRAME_RATE_HZ};
 use crate::flow::FlowMethod;
 use crate::pipeline::Source;
@@ -15,8 +23,15 @@ use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::fmt;
 
-/// The card format this build reads.
-pub const CARD_FORMAT: u32 = 1;
+/// The card formats this build reads (1: before issue 16; 2: roles, calibration, early rule
+/// per bucket).
+pub const CARD_FORMATS: [u32; 2] = [1, 2];
+
+/// The newest card format.
+pub const CARD_FORMAT: u32 = 2;
+
+/// The early rule a format-2 card names.
+pub const EARLY_RULE: &str = "confidence_by_frames";
 
 /// The input names of each kind, in the contract's order.
 const FIXED_NAMES: [&str; 1] = ["features"];
@@ -59,7 +74,8 @@ impl Task {
         }
     }
 
-    fn parse(s: &str) -> Option<Task> {
+    /// The task named `s` in a card.
+    pub fn parse(s: &str) -> Option<Task> {
         Task::ALL.into_iter().find(|t| t.name() == s)
     }
 }
@@ -127,14 +143,15 @@ impl fmt::Display for Kind {
     }
 }
 
-fn parse_source(s: &str) -> Option<Source> {
+/// The source named `s` in a card.
+pub fn parse_source(s: &str) -> Option<Source> {
     Source::ALL.into_iter().find(|x| x.name() == s)
 }
 
 /// A model card as `train.py` writes it.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct ModelCard {
-    /// Card format (1).
+    /// Card format (1 or 2).
     pub format: u32,
     /// The model's name, `<task>-<source>-<kind>`.
     pub name: String,
@@ -163,6 +180,55 @@ pub struct ModelCard {
     /// Early answers (`null` for `cnn_lstm`).
     #[serde(default)]
     pub early: Option<Early>,
+    /// Format 2: which answers the model gives.
+    #[serde(default)]
+    pub role: Option<Role>,
+    /// Format 2: how its probabilities are calibrated (`null` for a card with neither role).
+    #[serde(default)]
+    pub calibration: Option<CardCalibration>,
+}
+
+/// The card's `role` (format 2).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Role {
+    /// The model gives the partial answers of its task and source.
+    pub partials: bool,
+    /// The model gives the final answer of its task and source.
+    #[serde(rename = "final")]
+    pub final_: bool,
+    /// Why it is (or is not) the final model.
+    #[serde(default)]
+    pub final_reason: String,
+}
+
+/// The card's `calibration` (format 2).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct CardCalibration {
+    /// `platt` (a and b) or `temperature` (b = 0).
+    pub method: String,
+    /// What it was fitted on.
+    #[serde(default)]
+    pub fitted_on: String,
+    /// Per bucket of k, for the partial answers (partial models).
+    #[serde(default)]
+    pub partial: Vec<PlattBucket>,
+    /// For the answer to the whole transport (final models).
+    #[serde(default, rename = "final")]
+    pub final_: Option<Platt>,
+    /// Expected calibration error by fraction of the transport.
+    #[serde(default)]
+    pub ece: Option<Ece>,
+}
+
+/// Expected calibration error, (fraction of the transport, ECE) on validation and LOSO test.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Ece {
+    /// On the validation answers (the fit's).
+    #[serde(default)]
+    pub validation: Vec<(f64, f64)>,
+    /// On LOSO test (nested).
+    #[serde(default)]
+    pub test: Vec<(f64, f64)>,
 }
 
 /// The card's `input`.
@@ -293,17 +359,37 @@ pub struct Scores {
     pub paper: Option<PaperScore>,
 }
 
-/// The early-answer measures on the held-out subjects.
+/// The early-answer measures on the held-out subjects (format 1) or on validation and test
+/// (format 2: `answered` and the `mean_*` of the contract).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct EarlyTest {
-    /// Share of first confident partials that were right.
+    /// Share of early answers that were right.
+    #[serde(default)]
     pub precision: Option<f64>,
-    /// Share of transports that reach the threshold before they end.
+    /// Format 1: share of transports that reach the threshold before they end.
+    #[serde(default)]
     pub reached_fraction: Option<f64>,
-    /// Mean time to the threshold, s.
+    /// Format 1: mean time to the threshold, s.
+    #[serde(default)]
     pub mean_time_to_threshold_s: Option<f64>,
-    /// Mean fraction of the transport to the threshold.
+    /// Format 1: mean fraction of the transport to the threshold.
+    #[serde(default)]
     pub mean_fraction_to_threshold: Option<f64>,
+    /// Format 2: share of transports answered early.
+    #[serde(default)]
+    pub answered: Option<f64>,
+    /// Format 2: mean fraction of the transport at the early answer.
+    #[serde(default)]
+    pub mean_fraction: Option<f64>,
+    /// Format 2: mean seconds from the transport's start to the early answer.
+    #[serde(default)]
+    pub mean_s_after_start: Option<f64>,
+    /// Format 2: mean seconds from the early answer to the transport's end.
+    #[serde(default)]
+    pub mean_s_before_end: Option<f64>,
+    /// Format 2: transports measured.
+    #[serde(default)]
+    pub transports: Option<u64>,
 }
 
 /// The card's `early` (`lstm` only).
@@ -311,8 +397,18 @@ pub struct EarlyTest {
 pub struct Early {
     /// The precision the threshold was chosen for.
     pub target_precision: f64,
-    /// Confidence `max(p, 1 − p)` at which the service emits `early`; `None`: never.
+    /// Format 1: confidence `max(p, 1 − p)` at which the service emits `early`; `None`: never.
+    #[serde(default)]
     pub threshold: Option<f64>,
+    /// Format 2: the rule's name (`confidence_by_frames`).
+    #[serde(default)]
+    pub rule: Option<String>,
+    /// Format 2: the threshold per bucket of k, on the calibrated confidence.
+    #[serde(default)]
+    pub thresholds: Vec<ThresholdBucket>,
+    /// Format 2: the rule on the validation answers.
+    #[serde(default)]
+    pub validation: Option<EarlyTest>,
     /// Precision at the threshold on the validation folds.
     #[serde(default)]
     pub precision_at_threshold: Option<f64>,
@@ -331,6 +427,9 @@ pub struct Early {
     /// The same measures on the held-out subjects.
     #[serde(default)]
     pub test: Option<EarlyTest>,
+    /// Fusion cards: whose frame count the buckets' k is (`mocap`).
+    #[serde(default)]
+    pub frames_of: Option<String>,
     /// (fraction of the transport, LOSO test accuracy).
     #[serde(default)]
     pub accuracy_by_fraction: Vec<(f64, Option<f64>)>,
@@ -436,8 +535,12 @@ impl ModelCard {
     /// format, task, source, kind, layout, frames, feature order, rate, input and output names,
     /// classes and the normalisation being in the graph. The first mismatch is the error.
     pub fn check(&self) -> Result<ModelSpec, CardError> {
-        if self.format != CARD_FORMAT {
-            return Err(mismatch("format", self.format, CARD_FORMAT.to_string()));
+        if !CARD_FORMATS.contains(&self.format) {
+            return Err(mismatch(
+                "format",
+                self.format,
+                format!("one of {CARD_FORMATS:?}"),
+            ));
         }
         let task = one_of("task", &self.task, Task::parse, &["careful", "heavy"])?;
         let source = one_of("source", &self.source, parse_source, &["mocap", "flow"])?;
@@ -539,12 +642,81 @@ impl ModelCard {
             return Err(mismatch("file", &self.file, "a file name next to the card"));
         }
         self.checked_flow_method(source)?;
-        if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
-            if !(0.5..=1.0).contains(&t) {
-                return Err(mismatch("early.threshold", t, "a confidence in [0.5, 1]"));
+        if self.format == 1 {
+            if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
+                if !(0.5..=1.0).contains(&t) {
+                    return Err(mismatch("early.threshold", t, "a confidence in [0.5, 1]"));
+                }
             }
+        } else {
+            self.check_format2(kind)?;
         }
         Ok(ModelSpec { task, source, kind })
+    }
+
+    /// The format-2 fields: `role`, `calibration` for each role the card has, `early`'s rule.
+    fn check_format2(&self, kind: Kind) -> Result<(), CardError> {
+        let Some(role) = &self.role else {
+            return Err(mismatch(
+                "role",
+                "null",
+                "{\"partials\": …, \"final\": …} in a format-2 card",
+            ));
+        };
+        if role.partials && kind != Kind::Lstm {
+            return Err(mismatch(
+                "role.partials",
+                true,
+                format!("false for kind {kind} (partials come from the variable-length lstm)"),
+            ));
+        }
+        if role.partials || role.final_ {
+            let Some(cal) = &self.calibration else {
+                return Err(mismatch(
+                    "calibration",
+                    "null",
+                    "a calibration for the card's role (every published probability is calibrated)",
+                ));
+            };
+            check_calibration(cal, role)?;
+        }
+        if let Some(early) = &self.early {
+            check_early(early)?;
+        }
+        Ok(())
+    }
+
+    /// Which answers the model gives, `(partials, final)`: a format-2 card's `role`; `None` for
+    /// a format-1 card (the service's rule of before decides).
+    pub fn roles(&self) -> Option<(bool, bool)> {
+        if self.format == 1 {
+            return None;
+        }
+        Some(
+            self.role
+                .as_ref()
+                .map_or((false, false), |r| (r.partials, r.final_)),
+        )
+    }
+
+    /// How the model's raw probabilities become published ones (a format-1 card: unchanged).
+    pub fn calibrator(&self) -> Calibrator {
+        match (self.format, &self.calibration) {
+            (2, Some(c)) => Calibrator::new(c.partial.clone(), c.final_),
+            _ => Calibrator::identity(),
+        }
+    }
+
+    /// When the model's partials answer early: format 2, the card's threshold per bucket; format
+    /// 1, its one threshold at every k; never without one.
+    pub fn early_rule(&self) -> EarlyRule {
+        match (self.format, &self.early) {
+            (_, None) => EarlyRule::never(),
+            (1, Some(e)) => e
+                .threshold
+                .map_or_else(EarlyRule::never, EarlyRule::constant),
+            (_, Some(e)) => EarlyRule::by_frames(e.thresholds.clone()),
+        }
     }
 
     /// The optical flow a flow model was trained on (Farneback when the card does not say);
@@ -585,10 +757,90 @@ impl ModelCard {
         }
     }
 
-    /// The early threshold, when the card gives one.
+    /// The early threshold, when a format-1 card gives one.
     pub fn early_threshold(&self) -> Option<f64> {
         self.early.as_ref().and_then(|e| e.threshold)
     }
+}
+
+/// A Platt scaling usable as one: finite, a positive slope (a negative one would turn a
+/// confident answer into its opposite), `b = 0` for temperature scaling.
+fn check_platt(field: &'static str, at: &str, c: Platt, method: &str) -> Result<(), CardError> {
+    if !(c.a.is_finite() && c.a > 0.0 && c.b.is_finite()) {
+        return Err(mismatch(
+            field,
+            format!("{at}a = {}, b = {}", c.a, c.b),
+            "a finite a > 0 and a finite b",
+        ));
+    }
+    if method == "temperature" && c.b != 0.0 {
+        return Err(mismatch(
+            field,
+            format!("{at}b = {}", c.b),
+            "b = 0 (method temperature)",
+        ));
+    }
+    Ok(())
+}
+
+/// `calibration` against the card's role: buckets for partials, one scaling for the final.
+fn check_calibration(cal: &CardCalibration, role: &Role) -> Result<(), CardError> {
+    if cal.method != "platt" && cal.method != "temperature" {
+        return Err(mismatch(
+            "calibration.method",
+            &cal.method,
+            "\"platt\" or \"temperature\"",
+        ));
+    }
+    if role.partials {
+        let limits: Vec<Option<u32>> = cal.partial.iter().map(|b| b.frames_max).collect();
+        check_buckets(&limits)
+            .map_err(|e| mismatch("calibration.partial", e, "buckets of k for the partials"))?;
+        for (i, b) in cal.partial.iter().enumerate() {
+            let platt = Platt { a: b.a, b: b.b };
+            check_platt(
+                "calibration.partial",
+                &format!("bucket {i}: "),
+                platt,
+                &cal.method,
+            )?;
+        }
+    }
+    if role.final_ {
+        let Some(c) = cal.final_ else {
+            return Err(mismatch(
+                "calibration.final",
+                "null",
+                "{\"a\": …, \"b\": …} for the final model",
+            ));
+        };
+        check_platt("calibration.final", "", c, &cal.method)?;
+    }
+    Ok(())
+}
+
+/// A format-2 `early`: the rule this build applies, buckets of k, thresholds in [0.5, 1].
+pub(crate) fn check_early(early: &Early) -> Result<(), CardError> {
+    if early.rule.as_deref() != Some(EARLY_RULE) {
+        return Err(mismatch(
+            "early.rule",
+            &early.rule,
+            format!("{EARLY_RULE:?} (a threshold per bucket of k)"),
+        ));
+    }
+    let limits: Vec<Option<u32>> = early.thresholds.iter().map(|b| b.frames_max).collect();
+    check_buckets(&limits)
+        .map_err(|e| mismatch("early.thresholds", e, "buckets of k for the thresholds"))?;
+    for (i, b) in early.thresholds.iter().enumerate() {
+        if let Some(t) = b.threshold.filter(|t| !(0.5..=1.0).contains(t)) {
+            return Err(mismatch(
+                "early.thresholds",
+                format!("bucket {i}: threshold {t}"),
+                "a confidence in [0.5, 1] or null",
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// SHA-256 of `data`, lower-case hex.
@@ -714,7 +966,8 @@ mod tests {
         assert_eq!(field_of(set(&["kind"], json!("transformer"))), "kind");
         assert_eq!(field_of(set(&["task"], json!("fragile"))), "task");
         assert_eq!(field_of(set(&["source"], json!("imu"))), "source");
-        assert_eq!(field_of(set(&["format"], json!(2))), "format");
+        assert_eq!(field_of(set(&["format"], json!(3))), "format");
+        assert_eq!(field_of(set(&["format"], json!(2))), "role");
         assert_eq!(
             field_of(set(&["output", "name"], json!("logits"))),
             "output.name"

@@ -1,6 +1,9 @@
 //! The shipped classifiers through ONNX Runtime (`docs/models.md` "ONNX contract"): every card
 //! of a models folder is checked against the input the feature code makes, its graph loaded
-//! once, and [`ModelInput`]s become `P(positive)`.
+//! once, and [`ModelInput`]s become `P(positive)`. A format-2 card's calibration
+//! ([`calibration`]) turns that raw `P` into the published one ([`Model::partial_answer`],
+//! [`Model::final_answer`]); a folder's fusion cards ([`fusion`]) say how the two sources' answers
+//! are fused and when the fused ones answer early.
 //!
 //! ONNX Runtime is a shared library loaded at run time ([`Runtime`], from `ORT_DYLIB_PATH`,
 //! which `scripts/setup.sh` writes into `~/.cache/careful/env.sh`). It is loaded eagerly, before
@@ -10,9 +13,13 @@
 //! Each session runs on one intra-op thread without spinning: the service has its own threads
 //! and the machine few cores; a model call is a fraction of a millisecond.
 
+pub mod calibration;
 pub mod card;
+pub mod fusion;
 
+pub use calibration::{Calibrator, EarlyRule};
 pub use card::{CardError, Kind, ModelCard, ModelSpec, Task};
+pub use fusion::{Fusion, FusionCard};
 
 use crate::features::{InputLayout, ModelInput, FEATURES};
 use crate::flow::FlowMethod;
@@ -98,6 +105,17 @@ pub enum InferError {
         wanted: FlowMethod,
         /// The flows the folder's flow models were trained on.
         found: Vec<FlowMethod>,
+    },
+    /// Two cards for the same task and source claim the same role (format 2), or two fusion
+    /// cards for the same task and flow.
+    #[error("{} and {}: both are {what} (one per task, source and flow)", first.display(), second.display())]
+    DuplicateRole {
+        /// The first card.
+        first: PathBuf,
+        /// The second.
+        second: PathBuf,
+        /// What both claim to be.
+        what: String,
     },
     /// Two cards for the same task, source and kind.
     #[error("{} and {}: both are {spec} (one model per task, source and kind)", first.display(), second.display())]
@@ -235,6 +253,8 @@ pub struct Model {
     card_path: PathBuf,
     onnx_bytes: usize,
     session: Session,
+    /// The card's calibration (identity for a format-1 card).
+    calibrator: Calibrator,
     /// The LSTM's state width when the graph takes its state as inputs.
     state_units: Option<usize>,
     /// What the last [`Model::predict_partial`] fed and the state it left.
@@ -346,6 +366,7 @@ impl Model {
             )));
         }
         Ok(Model {
+            calibrator: card.calibrator(),
             card,
             spec,
             card_path: card_path.to_path_buf(),
@@ -405,6 +426,25 @@ impl Model {
         fed.extend_from_slice(new);
         self.carried = Some(Carried { fed, h, c, p });
         Ok(p)
+    }
+
+    /// The calibrated P(positive) of a partial answer on the frames so far
+    /// ([`Model::predict_partial`], then the card's scaling for k = `input.frames()`).
+    pub fn partial_answer(&mut self, input: &ModelInput) -> Result<f64, InferError> {
+        let p = self.predict_partial(input)?;
+        Ok(self.calibrator.partial(p, input.frames()))
+    }
+
+    /// The calibrated P(positive) of the answer to a whole transport ([`Model::predict`], then
+    /// the card's final scaling).
+    pub fn final_answer(&mut self, input: &ModelInput) -> Result<f64, InferError> {
+        let p = self.predict(input)?;
+        Ok(self.calibrator.final_answer(p))
+    }
+
+    /// How the raw probabilities are calibrated.
+    pub fn calibrator(&self) -> &Calibrator {
+        &self.calibrator
     }
 
     /// The card.
@@ -627,8 +667,28 @@ fn read_card(path: &Path) -> Result<(ModelCard, ModelSpec), InferError> {
     Ok((card, spec))
 }
 
-/// The model cards of a folder: `*.json` except the parity vectors (`*.parity.json`), sorted.
+/// The model cards of a folder: `*.json` except the parity vectors (`*.parity.json`) and the
+/// fusion cards ([`fusion_card_files`]), sorted.
 pub fn card_files(dir: &Path) -> Result<Vec<PathBuf>, InferError> {
+    Ok(json_files(dir)?
+        .into_iter()
+        .filter(|(_, f)| !f)
+        .map(|(p, _)| p)
+        .collect())
+}
+
+/// The fusion cards of a folder (`"kind": "fusion"`), sorted.
+pub fn fusion_card_files(dir: &Path) -> Result<Vec<PathBuf>, InferError> {
+    Ok(json_files(dir)?
+        .into_iter()
+        .filter(|(_, f)| *f)
+        .map(|(p, _)| p)
+        .collect())
+}
+
+/// The `*.json` of a folder but the parity vectors, sorted, each with whether it is a fusion
+/// card.
+fn json_files(dir: &Path) -> Result<Vec<(PathBuf, bool)>, InferError> {
     let io = |source| InferError::Io {
         path: dir.to_path_buf(),
         source,
@@ -642,11 +702,81 @@ pub fn card_files(dir: &Path) -> Result<Vec<PathBuf>, InferError> {
             && !name.starts_with('.')
             && path.is_file()
         {
-            cards.push(path);
+            let text = std::fs::read(&path).map_err(|source| InferError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            cards.push((path, FusionCard::is_fusion(&text)));
         }
     }
     cards.sort();
     Ok(cards)
+}
+
+/// Reads and checks one fusion card.
+fn read_fusion(path: &Path) -> Result<Fusion, InferError> {
+    let text = std::fs::read(path).map_err(|source| InferError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let card = FusionCard::from_json(&text).map_err(|e| InferError::CardSyntax {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    card.check().map_err(|source| InferError::Card {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The fusion cards of `dir` for `flow`; two for one task is an error.
+fn read_fusions(dir: &Path, flow: FlowMethod) -> Result<Vec<(PathBuf, Fusion)>, InferError> {
+    let mut out: Vec<(PathBuf, Fusion)> = Vec::new();
+    for path in fusion_card_files(dir)? {
+        let f = read_fusion(&path)?;
+        if f.flow != flow {
+            continue;
+        }
+        if let Some((first, _)) = out.iter().find(|(_, g)| g.task == f.task) {
+            return Err(InferError::DuplicateRole {
+                first: first.clone(),
+                second: path,
+                what: format!("the fusion card of {f}"),
+            });
+        }
+        out.push((path, f));
+    }
+    Ok(out)
+}
+
+/// Two format-2 cards of one task and source claiming the same role is an error.
+fn check_roles(cards: &[(PathBuf, ModelCard, ModelSpec)]) -> Result<(), InferError> {
+    for (i, (path, card, spec)) in cards.iter().enumerate() {
+        let Some((partials, final_)) = card.roles() else {
+            continue;
+        };
+        for (first, other, s) in &cards[..i] {
+            let Some((p2, f2)) = other.roles() else {
+                continue;
+            };
+            if (s.task, s.source) != (spec.task, spec.source) {
+                continue;
+            }
+            let role = if partials && p2 {
+                "partials"
+            } else if final_ && f2 {
+                "final"
+            } else {
+                continue;
+            };
+            return Err(InferError::DuplicateRole {
+                first: first.clone(),
+                second: path.clone(),
+                what: format!("the {role} model of {} {}", spec.task, spec.source),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Every model of a folder.
@@ -654,6 +784,7 @@ pub fn card_files(dir: &Path) -> Result<Vec<PathBuf>, InferError> {
 pub struct Models {
     dir: PathBuf,
     models: Vec<Model>,
+    fusions: Vec<Fusion>,
 }
 
 impl Models {
@@ -670,8 +801,9 @@ impl Models {
     /// flow models are all for other flows is an error saying which it has.
     pub fn load_for(dir: &Path, flow: FlowMethod) -> Result<Models, InferError> {
         let cards = Models::read_cards(dir, flow)?;
+        let fusions = read_fusions(dir, flow)?;
         let runtime = Runtime::from_env()?;
-        Models::from_cards(&runtime, dir, cards)
+        Models::from_cards(&runtime, dir, cards, fusions)
     }
 
     /// [`Models::load`] with a runtime already loaded.
@@ -686,7 +818,8 @@ impl Models {
         flow: FlowMethod,
     ) -> Result<Models, InferError> {
         let cards = Models::read_cards(dir, flow)?;
-        Models::from_cards(runtime, dir, cards)
+        let fusions = read_fusions(dir, flow)?;
+        Models::from_cards(runtime, dir, cards, fusions)
     }
 
     fn read_cards(
@@ -726,6 +859,7 @@ impl Models {
                 found: other_flows,
             });
         }
+        check_roles(&cards)?;
         Ok(cards)
     }
 
@@ -733,6 +867,7 @@ impl Models {
         runtime: &Runtime,
         dir: &Path,
         cards: Vec<(PathBuf, ModelCard, ModelSpec)>,
+        fusions: Vec<(PathBuf, Fusion)>,
     ) -> Result<Models, InferError> {
         let models = cards
             .into_iter()
@@ -741,7 +876,18 @@ impl Models {
         Ok(Models {
             dir: dir.to_path_buf(),
             models,
+            fusions: fusions.into_iter().map(|(_, f)| f).collect(),
         })
+    }
+
+    /// The fusion card of a task for the loaded flow, when the folder has one.
+    pub fn fusion(&self, task: Task) -> Option<&Fusion> {
+        self.fusions.iter().find(|f| f.task == task)
+    }
+
+    /// The fusion cards loaded.
+    pub fn fusions(&self) -> &[Fusion] {
+        &self.fusions
     }
 
     /// The folder.

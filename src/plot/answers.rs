@@ -733,6 +733,7 @@ mod tests {
             latency_ms: 1.0,
             inference_ms: 0.5,
             reason: String::new(),
+            task: None,
         }
     }
 

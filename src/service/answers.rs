@@ -4,11 +4,12 @@
 //! Per trial and source (MoCap, flow):
 //! - **partial**: while the transport goes on, one inference request per new 22 Hz feature frame,
 //!   on the frames so far, with the variable-length models (the LSTM takes any length);
-//! - **early**: the first partial whose P(careful) confidence, max(p, 1 − p), reaches the
-//!   careful model's card threshold (the confidence at which, on the validation folds, a partial
-//!   was right at least 90 % of the time) is published once more as `early`. Carefulness decides
-//!   it: the paper's weight models are barely above chance, and a card without a threshold
-//!   gives no early answer;
+//! - **early**: per task, the first partial whose calibrated confidence max(p, 1 − p) for that
+//!   task reaches its early rule's threshold for k, the frames so far (the card's threshold per
+//!   bucket of k: answers given there were right at least 90 % of the time on validation), is
+//!   published once more as `early`, with the task it is for ([`Answer::task`]): at most one per
+//!   trial, task and source. A rule without thresholds (the weight models, near chance) gives no
+//!   early answer;
 //! - **final**: at the transport's end, one request on the transport's frames with each task's
 //!   final model (the kind with the best leave-one-subject-out score), one `final` answer;
 //! - **skipped**: a trial that ends without a final for a source in use (no transport found, the
@@ -16,7 +17,12 @@
 //!   `skipped` answer with the reason.
 //!
 //! When both sources have a final for a trial, a `fused` final follows: the mean of the two
-//! sources' probabilities (`docs/models.md`). So every trial ends with exactly one final or one
+//! sources' probabilities (`docs/models.md`). With a fusion card for a task ([`ModelPlan::fused`]),
+//! each partial of either source is followed by a `fused` partial once both sources have one in
+//! the trial: per task with a card, the mean of each source's newest partial; its frames are the
+//! MoCap partial's k, and the first fused partial of a task reaching the fusion card's threshold
+//! for that k is the fused `early` answer of the task. Fused partials stop with the fused final.
+//! Every probability is the calibrated one (the engine calibrates, `infer`). So every trial ends with exactly one final or one
 //! skipped per source in use, and a fused final when both are final. A source is in use once its
 //! stream has delivered a sample; a MoCap-only or camera-only set-up answers for that source only.
 //!
@@ -30,6 +36,7 @@
 //! oldest without a final in flight is forgotten first, so a final is never lost to a newer trial.
 
 use crate::features::{InputLayout, ModelInput};
+use crate::infer::EarlyRule;
 use crate::pipeline::{Event, FeatureFrame, PathEvent, SkipReason, Source, TrialOutcome};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -76,14 +83,16 @@ pub type Probabilities = [Option<f64>; 2];
 
 /// Which models the service has, per source (index: [`Source::ALL`]) and task
 /// ([`Task::ALL`]).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct ModelPlan {
     /// A variable-length model for partial answers.
     pub partial: [[bool; 2]; 2],
     /// The final model's input form.
     pub final_layout: [[Option<InputLayout>; 2]; 2],
-    /// The careful partial model's early threshold (confidence), when its card gives one.
-    pub early_threshold: [Option<f64>; 2],
+    /// When the partial model's answers are early ([`EarlyRule::never`]: never).
+    pub early: [[EarlyRule; 2]; 2],
+    /// Per task, the fusion card's early rule; `Some` also turns on fused partials for the task.
+    pub fused: [Option<EarlyRule>; 2],
 }
 
 /// What an inference request is for.
@@ -172,7 +181,9 @@ pub struct Answer {
     pub source: AnswerSource,
     /// Which stage.
     pub stage: Stage,
-    /// P(careful), P(heavy).
+    /// The task an `early` answer is for; `None` (both tasks) for the other stages.
+    pub task: Option<Task>,
+    /// P(careful), P(heavy), calibrated.
     pub p: Probabilities,
     /// The trial's key press (envelope clock).
     pub key_press: f64,
@@ -193,11 +204,20 @@ pub struct Answer {
 }
 
 /// A source's state in one trial.
+/// A source's newest partial in a trial, for the fused partials.
+#[derive(Debug, Clone, Copy)]
+struct NewestPartial {
+    p: Probabilities,
+    frames: usize,
+    last_sample: f64,
+}
+
 #[derive(Debug, Clone, Default)]
 struct SourceTrial {
     transport_start: Option<f64>,
     frames: Vec<FeatureFrame>,
-    early_done: bool,
+    early_done: [bool; 2],
+    newest_partial: Option<NewestPartial>,
     final_requested: bool,
     closed: bool,
     final_p: Option<Probabilities>,
@@ -213,6 +233,7 @@ struct TrialState {
     key_press: f64,
     sources: [SourceTrial; 2],
     fused_done: bool,
+    fused_early_done: [bool; 2],
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -288,7 +309,7 @@ impl Answers {
 
     /// Forgets everything: trials, pending requests, sources in use.
     pub fn reset(&mut self) {
-        *self = Answers::new(self.plan);
+        *self = Answers::new(std::mem::take(&mut self.plan));
     }
 
     fn trial(&mut self, run: u64, trial: u32) -> &mut TrialState {
@@ -359,19 +380,19 @@ impl Answers {
                 st.frames.clear();
             }
             Event::Frame { trial, frame } => {
-                let plan = self.plan;
+                let partial = self.plan.partial[s];
                 let st = &mut self.trial(run, *trial).sources[s];
                 if st.final_requested || st.closed {
                     return;
                 }
                 st.frames.push(*frame);
-                if !plan.partial[s].iter().any(|&p| p) {
+                if !partial.iter().any(|&p| p) {
                     return;
                 }
                 let Ok(input) = ModelInput::variable(&st.frames) else {
                     return;
                 };
-                let inputs = [0, 1].map(|t| plan.partial[s][t].then(|| input.clone()));
+                let inputs = [0, 1].map(|t| partial[t].then(|| input.clone()));
                 let pending = Pending {
                     run,
                     trial: *trial,
@@ -384,7 +405,7 @@ impl Answers {
                 self.request(pending, inputs, requests);
             }
             Event::TransportEnded { trial, transport } => {
-                let plan = self.plan;
+                let final_layout = self.plan.final_layout[s];
                 let key_press = self.trial(run, *trial).key_press;
                 let st = &mut self.trial(run, *trial).sources[s];
                 st.final_requested = true;
@@ -395,6 +416,7 @@ impl Answers {
                     trial: *trial,
                     source: source.into(),
                     stage: Stage::Skipped,
+                    task: None,
                     p: [None, None],
                     key_press,
                     transport_start: transport.start,
@@ -413,13 +435,13 @@ impl Answers {
                     ))));
                     return;
                 }
-                if plan.final_layout[s].iter().all(Option::is_none) {
+                if final_layout.iter().all(Option::is_none) {
                     st.closed = true;
                     answers.push(skip(SkipCause::NoModel));
                     return;
                 }
                 let mut inputs: [Option<ModelInput>; 2] = [None, None];
-                for (input, layout) in inputs.iter_mut().zip(plan.final_layout[s]) {
+                for (input, layout) in inputs.iter_mut().zip(final_layout) {
                     let Some(layout) = layout else { continue };
                     match ModelInput::for_layout(layout, &transport.frames) {
                         Ok(i) => *input = Some(i),
@@ -467,6 +489,7 @@ impl Answers {
                     trial: *trial,
                     source: source.into(),
                     stage: Stage::Skipped,
+                    task: None,
                     p: [None, None],
                     key_press: *key_press,
                     transport_start: st.transport_start.unwrap_or(f64::NAN),
@@ -490,7 +513,7 @@ impl Answers {
             return;
         }
         let s = k(pending.source);
-        let threshold = self.plan.early_threshold[s];
+        let plan = &self.plan;
         let Some(trial) = self.trials.get_mut(&(pending.run, pending.trial)) else {
             self.stale += 1;
             return;
@@ -509,6 +532,7 @@ impl Answers {
             trial: pending.trial,
             source: pending.source.into(),
             stage,
+            task: None,
             p,
             key_press,
             transport_start: st.transport_start.unwrap_or(f64::NAN),
@@ -530,14 +554,22 @@ impl Answers {
                     return;
                 }
                 answers.push(answer(Stage::Partial, st));
-                let confident = match (threshold, p[0]) {
-                    (Some(th), Some(pc)) => pc.max(1.0 - pc) >= th,
-                    _ => false,
-                };
-                if confident && !st.early_done {
-                    st.early_done = true;
-                    answers.push(answer(Stage::Early, st));
+                for (t, task) in Task::ALL.into_iter().enumerate() {
+                    let Some(pt) = p[t] else { continue };
+                    if !st.early_done[t] && plan.early[s][t].fires(pt, pending.frames) {
+                        st.early_done[t] = true;
+                        answers.push(Answer {
+                            task: Some(task),
+                            ..answer(Stage::Early, st)
+                        });
+                    }
                 }
+                st.newest_partial = Some(NewestPartial {
+                    p,
+                    frames: pending.frames,
+                    last_sample: pending.last_sample,
+                });
+                fused_partial(plan, trial, &pending, key_press, r.inference_ms, answers);
             }
             Purpose::Final => {
                 st.closed = true;
@@ -572,6 +604,7 @@ impl Answers {
                         trial: pending.trial,
                         source: AnswerSource::Fused,
                         stage: Stage::Final,
+                        task: None,
                         p: mean,
                         key_press,
                         transport_start: m
@@ -591,6 +624,66 @@ impl Answers {
     }
 }
 
+/// After a partial of either source: the fused partial of the tasks with a fusion card, when both
+/// sources have a partial in the trial, and the fused early answer of a task when its rule fires
+/// at the MoCap partial's k (see the module docs).
+fn fused_partial(
+    plan: &ModelPlan,
+    trial: &mut TrialState,
+    pending: &Pending,
+    key_press: f64,
+    inference_ms: f64,
+    answers: &mut Vec<Answer>,
+) {
+    if trial.fused_done || plan.fused.iter().all(Option::is_none) {
+        return;
+    }
+    let [m, f] = &trial.sources;
+    let (Some(pm), Some(pf)) = (m.newest_partial, f.newest_partial) else {
+        return;
+    };
+    let p: Probabilities = [0, 1].map(|t| match (&plan.fused[t], pm.p[t], pf.p[t]) {
+        (Some(_), Some(a), Some(b)) => Some(0.5 * (a + b)),
+        _ => None,
+    });
+    if p.iter().all(Option::is_none) {
+        return;
+    }
+    let fused = Answer {
+        run: pending.run,
+        trial: pending.trial,
+        source: AnswerSource::Fused,
+        stage: Stage::Partial,
+        task: None,
+        p,
+        key_press,
+        transport_start: m
+            .transport_start
+            .unwrap_or(f64::NAN)
+            .min(f.transport_start.unwrap_or(f64::NAN)),
+        transport_end: f64::NAN,
+        last_sample: pm.last_sample.max(pf.last_sample),
+        frames: pm.frames,
+        arrival: pending.arrival,
+        inference_ms,
+        skip: None,
+    };
+    answers.push(fused.clone());
+    for (t, task) in Task::ALL.into_iter().enumerate() {
+        let (Some(rule), Some(pt)) = (&plan.fused[t], p[t]) else {
+            continue;
+        };
+        if !trial.fused_early_done[t] && rule.fires(pt, pm.frames) {
+            trial.fused_early_done[t] = true;
+            answers.push(Answer {
+                stage: Stage::Early,
+                task: Some(task),
+                ..fused.clone()
+            });
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -601,7 +694,11 @@ mod tests {
         ModelPlan {
             partial: [[true, true], [true, true]],
             final_layout: [[Some(InputLayout::Fixed32), Some(InputLayout::Padded132)]; 2],
-            early_threshold: [Some(0.9), None],
+            early: [
+                [EarlyRule::constant(0.9), EarlyRule::never()],
+                [EarlyRule::never(), EarlyRule::never()],
+            ],
+            fused: [None, None],
         }
     }
 
@@ -752,6 +849,154 @@ mod tests {
         let fused = out.last().unwrap();
         assert!((fused.p[0].unwrap() - 0.7).abs() < 1e-12);
         assert_eq!(fused.transport_end, 2.0);
+    }
+
+    fn by_frames(buckets: &[(Option<u32>, Option<f64>)]) -> EarlyRule {
+        EarlyRule::by_frames(
+            buckets
+                .iter()
+                .map(
+                    |&(frames_max, threshold)| crate::infer::calibration::ThresholdBucket {
+                        frames_max,
+                        threshold,
+                    },
+                )
+                .collect(),
+        )
+    }
+
+    /// `n` frames of trial 0 of `source` (after its transport start), each answered with the
+    /// next of `ps` (P(careful), P(heavy)).
+    fn partials(a: &mut Answers, source: Source, ps: &[(f64, f64)], out: &mut Vec<Answer>) {
+        let mut req = Vec::new();
+        a.source_seen(source, 1);
+        a.on_event(
+            source,
+            &ev(Event::TransportStarted {
+                trial: 0,
+                start: 1.0,
+                at: 1.1,
+            }),
+            &mut req,
+            out,
+        );
+        for i in 0..ps.len() {
+            a.on_event(
+                source,
+                &ev(Event::Frame {
+                    trial: 0,
+                    frame: frame(1.0 + i as f64 / 22.0),
+                }),
+                &mut req,
+                out,
+            );
+        }
+        for (r, &(pc, ph)) in req.iter().zip(ps) {
+            a.on_result(result(r, pc, ph), out);
+        }
+    }
+
+    #[test]
+    fn early_answers_come_per_task_by_the_threshold_of_their_bucket_of_k() {
+        let mut plan = plan();
+        // Careful: nothing before 3 frames, 0.9 to 4, then 0.7. Heavy: only from 5 frames, 0.8.
+        plan.early[0] = [
+            by_frames(&[(Some(2), None), (Some(4), Some(0.9)), (None, Some(0.7))]),
+            by_frames(&[(Some(4), None), (None, Some(0.8))]),
+        ];
+        let mut a = Answers::new(plan);
+        let mut out = Vec::new();
+        let ps = [
+            (0.99, 0.95), // k 1: no bucket threshold for either
+            (0.01, 0.9),  // k 2: none
+            (0.85, 0.9),  // k 3: careful 0.85 < 0.9
+            (0.15, 0.1),  // k 4: careful 0.85 < 0.9; heavy none yet
+            (0.25, 0.15), // k 5: careful 0.75 ≥ 0.7: early; heavy 0.85 ≥ 0.8: early
+            (0.99, 0.99), // k 6: both again: no second early
+        ];
+        partials(&mut a, Source::Mocap, &ps, &mut out);
+        let early: Vec<(Option<Task>, usize, Probabilities)> = out
+            .iter()
+            .filter(|x| x.stage == Stage::Early)
+            .map(|x| (x.task, x.frames, x.p))
+            .collect();
+        assert_eq!(
+            early,
+            [
+                (Some(Task::Careful), 5, [Some(0.25), Some(0.15)]),
+                (Some(Task::Heavy), 5, [Some(0.25), Some(0.15)]),
+            ]
+        );
+        assert_eq!(out.iter().filter(|x| x.stage == Stage::Partial).count(), 6);
+        assert!(out
+            .iter()
+            .filter(|x| x.stage != Stage::Early)
+            .all(|x| x.task.is_none()));
+        // Without fusion cards, no fused partials.
+        let mut b = Answers::new(a.plan().clone());
+        let mut out = Vec::new();
+        partials(&mut b, Source::Mocap, &ps[..2], &mut out);
+        partials(&mut b, Source::Flow, &ps[..2], &mut out);
+        assert!(out.iter().all(|x| x.source != AnswerSource::Fused));
+    }
+
+    #[test]
+    fn fused_partials_average_the_newest_partials_and_answer_early_by_the_mocap_k() {
+        let mut plan = plan();
+        plan.early = Default::default();
+        // Careful fused: from MoCap k 3 at 0.8; heavy has no fusion card.
+        plan.fused = [Some(by_frames(&[(Some(2), None), (None, Some(0.8))])), None];
+        let mut a = Answers::new(plan);
+        let mut out = Vec::new();
+        partials(&mut a, Source::Mocap, &[(0.9, 0.5)], &mut out);
+        assert!(
+            out.iter().all(|x| x.source == AnswerSource::Mocap),
+            "{out:?}"
+        );
+        // The flow's first partial: both have one, a fused partial (k = MoCap's 1 frame).
+        out.clear();
+        partials(&mut a, Source::Flow, &[(0.7, 0.5)], &mut out);
+        let fused: Vec<&Answer> = out
+            .iter()
+            .filter(|x| x.source == AnswerSource::Fused)
+            .collect();
+        assert_eq!(fused.len(), 1);
+        assert_eq!(fused[0].stage, Stage::Partial);
+        assert!((fused[0].p[0].unwrap() - 0.8).abs() < 1e-12);
+        assert_eq!((fused[0].p[1], fused[0].frames), (None, 1));
+        // More MoCap frames: k 2 (no threshold), then k 3 (mean 0.85 ≥ 0.8: early), k 4.
+        let mut req = Vec::new();
+        out.clear();
+        for i in 1..4 {
+            a.on_event(
+                Source::Mocap,
+                &ev(Event::Frame {
+                    trial: 0,
+                    frame: frame(2.0 + i as f64 / 22.0),
+                }),
+                &mut req,
+                &mut out,
+            );
+        }
+        for (r, pc) in req.iter().zip([0.95, 1.0, 1.0]) {
+            a.on_result(result(r, pc, 0.5), &mut out);
+        }
+        let fused: Vec<(Stage, Option<Task>, usize)> = out
+            .iter()
+            .filter(|x| x.source == AnswerSource::Fused)
+            .map(|x| (x.stage, x.task, x.frames))
+            .collect();
+        assert_eq!(
+            fused,
+            [
+                (Stage::Partial, None, 2),
+                (Stage::Partial, None, 3),
+                (Stage::Early, Some(Task::Careful), 3),
+                (Stage::Partial, None, 4),
+            ]
+        );
+        let early = out.iter().find(|x| x.stage == Stage::Early).unwrap();
+        assert!((early.p[0].unwrap() - 0.85).abs() < 1e-12);
     }
 
     #[test]

@@ -1,17 +1,26 @@
 //! The service's [`Engine`] on the loaded ONNX models ([`crate::infer`]): which model answers
 //! what, from the cards.
 //!
-//! - **partial** answers come from the `lstm` kind (the only one that takes the frames so far);
-//! - **final** answers from `cnn_lstm` when the folder has one for the task and source (the
-//!   paper's better model on whole transports), else from the `lstm` on the padded form;
-//! - the **early** threshold is the careful `lstm` card's `early.threshold` per source (a card
-//!   without one gives no early answer, as the answer stage expects).
+//! Per task and source, when its cards are format 2 (`docs/models.md` "Roles"):
+//! - **partial** answers come from the card with `role.partials` (a variable-length `lstm`),
+//!   **final** answers from the card with `role.final`; a card with neither answers nothing;
+//! - the **early** rule is the partial card's thresholds per bucket of k, for that task;
+//! - every probability is calibrated by its card ([`Model::partial_answer`],
+//!   [`Model::final_answer`]).
+//!
+//! Format-1 cards (before issue 16), as before: partials from the `lstm`, finals from `cnn_lstm`
+//! when the folder has one for the task and source, else from the `lstm` on the padded form, no
+//! calibration, and one early threshold, the careful `lstm` card's `early.threshold`, for the
+//! careful task only. When a task and source has cards of both formats, the format-2 roles
+//! decide and its format-1 cards answer nothing.
+//!
+//! A fusion card of a task (for the loaded flow) turns on fused partials for it and gives the
+//! fused early rule.
 
 use super::answers::{InferRequest, InferResult, ModelPlan, Purpose, Task};
 use super::serve::Engine;
-use crate::features::InputLayout;
 use crate::flow::FlowMethod;
-use crate::infer::{InferError, Kind, Model, Models};
+use crate::infer::{EarlyRule, InferError, Kind, Model, Models};
 use crate::pipeline::Source;
 use std::path::Path;
 use std::time::Instant;
@@ -29,19 +38,21 @@ impl ModelEngine {
         let mut plan = ModelPlan::default();
         for (s, source) in Source::ALL.into_iter().enumerate() {
             for (t, task) in Task::ALL.into_iter().enumerate() {
-                let has = |kind| models.get(task, source, kind).is_some();
-                plan.partial[s][t] = has(Kind::Lstm);
-                plan.final_layout[s][t] = if has(Kind::CnnLstm) {
-                    Some(InputLayout::Fixed32)
-                } else if has(Kind::Lstm) {
-                    Some(InputLayout::Padded132)
-                } else {
-                    None
-                };
+                let (partial, final_) = roles(&models, task, source);
+                plan.partial[s][t] = partial.is_some();
+                plan.final_layout[s][t] = final_.map(|m| m.spec().layout());
+                plan.early[s][t] = partial.map_or_else(EarlyRule::never, |m| {
+                    let format1 = m.card().roles().is_none();
+                    if format1 && task != Task::Careful {
+                        EarlyRule::never()
+                    } else {
+                        m.card().early_rule()
+                    }
+                });
             }
-            plan.early_threshold[s] = models
-                .get(Task::Careful, source, Kind::Lstm)
-                .and_then(|m| m.card().early_threshold());
+        }
+        for (t, task) in Task::ALL.into_iter().enumerate() {
+            plan.fused[t] = models.fusion(task).map(|f| f.early.clone());
         }
         ModelEngine { models, plan }
     }
@@ -60,6 +71,27 @@ impl ModelEngine {
     pub fn models(&self) -> &Models {
         &self.models
     }
+}
+
+/// The models giving the partial and the final answers of a task and source (see the module
+/// docs).
+fn roles(models: &Models, task: Task, source: Source) -> (Option<&Model>, Option<&Model>) {
+    let group: Vec<&Model> = models
+        .iter()
+        .filter(|m| (m.spec().task, m.spec().source) == (task, source))
+        .collect();
+    if group.iter().any(|m| m.card().roles().is_some()) {
+        let with = |pick: fn((bool, bool)) -> bool| {
+            group
+                .iter()
+                .copied()
+                .find(|m| m.card().roles().is_some_and(pick))
+        };
+        return (with(|r| r.0), with(|r| r.1));
+    }
+    let get = |kind| group.iter().copied().find(|m| m.spec().kind == kind);
+    let lstm = get(Kind::Lstm);
+    (lstm, get(Kind::CnnLstm).or(lstm))
 }
 
 /// One line about a model for the `models` call.
@@ -87,7 +119,21 @@ pub fn describe_model(m: &Model) -> String {
             p.test_mean, p.test_std, p.table
         ));
     }
-    if spec.kind == Kind::Lstm {
+    if let Some((partials, final_)) = c.roles() {
+        let role = match (partials, final_) {
+            (true, true) => "partials and final",
+            (true, false) => "partials",
+            (false, true) => "final",
+            (false, false) => "no answers",
+        };
+        line.push_str(&format!(", role {role}"));
+        if c.calibration.is_some() {
+            line.push_str(", calibrated");
+        }
+        if partials {
+            line.push_str(&early_summary(c.early.as_ref()));
+        }
+    } else if spec.kind == Kind::Lstm {
         match c.early_threshold() {
             Some(t) => line.push_str(&format!(", early threshold {t}")),
             None => line.push_str(", no early threshold"),
@@ -100,9 +146,44 @@ pub fn describe_model(m: &Model) -> String {
     line
 }
 
+/// ", early answers for N % of test transports at P % precision", or that there are none.
+fn early_summary(early: Option<&crate::infer::card::Early>) -> String {
+    let rule_answers = early.is_some_and(|e| e.thresholds.iter().any(|b| b.threshold.is_some()));
+    match early.and_then(|e| e.test.as_ref()) {
+        Some(t) if rule_answers => match (t.answered, t.precision, t.mean_fraction) {
+            (Some(a), Some(p), Some(f)) => format!(
+                ", early answers for {:.1} % of LOSO test transports at {:.1} % of them, precision {:.1} %",
+                100.0 * a,
+                100.0 * f,
+                100.0 * p
+            ),
+            _ => ", early rule by frames".to_string(),
+        },
+        _ if rule_answers => ", early rule by frames".to_string(),
+        _ => ", no early answers".to_string(),
+    }
+}
+
+/// One line about a fusion card for the `models` call.
+pub fn describe_fusion(f: &crate::infer::Fusion) -> String {
+    let acc = f
+        .card
+        .scores
+        .as_ref()
+        .and_then(|s| s.loso_test_accuracy.mean)
+        .map_or_else(|| "–".to_string(), |m| format!("{:.1} %", 100.0 * m));
+    format!(
+        "{}: fused {} (mean of the MoCap and {} flow answers), fused final LOSO test accuracy {acc}{}",
+        f.card.name,
+        f.task,
+        f.flow,
+        early_summary(f.card.early.as_ref())
+    )
+}
+
 impl Engine for ModelEngine {
     fn plan(&self) -> ModelPlan {
-        self.plan
+        self.plan.clone()
     }
 
     fn infer(&mut self, request: &InferRequest) -> InferResult {
@@ -117,9 +198,9 @@ impl Engine for ModelEngine {
                 // A partial extends the trial's previous one: a model that carries its state
                 // feeds only the new frames.
                 Some(model) if request.purpose == Purpose::Partial => {
-                    model.predict_partial(input).map_err(|e| e.to_string())
+                    model.partial_answer(input).map_err(|e| e.to_string())
                 }
-                Some(model) => model.predict(input).map_err(|e| e.to_string()),
+                Some(model) => model.final_answer(input).map_err(|e| e.to_string()),
                 None => Err(format!(
                     "no {task} model of kind {kind} for {} is loaded",
                     request.source
@@ -135,6 +216,9 @@ impl Engine for ModelEngine {
     }
 
     fn describe(&self) -> Vec<String> {
-        self.models.iter().map(describe_model).collect()
+        let models = self.models.iter().map(describe_model);
+        models
+            .chain(self.models.fusions().iter().map(describe_fusion))
+            .collect()
     }
 }

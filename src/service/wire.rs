@@ -1,7 +1,7 @@
 //! The `Prediction` of `proto/careful.thrift` on the wire, both ways, sans-IO.
 //!
 //! [`Prediction::to_bottle`] gives exactly the Bottle the code `yarpidl_thrift` (YARP 3.5)
-//! generates writes: 17 tagged values in declaration order (i32 and enums as int32, bools as the
+//! generates writes: 18 tagged values in declaration order (i32 and enums as int32, bools as the
 //! vocabs `[ok]`/`[fail]`, doubles as float64, the reason as a string). The unit tests compare the
 //! bytes with ones the generated C++ writer produced (`proto/vectors/`).
 //! [`Prediction::from_bottle`] takes what the generated reader takes (integers of up to 32 bits or
@@ -12,7 +12,7 @@
 //! "Not known" is -1 on the wire (probabilities, times, the protocol trial), never NaN: every
 //! real value is >= 0 and -1 reads back the same from every YARP reader.
 
-use super::answers::{Answer, AnswerSource, Stage};
+use super::answers::{Answer, AnswerSource, Stage, Task};
 use super::serve::Encoder;
 use std::sync::Arc;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
@@ -36,7 +36,8 @@ pub struct Prediction {
     pub careful: bool,
     /// `p_heavy >= 0.5`.
     pub heavy: bool,
-    /// max(p, 1 − p) of the careful answer, -1 when none.
+    /// max(p, 1 − p) of the answer's task (careful unless an `early` answer for weight), -1
+    /// when none.
     pub confidence: f64,
     /// The trial's key press, s (envelope clock), -1 when not known.
     pub key_press: f64,
@@ -54,10 +55,12 @@ pub struct Prediction {
     pub inference_ms: f64,
     /// Why the trial was skipped for this source; empty unless skipped.
     pub reason: String,
+    /// The task an `early` answer is for; `None` (thrift `BOTH`) for the other stages.
+    pub task: Option<Task>,
 }
 
 /// The fields of [`Prediction`] in wire order (what [`WireError`] names).
-pub const FIELDS: [&str; 17] = [
+pub const FIELDS: [&str; 18] = [
     "trial",
     "protocol_trial",
     "source",
@@ -75,15 +78,16 @@ pub const FIELDS: [&str; 17] = [
     "latency_ms",
     "inference_ms",
     "reason",
+    "task",
 ];
 
 /// Why a Bottle is not a `Prediction`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WireError {
-    /// The Bottle does not have the struct's 17 values.
+    /// The Bottle does not have the struct's 18 values.
     #[error("a Prediction is {expected} values (proto/careful.thrift), this Bottle has {got}")]
     FieldCount {
-        /// 17.
+        /// 18.
         expected: usize,
         /// What came.
         got: usize,
@@ -109,7 +113,7 @@ pub enum WireError {
         index: usize,
         /// The value.
         value: i32,
-        /// The enum (`Source`, `Stage`).
+        /// The enum (`Source`, `Stage`, `Task`).
         what: &'static str,
     },
 }
@@ -131,6 +135,24 @@ pub fn stage_code(s: Stage) -> i32 {
         Stage::Final => 2,
         Stage::Skipped => 3,
     }
+}
+
+/// The thrift `Task` value of an answer's task (`BOTH` = 2 for none).
+pub fn task_code(t: Option<Task>) -> i32 {
+    match t {
+        Some(Task::Careful) => 0,
+        Some(Task::Heavy) => 1,
+        None => 2,
+    }
+}
+
+fn task_of(v: i32) -> Option<Option<Task>> {
+    Some(match v {
+        0 => Some(Task::Careful),
+        1 => Some(Task::Heavy),
+        2 => None,
+        _ => return None,
+    })
 }
 
 fn source_of(v: i32) -> Option<AnswerSource> {
@@ -170,6 +192,15 @@ impl Prediction {
     /// known), `latency_ms` the processing latency measured by the caller.
     pub fn from_answer(a: &Answer, protocol_trial: Option<u32>, latency_ms: f64) -> Prediction {
         let p = a.p.map(|p| p.filter(|x| x.is_finite()));
+        let task = if a.stage == Stage::Early {
+            a.task
+        } else {
+            None
+        };
+        let of_task = p[match task {
+            Some(Task::Heavy) => 1,
+            _ => 0,
+        }];
         let to_i32 = |x: u64| i32::try_from(x).unwrap_or(i32::MAX);
         Prediction {
             trial: to_i32(a.trial.into()),
@@ -180,7 +211,7 @@ impl Prediction {
             p_heavy: p[1].unwrap_or(-1.0),
             careful: p[0].is_some_and(|x| x >= 0.5),
             heavy: p[1].is_some_and(|x| x >= 0.5),
-            confidence: p[0].map_or(-1.0, |x| x.max(1.0 - x)),
+            confidence: of_task.map_or(-1.0, |x| x.max(1.0 - x)),
             key_press: known(a.key_press),
             transport_start: known(a.transport_start),
             transport_end: known(a.transport_end),
@@ -189,6 +220,7 @@ impl Prediction {
             latency_ms: known(latency_ms),
             inference_ms: known(a.inference_ms),
             reason: a.skip.as_ref().map_or(String::new(), |s| s.to_string()),
+            task,
         }
     }
 
@@ -212,6 +244,7 @@ impl Prediction {
             Value::Float64(self.latency_ms),
             Value::Float64(self.inference_ms),
             Value::String(self.reason.clone()),
+            Value::Int32(task_code(self.task)),
         ])
     }
 
@@ -242,6 +275,7 @@ impl Prediction {
             latency_ms: r.f64(14)?,
             inference_ms: r.f64(15)?,
             reason: r.string(16)?,
+            task: r.enumerated(17, "Task", task_of)?,
         })
     }
 }
@@ -339,6 +373,17 @@ mod tests {
     const PARTIAL: &[u8] = include_bytes!("../../proto/vectors/prediction_partial.bin");
     const FUSED: &[u8] = include_bytes!("../../proto/vectors/prediction_fused_final.bin");
     const SKIPPED: &[u8] = include_bytes!("../../proto/vectors/prediction_skipped.bin");
+    const EARLY_HEAVY: &[u8] = include_bytes!("../../proto/vectors/prediction_early_heavy.bin");
+
+    /// A MoCap early answer for weight: its confidence is P(heavy)'s, its task HEAVY.
+    fn early_heavy_answer() -> Answer {
+        Answer {
+            stage: Stage::Early,
+            task: Some(Task::Heavy),
+            p: [Some(0.6), Some(0.04)],
+            ..partial_answer()
+        }
+    }
 
     fn partial_answer() -> Answer {
         Answer {
@@ -346,6 +391,7 @@ mod tests {
             trial: 3,
             source: AnswerSource::Mocap,
             stage: Stage::Partial,
+            task: None,
             p: [Some(0.93), Some(0.12)],
             key_press: 1700000012.5,
             transport_start: 1700000013.125,
@@ -377,6 +423,7 @@ mod tests {
             latency_ms: 12.0,
             inference_ms: 7.75,
             reason: String::new(),
+            task: None,
         }
     }
 
@@ -386,6 +433,7 @@ mod tests {
             trial: 7,
             source: AnswerSource::Flow,
             stage: Stage::Skipped,
+            task: None,
             p: [None, None],
             key_press: 12.0,
             transport_start: f64::NAN,
@@ -405,6 +453,37 @@ mod tests {
         assert_eq!(fused().to_bottle().to_bytes(), FUSED);
         let s = Prediction::from_answer(&skipped_answer(), Some(23), 0.5);
         assert_eq!(s.to_bottle().to_bytes(), SKIPPED);
+        let e = Prediction::from_answer(&early_heavy_answer(), Some(19), 4.25);
+        assert_eq!((e.task, e.confidence), (Some(Task::Heavy), 0.96));
+        assert_eq!(e.to_bottle().to_bytes(), EARLY_HEAVY);
+        assert_eq!(
+            Prediction::from_bottle(&Bottle::decode(EARLY_HEAVY).unwrap()).unwrap(),
+            e
+        );
+    }
+
+    #[test]
+    fn only_an_early_answer_names_a_task() {
+        // A partial that came with a task (it cannot) still says BOTH on the wire.
+        let mut a = early_heavy_answer();
+        a.stage = Stage::Partial;
+        let p = Prediction::from_answer(&a, None, 1.0);
+        assert_eq!((p.task, p.confidence), (None, 0.6));
+        a.stage = Stage::Early;
+        a.task = Some(Task::Careful);
+        let p = Prediction::from_answer(&a, None, 1.0);
+        assert_eq!((p.task, p.confidence), (Some(Task::Careful), 0.6));
+        let mut b = p.to_bottle();
+        b.0[17] = Value::Int32(3);
+        assert_eq!(
+            Prediction::from_bottle(&b),
+            Err(WireError::EnumValue {
+                field: "task",
+                index: 17,
+                value: 3,
+                what: "Task"
+            })
+        );
     }
 
     #[test]
@@ -451,7 +530,7 @@ mod tests {
     fn a_prediction_typed_as_text_decodes_as_the_generated_reader_takes_it() {
         // Integers where doubles go, 1/0 for bools, a vocab as the reason: all accepted by
         // WireReader, so by us.
-        let b = Bottle::parse_text("3 19 0 0 1 -1 1 0 1 1700000012.5 -1 -1 -1 9 4 1 [none]");
+        let b = Bottle::parse_text("3 19 0 0 1 -1 1 0 1 1700000012.5 -1 -1 -1 9 4 1 [none] 2");
         let p = Prediction::from_bottle(&b).unwrap();
         assert_eq!(
             (p.p_careful, p.p_heavy, p.careful, p.heavy),
@@ -475,8 +554,8 @@ mod tests {
         assert_eq!(
             Prediction::from_bottle(&short),
             Err(WireError::FieldCount {
-                expected: 17,
-                got: 16
+                expected: 18,
+                got: 17
             })
         );
         let mut b = good.clone();

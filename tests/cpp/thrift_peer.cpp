@@ -29,12 +29,12 @@ namespace {
 void print(const careful::Prediction& p, const yarp::os::Stamp& s)
 {
     std::printf("prediction %d %d %d %d %.17g %.17g %d %d %.17g %.17g %.17g %.17g %.17g %d %.17g %.17g "
-                "envelope %d %.17g reason:%s\n",
+                "task %d envelope %d %.17g reason:%s\n",
                 p.trial, p.protocol_trial, static_cast<int>(p.source), static_cast<int>(p.stage),
                 p.p_careful, p.p_heavy, p.careful ? 1 : 0, p.heavy ? 1 : 0, p.confidence, p.key_press,
                 p.transport_start, p.transport_end, p.last_sample, p.frames, p.latency_ms,
-                p.inference_ms, s.isValid() ? s.getCount() : -1, s.isValid() ? s.getTime() : -1.0,
-                p.reason.c_str());
+                p.inference_ms, static_cast<int>(p.task), s.isValid() ? s.getCount() : -1,
+                s.isValid() ? s.getTime() : -1.0, p.reason.c_str());
     std::fflush(stdout);
 }
 
@@ -141,6 +141,17 @@ int vectors(const std::string& dir)
     partial.latency_ms = 4.25;
     partial.inference_ms = 1.5;
     partial.reason = "";
+    partial.task = careful::BOTH;
+
+    // A MoCap early answer for weight (the values of src/service/wire.rs's early_heavy_answer).
+    careful::Prediction early = partial;
+    early.stage = careful::EARLY;
+    early.p_careful = 0.6;
+    early.p_heavy = 0.04;
+    early.careful = true;
+    early.heavy = false;
+    early.confidence = 0.96;
+    early.task = careful::HEAVY;
 
     careful::Prediction fused;
     fused.trial = 0;
@@ -160,6 +171,7 @@ int vectors(const std::string& dir)
     fused.latency_ms = 12.0;
     fused.inference_ms = 7.75;
     fused.reason = "";
+    fused.task = careful::BOTH;
 
     careful::Prediction skipped;
     skipped.trial = 7;
@@ -179,10 +191,12 @@ int vectors(const std::string& dir)
     skipped.latency_ms = 0.5;
     skipped.inference_ms = 0;
     skipped.reason = "no movement: the hand never left rest";
+    skipped.task = careful::BOTH;
 
     bool ok = save(dir + "/prediction_partial.bin", bytes_of(partial))
            && save(dir + "/prediction_fused_final.bin", bytes_of(fused))
-           && save(dir + "/prediction_skipped.bin", bytes_of(skipped));
+           && save(dir + "/prediction_skipped.bin", bytes_of(skipped))
+           && save(dir + "/prediction_early_heavy.bin", bytes_of(early));
 
     // The RPC replies, as YARP's own Bottle writes them from their text form.
     const char* replies[][2] = {

@@ -8,9 +8,11 @@
 //!    synthesises a short experiment (one subject, a few trials of the real protocol), replays it
 //!    through real ports onto `/careful/mocap:i`, `/careful/keys:i` (and, with `--camera`,
 //!    `/careful/camera:i`) with its original envelopes, and prints, per trial, the truth and the
-//!    answers read back from `/careful/prediction:o` as they arrive: partials as they firm up, the
-//!    early answer, the finals with their latency; then a summary, the service's `status` over its
-//!    rpc port, and `quit`. It fails when a trial ends without a final or skipped answer.
+//!    answers read back from `/careful/prediction:o` as they arrive: partials as they firm up, each
+//!    early answer (its task, and how long after the transport's start it came) and, at that
+//!    source's final, how long before the transport's end it came; the finals with their latency;
+//!    then a summary (early answers per source and task, their precision and timing), the
+//!    service's `status` over its rpc port, and `quit`. It fails when a trial ends without a final or skipped answer.
 
 use crate::experiment::ports::ServicePort;
 use crate::experiment::protocol::Protocol;
@@ -18,7 +20,7 @@ use crate::flow::FlowMethod;
 use crate::infer::Models;
 use crate::pipeline::CameraParams;
 use crate::segment::compare::quantile;
-use crate::service::answers::{AnswerSource, Stage};
+use crate::service::answers::{AnswerSource, Stage, Task};
 use crate::service::cpus::{self, CameraCpus, CpuPlan};
 use crate::service::engine::ModelEngine;
 use crate::service::rpc::hook as rpc_hook;
@@ -330,11 +332,96 @@ fn models_dir(arg: &Path) -> PathBuf {
     arg.to_path_buf()
 }
 
+/// "careful" / "not careful" / "heavy" / "light": what an early answer says for its task.
+fn early_verdict(p: &Prediction) -> &'static str {
+    match p.task {
+        Some(Task::Heavy) if p.p_heavy >= 0.5 => "heavy",
+        Some(Task::Heavy) => "light",
+        _ if p.p_careful >= 0.5 => "careful",
+        _ => "not careful",
+    }
+}
+
+/// Seconds from an early answer to its source's transport end (as the final says it), and the
+/// fraction of the transport it came at.
+fn early_timing(early: &Prediction, final_: &Prediction) -> (f64, f64) {
+    let length = final_.transport_end - final_.transport_start;
+    let at = early.last_sample - final_.transport_start;
+    (
+        final_.transport_end - early.last_sample,
+        if length > 0.0 { at / length } else { f64::NAN },
+    )
+}
+
+/// Per source and task with early answers: how many, how many right, and when on average.
+fn early_summary(trials: &BTreeMap<i32, TrialAnswers>, truth: &SessionFile) -> Vec<String> {
+    let mut lines = Vec::new();
+    for source in [AnswerSource::Mocap, AnswerSource::Flow, AnswerSource::Fused] {
+        for task in Task::ALL {
+            let (mut n, mut right, mut after, mut before, mut fraction) = (0, 0, 0.0, 0.0, 0.0);
+            let mut timed = 0;
+            for (k, t) in trials {
+                let Some(e) = t
+                    .early
+                    .iter()
+                    .find(|e| e.source == source && e.task == Some(task))
+                else {
+                    continue;
+                };
+                let Some(tr) = truth.trials.get(*k as usize).map(|e| e.to_trial()) else {
+                    continue;
+                };
+                n += 1;
+                let said = if task == Task::Heavy {
+                    e.p_heavy
+                } else {
+                    e.p_careful
+                } >= 0.5;
+                right += usize::from(
+                    said == if task == Task::Heavy {
+                        tr.heavy()
+                    } else {
+                        tr.careful()
+                    },
+                );
+                after += e.last_sample - e.transport_start;
+                // The fused final has the sources' widest bounds; the source's own final else.
+                if let Some(f) = t.finals.iter().find(|f| f.source == source) {
+                    let (b, of) = early_timing(e, f);
+                    before += b;
+                    fraction += of;
+                    timed += 1;
+                }
+            }
+            if n == 0 {
+                continue;
+            }
+            lines.push(format!(
+                "early {} {task}: {n} of {} trials, {right}/{n} right, on average {:.0} ms after the transport's start{}",
+                source_name(source),
+                trials.len(),
+                after / n as f64 * 1e3,
+                if timed > 0 {
+                    format!(
+                        ", {:.0} ms before its end ({:.0} % into it)",
+                        before / timed as f64 * 1e3,
+                        fraction / timed as f64 * 100.0
+                    )
+                } else {
+                    String::new()
+                }
+            ));
+        }
+    }
+    lines
+}
+
 /// What the service said about one trial.
 #[derive(Default)]
 struct TrialAnswers {
     partials: usize,
-    early: Option<Prediction>,
+    /// At most one per source and task.
+    early: Vec<Prediction>,
     finals: Vec<Prediction>,
     skipped: Vec<Prediction>,
 }
@@ -550,21 +637,32 @@ async fn live_session(
                     }
                 }
                 Stage::Early => {
+                    let (task, right) = match p.task {
+                        Some(Task::Heavy) => ("heavy", (p.p_heavy >= 0.5) == heavy),
+                        _ => ("careful", (p.p_careful >= 0.5) == careful),
+                    };
                     println!(
-                        "   EARLY    {who:<5} {:>3} frames  {ps}  (confidence {:.2})",
-                        p.frames, p.confidence
+                        "   EARLY    {who:<5} {:>3} frames  {task}: {} (confidence {:.2}, {}), {:.0} ms after the transport's start",
+                        p.frames,
+                        early_verdict(&p),
+                        p.confidence,
+                        if right { "right" } else { "WRONG" },
+                        (p.last_sample - p.transport_start) * 1e3
                     );
-                    ta.early.get_or_insert(p);
+                    ta.early.push(p);
                 }
                 Stage::Final => {
                     println!(
                         "   final    {who:<5} {:>3} frames  {ps}  latency {:.1} ms (models {:.1} ms)",
                         p.frames, p.latency_ms, p.inference_ms
                     );
-                    if let Some(e) = ta.early.as_ref().filter(|e| e.source == p.source) {
+                    for e in ta.early.iter().filter(|e| e.source == p.source) {
+                        let (before, of) = early_timing(e, &p);
                         println!(
-                            "            the early answer came {:.0} ms before the transport ended",
-                            (p.transport_end - e.last_sample) * 1e3
+                            "            the early {} answer came {:.0} ms before the transport ended ({:.0} % into it)",
+                            e.task.map_or("", Task::name),
+                            before * 1e3,
+                            of * 100.0
                         );
                     }
                     ta.finals.push(p);
@@ -666,32 +764,24 @@ async fn live_session(
             right(|p| p.p_heavy, |f| f.2),
         );
     }
-    let early: Vec<f64> = trials
-        .values()
-        .filter_map(|t| {
-            let e = t.early.as_ref()?;
-            let f = t.finals.iter().find(|f| f.source == e.source)?;
-            Some((f.transport_end - e.last_sample) * 1e3)
-        })
-        .collect();
     let partials: usize = trials.values().map(|t| t.partials).sum();
+    let early_count: usize = trials.values().map(|t| t.early.len()).sum();
     println!(
         "  answers: {} partial, {} early{}, {} final, {} skipped",
         partials,
-        trials.values().filter(|t| t.early.is_some()).count(),
-        if early.is_empty() {
-            // An early answer needs its card's threshold, which most cards leave unset (no
-            // confidence reached the precision they ask for on the validation folds).
-            " (no partial passed its model card's early threshold)".to_string()
+        early_count,
+        if early_count == 0 {
+            // An early answer needs its card's thresholds; a weight model near chance has none.
+            " (no partial passed its model card's early threshold)"
         } else {
-            format!(
-                " (on average {:.0} ms before the transport ended)",
-                early.iter().sum::<f64>() / early.len() as f64
-            )
+            ""
         },
         trials.values().map(|t| t.finals.len()).sum::<usize>(),
         trials.values().map(|t| t.skipped.len()).sum::<usize>(),
     );
+    for line in early_summary(&trials, &truth) {
+        println!("  {line}");
+    }
     latencies.sort_by(f64::total_cmp);
     println!(
         "  latency (input arrival to answer sent): p50 {:.1} ms, p95 {:.1} ms, max {:.1} ms",

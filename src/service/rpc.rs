@@ -288,6 +288,18 @@ fn stream_line(i: usize, s: &StreamStatus, k: &KeyStatus) -> String {
     )
 }
 
+/// "early answers N: MoCap n (careful c, heavy h), flow …, fused …".
+fn early_line(early: &[[u64; 2]; 3]) -> String {
+    let total: u64 = early.iter().flatten().sum();
+    let per = ["MoCap", "flow", "fused"]
+        .iter()
+        .zip(early)
+        .map(|(name, [c, h])| format!("{name} {} (careful {c}, heavy {h})", c + h))
+        .collect::<Vec<_>>()
+        .join(", ");
+    format!("early answers {total}: {per}")
+}
+
 /// `status`'s lines at `now` (Unix seconds).
 pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
     let mut lines = vec![
@@ -296,6 +308,7 @@ pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
             "trials {}, answers published {}, stale partials dropped {}, partial requests coalesced {}",
             st.trials, st.published, st.stale, st.coalesced
         ),
+        early_line(&st.early),
     ];
     for (i, s) in st.streams.iter().enumerate() {
         lines.push(stream_line(i, s, &st.keys));
@@ -467,6 +480,7 @@ mod tests {
         };
         st.trials = 4;
         st.published = 17;
+        st.early = [[3, 0], [1, 0], [2, 1]];
         st.keys.started = 4;
         st.keys.applied_late = 1;
         st.keys.duplicate = 2;
@@ -497,6 +511,7 @@ mod tests {
             [
                 "run 3, began 12.5 s ago: the input went back in time (/careful/mocap:i by 131.42 s); new runs since the start 2 (1 the input went back in time, 1 reset), streams re-timed 0",
                 "trials 4, answers published 17, stale partials dropped 0, partial requests coalesced 0",
+                "early answers 7: MoCap 3 (careful 3, heavy 0), flow 1 (careful 1, heavy 0), fused 3 (careful 2, heavy 1)",
                 "key presses /careful/keys:i: 9 messages, 0.25 Hz; started a trial 4 (late, applied at their stamp 1, of which too late for it 0); started none 5 (duplicate 2, behind the run 3, of the run before 0, dropped while held 0)",
                 "MoCap /careful/mocap:i: 1200 messages, 100.0 Hz, present; late 2, dropped 0, duplicated 0, behind the run 5, undecodable 0, absences 0; its clock changed alone 1 time(s), re-timed by +2.000 s",
                 "camera /careful/camera:i: 10 messages, 0.0 Hz, absent; late 0, dropped 3, duplicated 0, behind the run 0, undecodable 0, absences 1",

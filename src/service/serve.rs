@@ -992,6 +992,14 @@ impl Publisher {
             );
             self.out.write(bottle, Some(stamp));
             st.published += 1;
+            if let (super::answers::Stage::Early, Some(task)) = (a.stage, a.task) {
+                let s = match a.source {
+                    super::answers::AnswerSource::Mocap => 0,
+                    super::answers::AnswerSource::Flow => 1,
+                    super::answers::AnswerSource::Fused => 2,
+                };
+                st.early[s][usize::from(task == super::answers::Task::Heavy)] += 1;
+            }
             st.latencies_ms.push_back(latency);
             st.inference_ms.push_back(a.inference_ms);
             while st.latencies_ms.len() > 4096 {
@@ -999,7 +1007,10 @@ impl Publisher {
                 st.inference_ms.pop_front();
             }
             st.last.insert(
-                format!("{:?} {:?}", a.source, a.stage).to_lowercase(),
+                match a.task {
+                    Some(t) => format!("{:?} {:?} {t}", a.source, a.stage).to_lowercase(),
+                    None => format!("{:?} {:?}", a.source, a.stage).to_lowercase(),
+                },
                 format!(
                     "run {} trial {} p_careful {} p_heavy {}{}",
                     a.run,

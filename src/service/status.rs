@@ -109,6 +109,8 @@ pub struct Status {
     pub trials: u32,
     /// Answers published.
     pub published: u64,
+    /// Early answers published, per source (MoCap, flow, fused) and task (careful, heavy).
+    pub early: [[u64; 2]; 3],
     /// Partial results dropped as stale.
     pub stale: u64,
     /// Inference requests coalesced away (older partials).
@@ -199,6 +201,7 @@ impl Status {
         self.keys = KeyStatus::default();
         self.trials = 0;
         self.published = 0;
+        self.early = [[0; 2]; 3];
         self.stale = 0;
         self.coalesced = 0;
         self.last.clear();

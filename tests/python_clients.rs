@@ -32,10 +32,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use yarp::input::InputPort;
 use yarp::nameclient::NameClient;
 use yarp::nameserver::{NameServer, NameServerHandle};
-use yarp::rpc::{self, RpcClient};
-use yarp::{InputPolicy, InputPort, PortOptions};
+use yarp::port::{InputPolicy, PortOptions};
+use yarp::rpc::RpcClient;
 use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::stamp::Stamp;
@@ -256,7 +257,7 @@ async fn replay_and_read(
             ports::KEYS_PORT => ServicePort::Keys,
             other => panic!("no service port for {other}"),
         };
-        rpc::connect(
+        yarp::remote::connect(
             names,
             port.name(),
             &to.name(DEFAULT_PREFIX),
@@ -710,7 +711,7 @@ fn python_examples_print_what_the_service_published() {
             .await
             .unwrap();
         let from = ServicePort::Prediction.name(DEFAULT_PREFIX);
-        rpc::connect(&names, &from, watch.name(), Some(Carrier::Tcp))
+        yarp::remote::connect(&names, &from, watch.name(), Some(Carrier::Tcp))
             .await
             .unwrap();
         watch

@@ -19,8 +19,8 @@
 
 use super::serve::{Control, RpcHook};
 use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
+use yarp::port::PortOptions;
 use yarp::rpc::RpcServer;
-use yarp::PortOptions;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
 
 /// A call the port answers.

@@ -112,7 +112,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 }
 
 /// A name server to use: a live one from the conf file, else our embedded one.
-async fn name_server(
+pub(crate) async fn name_server(
     embedded_only: bool,
 ) -> anyhow::Result<(NameClient, Option<NameServerHandle>)> {
     if !embedded_only {

@@ -2,6 +2,7 @@
 
 pub mod dataset;
 pub mod demo;
+pub mod eval;
 pub mod import;
 pub mod plot;
 pub mod record;
@@ -57,6 +58,10 @@ pub enum Command {
     Dataset(dataset::DatasetArgs),
     /// Runs the online service: YARP ports in, answers on NAME/prediction:o while the person moves.
     Serve(serve::ServeArgs),
+    /// Evaluations: `careful eval online` replays unseen synthetic subjects through the service
+    /// and scores its answers (reports/online.md).
+    #[command(subcommand)]
+    Eval(eval::EvalCommand),
 }
 
 /// Where the log goes: stderr, or a file (the demo's, so it stays out of its trial-by-trial view).
@@ -135,6 +140,7 @@ pub fn main() -> ExitCode {
         Command::SegmentReport(args) => ("segment-report", done(segment_report::run(&args))),
         Command::Dataset(args) => ("dataset", done(dataset::run(&args))),
         Command::Serve(args) => ("serve", serve::run(args)),
+        Command::Eval(cmd) => ("eval", done(eval::run(cmd))),
     };
     result.unwrap_or_else(|e| {
         eprintln!("careful {what}: {e:#}");

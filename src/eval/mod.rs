@@ -1,9 +1,11 @@
 //! Evaluation of recorded sessions above the pipeline: every trial through the live paths and the
-//! offline rule ([`run`]), and the distributions `careful segment-report` prints ([`summary`]).
+//! offline rule ([`run`]), the distributions `careful segment-report` prints ([`summary`]), and
+//! the service's answers to a replayed session scored against its truth ([`online`]).
 //!
 //! Nothing here segments by itself: the numbers come from [`crate::pipeline`], the code the
 //! service and the demo run.
 
+pub mod online;
 pub mod run;
 pub mod summary;
 

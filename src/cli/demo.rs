@@ -660,10 +660,13 @@ async fn live_session(
                     );
                     for e in ta.early.iter().filter(|e| e.source == p.source) {
                         let (before, of) = early_timing(e, &p);
+                        // The detector may declare the end a frame before the early answer's
+                        // newest sample: say "after" rather than a negative "before".
                         println!(
-                            "            the early {} answer came {:.0} ms before the transport ended ({:.0} % into it)",
+                            "            the early {} answer came {:.0} ms {} the transport ended ({:.0} % into it)",
                             e.task.map_or("", Task::name),
-                            before * 1e3,
+                            before.abs() * 1e3,
+                            if before < 0.0 { "after" } else { "before" },
                             of * 100.0
                         );
                     }

@@ -36,7 +36,7 @@ use yarp::nameclient::NameClient;
 use yarp::port::{InputPolicy, PortOptions};
 use yarp::remote;
 use yarp::rpc::RpcClient;
-use yarp_proto::bottle::Bottle;
+use yarp_proto::bottle::{Bottle, Value};
 use yarp_proto::carrier::Carrier;
 
 /// `careful eval …`.
@@ -107,6 +107,8 @@ struct Outcome {
     undecodable: usize,
     elapsed: Duration,
     embedded: bool,
+    /// The service's own counts of published, stale and coalesced partials, per subject.
+    service_lines: Vec<String>,
 }
 
 fn online(args: &OnlineArgs) -> anyhow::Result<()> {
@@ -219,6 +221,7 @@ async fn replay_all(args: &OnlineArgs, dir: &Path, first_trial: u32) -> anyhow::
         undecodable: 0,
         elapsed: Duration::ZERO,
         embedded: server.is_some(),
+        service_lines: Vec::new(),
     };
     for subject in 1..=args.subjects {
         let session_dir = synth::subject_dir(dir, subject);
@@ -236,6 +239,15 @@ async fn replay_all(args: &OnlineArgs, dir: &Path, first_trial: u32) -> anyhow::
         if out.first.is_none() {
             out.first = Some((answers, session));
         }
+        // Partials are dropped or coalesced when inference falls behind the replay: say how many.
+        let status = client.call(&Bottle::parse_text("status")).await?;
+        out.service_lines
+            .extend(status.iter().filter_map(|v| match v {
+                Value::String(s) if s.contains("stale partials dropped") => {
+                    Some(format!("subject {subject}: {s}"))
+                }
+                _ => None,
+            }));
         client.call(&Bottle::parse_text("reset")).await?;
     }
     out.elapsed = t0.elapsed();
@@ -541,6 +553,13 @@ fn write_report(args: &OnlineArgs, outcome: &Outcome) -> anyhow::Result<()> {
         "\nConfidence is max(p, 1 − p) of the task's published (calibrated) P; the partials ≥ {} / ≥ {} columns give the share of those partials that were wrong and how many there were.\n",
         CONFIDENCES[0], CONFIDENCES[1]
     );
+    if !outcome.service_lines.is_empty() {
+        md.push_str("The service's `status` after each subject (partials it dropped as stale or coalesced when inference fell behind the replay; their number, so the partial and early counts, depends on the machine's load at this speed; the finals do not):\n\n");
+        for l in &outcome.service_lines {
+            let _ = writeln!(md, "- {l}");
+        }
+        md.push('\n');
+    }
     md.push_str("## The models (their cards)\n\n");
     md.push_str(&loso_lines(&outcome.model_lines));
     let _ = writeln!(

@@ -88,7 +88,10 @@ fn demo_segments_a_replayed_synthetic_session_live() {
         "{out}"
     );
     // Per trial: the truth, then answers read back from /careful/prediction:o, ending with a final.
+    // Partials may all be dropped as stale in a trial when the machine is loaded (the service
+    // keeps the newest, by design), so they must show in some trial, not in each.
     let lines: Vec<&str> = out.lines().collect();
+    let mut trials_with_partials = 0;
     for trial in ["17", "18", "19"] {
         let at = lines
             .iter()
@@ -98,11 +101,10 @@ fn demo_segments_a_replayed_synthetic_session_live() {
             .iter()
             .take_while(|l| l.starts_with("   "))
             .collect();
-        assert!(
+        trials_with_partials += usize::from(
             block
                 .iter()
                 .any(|l| l.trim_start().starts_with("partial  mocap")),
-            "trial {trial}: no partial answer: {block:?}"
         );
         assert!(
             block
@@ -111,6 +113,10 @@ fn demo_segments_a_replayed_synthetic_session_live() {
             "trial {trial}: no final answer: {block:?}"
         );
     }
+    assert!(
+        trials_with_partials > 0,
+        "no partial answer in any trial:\n{out}"
+    );
     assert!(out.contains("mocap finals  3: careful "), "{out}");
     assert!(out.contains("dropped 0; undecodable answers 0"), "{out}");
     assert!(out.contains("`quit` over rpc: [bye]"), "{out}");
@@ -138,7 +144,9 @@ fn demo_segments_a_replayed_synthetic_session_live() {
 
 #[test]
 fn demo_refuses_an_unknown_carrier_plainly() {
-    let (ok, _, err) = demo(&["--carrier", "udp"]);
+    // mcast is a carrier YARP has and our ports do not take (yet): refused, naming the ones they do.
+    let (ok, _, err) = demo(&["--carrier", "mcast"]);
     assert!(!ok);
-    assert!(err.contains("carrier \"udp\" is not supported"), "{err}");
+    assert!(err.contains("carrier \"mcast\" is not supported"), "{err}");
+    assert!(err.contains("udp)"), "{err}");
 }

@@ -355,6 +355,7 @@ const PURE: &[&str] = &[
     "src/segment",
     "src/features",
     "src/service/answers.rs",
+    "src/service/scope.rs",
 ];
 
 fn is_ident(c: char) -> bool {

@@ -36,16 +36,19 @@ pub enum ServicePort {
     Prediction,
     /// Remote procedure calls.
     Rpc,
+    /// One flat float64 Bottle per feature frame, for yarpscope (`proto/scope.md`).
+    Scope,
 }
 
 impl ServicePort {
     /// Every port of the service.
-    pub const ALL: [ServicePort; 5] = [
+    pub const ALL: [ServicePort; 6] = [
         ServicePort::Mocap,
         ServicePort::Camera,
         ServicePort::Keys,
         ServicePort::Prediction,
         ServicePort::Rpc,
+        ServicePort::Scope,
     ];
 
     /// The name's suffix after the prefix (`/mocap:i`, …).
@@ -56,6 +59,7 @@ impl ServicePort {
             ServicePort::Keys => "/keys:i",
             ServicePort::Prediction => "/prediction:o",
             ServicePort::Rpc => "/rpc",
+            ServicePort::Scope => "/scope:o",
         }
     }
 

@@ -10,6 +10,7 @@ pub mod engine;
 pub mod names;
 pub mod rpc;
 pub mod runs;
+pub mod scope;
 pub mod serve;
 pub mod status;
 pub mod wire;

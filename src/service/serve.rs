@@ -269,6 +269,7 @@ impl Service {
             mocap: mocap_in,
             camera: camera_in,
             out,
+            scope,
         } = open_ports(&names, &prefix, config.mocap_queue).await?;
 
         let status = Arc::new(Mutex::new(Status::at_start(
@@ -347,15 +348,19 @@ impl Service {
 
         // Answers and the models, on a thread of their own: events in, predictions out.
         let out = Arc::new(out);
+        let scope = Arc::new(scope);
         let answers_thread = spawn_answers(
             &config,
             engine,
             Publisher {
                 out: out.clone(),
+                scope: scope.clone(),
+                rows: super::scope::Scope::new(config.first_trial),
                 status: status.clone(),
                 encode,
                 first_trial: config.first_trial,
                 count: 0,
+                scope_count: 0,
                 newest_input: f64::NAN,
             },
             events_rx,
@@ -367,6 +372,7 @@ impl Service {
             (mocap_in.name().to_string(), mocap_in.addr()),
             (camera_in.name().to_string(), camera_in.addr()),
             (out.name().to_string(), out.addr()),
+            (scope.name().to_string(), scope.addr()),
         ]
         .into_iter()
         .chain(rpc_port.as_ref().map(|r| (r.name().to_string(), r.addr())))
@@ -392,6 +398,7 @@ impl Service {
                     clock_warnings,
                 ],
                 out,
+                scope,
                 keys_in,
                 mocap_in,
                 camera_in,
@@ -410,12 +417,13 @@ impl Service {
     }
 }
 
-/// The service's four data ports, opened and registered.
+/// The service's five data ports, opened and registered.
 struct Ports {
     keys: InputPort,
     mocap: InputPort,
     camera: InputPort,
     out: OutputPort,
+    scope: OutputPort,
 }
 
 async fn open_ports(
@@ -448,11 +456,22 @@ async fn open_ports(
     )
     .await
     .map_err(open_err(pname(ServicePort::Prediction)))?;
+    let scope = OutputPort::open(
+        &pname(ServicePort::Scope),
+        names,
+        PortOptions {
+            reader_queue: 256,
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .map_err(open_err(pname(ServicePort::Scope)))?;
     Ok(Ports {
         keys,
         mocap,
         camera,
         out,
+        scope,
     })
 }
 
@@ -529,6 +548,7 @@ struct Running {
     camera_stop: Arc<std::sync::atomic::AtomicBool>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     out: Arc<OutputPort>,
+    scope: Arc<OutputPort>,
     keys_in: Arc<InputPort>,
     mocap_in: Arc<InputPort>,
     camera_in: Arc<InputPort>,
@@ -554,6 +574,9 @@ impl Running {
         };
         if let Ok(p) = Arc::try_unwrap(self.out) {
             close(p.close().await, "prediction:o");
+        }
+        if let Ok(p) = Arc::try_unwrap(self.scope) {
+            close(p.close().await, "scope:o");
         }
         if let Ok(p) = Arc::try_unwrap(self.keys_in) {
             close(p.close().await, "keys:i");
@@ -941,6 +964,9 @@ fn answer_loop(
                     }
                     answers.on_event(source, &ev, &mut fresh, &mut published);
                     queue.extend(fresh.drain(..));
+                    // The answers this event made first, so the row shows them.
+                    publisher.publish(&mut published, answers.stale());
+                    publisher.scope_row(source, &ev);
                 }
                 // A reset reaches the paths through the run watch; their events say the run.
                 AnswerInput::Control(Control::Reset) => {}
@@ -981,23 +1007,40 @@ fn answer_loop(
     }
 }
 
-/// Puts answers on `prediction:o`, with the envelope of the newest input, and keeps the status.
+/// Puts answers on `prediction:o`, with the envelope of the newest input, and keeps the status;
+/// puts the feature frames' rows on `scope:o`.
 struct Publisher {
     out: Arc<OutputPort>,
+    scope: Arc<OutputPort>,
+    rows: super::scope::Scope,
     status: Arc<Mutex<Status>>,
     encode: Encoder,
     first_trial: Option<u32>,
     count: i32,
+    scope_count: i32,
     newest_input: f64,
 }
 
 impl Publisher {
+    /// The row of a feature frame on `scope:o`, its envelope the frame's time; nothing is made
+    /// while no reader is connected (the state still follows the events).
+    fn scope_row(&mut self, source: Source, ev: &crate::pipeline::PathEvent) {
+        if let Some(row) = self.rows.on_event(source, ev) {
+            if self.scope.has_readers() {
+                self.scope_count = self.scope_count.wrapping_add(1);
+                let stamp = Stamp::new(self.scope_count, row[0]);
+                self.scope.write(super::scope::bottle(&row), Some(stamp));
+            }
+        }
+    }
+
     fn publish(&mut self, published: &mut Vec<Answer>, stale: u64) {
         if published.is_empty() {
             return;
         }
         let mut st = self.status.lock().unwrap_or_else(|e| e.into_inner());
         for a in published.drain(..) {
+            self.rows.on_answer(&a);
             let trial_no = self.first_trial.map(|f| f + a.trial);
             // Measured before encoding, so the answer can carry it.
             let latency = (now() - a.arrival) * 1e3;

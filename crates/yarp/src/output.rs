@@ -129,6 +129,19 @@ impl OutputPort {
         self.stamp.lock().expect("stamp lock").clone()
     }
 
+    /// Whether any reader is connected (one lock, no allocation: cheap enough to ask per write,
+    /// so a writer can skip making a message nobody reads).
+    pub fn has_readers(&self) -> bool {
+        !self
+            .handle
+            .core
+            .state
+            .lock()
+            .expect("state lock")
+            .outputs
+            .is_empty()
+    }
+
     /// The current readers and their counters.
     pub fn outputs(&self) -> Vec<OutputInfo> {
         let st = self.handle.core.state.lock().expect("state lock");

@@ -1016,3 +1016,132 @@ fn a_replay_killed_during_a_transport_gets_that_trial_skipped_within_2_s() {
         w.stop().await;
     });
 }
+
+/// Reads `/careful/scope:o` rows from `port` until `quiet` passes without one.
+async fn scope_rows(port: &InputPort, quiet: Duration) -> Vec<Vec<f64>> {
+    let mut rows = Vec::new();
+    while let Some(d) = port.read_timeout(quiet).await {
+        let b = d.bottle().expect("a Bottle");
+        let row: Vec<f64> = b
+            .iter()
+            .map(|v| match v {
+                Value::Float64(x) => *x,
+                other => panic!("a scope value that is not a float64: {other:?}"),
+            })
+            .collect();
+        let stamp = d.stamp.expect("a scope row without an envelope");
+        assert_eq!(stamp.time, row[0], "the envelope is the frame's time");
+        rows.push(row);
+    }
+    rows
+}
+
+#[test]
+fn scope_rows_follow_the_feature_frames_and_carry_the_published_answers() {
+    use careful::service::scope::FIELDS;
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, truth) = session(dir.path(), &[17, 18, 19], false);
+    runtime().block_on(async {
+        let w = World::start(ServeConfig {
+            first_trial: Some(17),
+            ..ServeConfig::default()
+        })
+        .await;
+        let scope = InputPort::open("/test/scope:i", &w.names, fifo())
+            .await
+            .unwrap();
+        yarp::remote::connect(
+            &w.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            scope.name(),
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        let (streams, sink) = w
+            .sources(&subject, &[ports::MOCAP_PORT, ports::KEYS_PORT])
+            .await;
+        let (answers, rows) = tokio::join!(
+            w.run(&streams, &sink, 4.0),
+            scope_rows(&scope, Duration::from_secs(8))
+        );
+        check_trials(&truth, &answers, &[AnswerSource::Mocap]);
+        assert!(!rows.is_empty());
+        assert!(rows.iter().all(|r| r.len() == FIELDS.len()));
+        let by_trial = |k: f64| -> Vec<&Vec<f64>> { rows.iter().filter(|r| r[1] == k).collect() };
+        for (k, _) in truth.trials.iter().enumerate() {
+            let trial_rows = by_trial(k as f64);
+            let mine: Vec<&Prediction> = answers
+                .iter()
+                .filter(|p| p.trial == k as i32 && p.source == AnswerSource::Mocap)
+                .collect();
+            let partials: Vec<&&Prediction> =
+                mine.iter().filter(|p| p.stage == Stage::Partial).collect();
+            // One row per feature frame: on the 22 Hz grid, in order, at least as many as the
+            // newest partial used, and every partial's newest frame is a row's.
+            let times: Vec<f64> = trial_rows.iter().map(|r| r[0]).collect();
+            assert!(
+                times
+                    .windows(2)
+                    .all(|w| ((w[1] - w[0]) * 22.0 - 1.0).abs() < 1e-4),
+                "trial {k}: {times:?}"
+            );
+            let most = partials.iter().map(|p| p.frames).max().unwrap_or(0);
+            assert!(
+                trial_rows.len() >= most as usize,
+                "trial {k}: {} rows, {most} frames",
+                trial_rows.len()
+            );
+            for p in &partials {
+                assert!(
+                    times.iter().any(|&t| (t - p.last_sample).abs() < 1e-9),
+                    "trial {k}: no row at {}",
+                    p.last_sample
+                );
+            }
+            for r in &trial_rows {
+                assert_eq!(r[2], 17.0 + k as f64, "protocol trial");
+                // Rows come while the transport goes on (or just after its end, the detector's
+                // delay), and the hand moves.
+                assert!(r[3] == 2.0 || r[3] == 3.0, "phase {}", r[3]);
+                assert!(r[4] > 0.0, "hand speed {}", r[4]);
+                // No camera: no flow speed, no flow or fused answers.
+                assert_eq!(r[5], -1.0);
+                assert!(r[8..].iter().all(|&p| p == -1.0), "{r:?}");
+            }
+            // The probabilities are the published Predictions', in their order (each task
+            // apart: an early answer is for one task).
+            for (field, of) in [
+                (6, (|p: &Prediction| p.p_careful) as fn(&Prediction) -> f64),
+                (7, |p: &Prediction| p.p_heavy),
+            ] {
+                let mut at: Option<usize> = None;
+                for r in &trial_rows {
+                    if r[field] == -1.0 {
+                        assert_eq!(at, None, "trial {k}: answers forgotten: {r:?}");
+                        continue;
+                    }
+                    let from = at.unwrap_or(0);
+                    let found = mine[from..]
+                        .iter()
+                        .position(|p| of(p) == r[field])
+                        .unwrap_or_else(|| panic!("trial {k}: {r:?} is no published answer's"));
+                    at = Some(from + found);
+                }
+            }
+            // The last partial's answer shows in a row unless it came after the last frame.
+            assert!(
+                trial_rows.iter().any(|r| r[6] != -1.0),
+                "trial {k}: no answer in any row"
+            );
+            // The phase goes 2 then 3, never back.
+            let phases: Vec<f64> = trial_rows.iter().map(|r| r[3]).collect();
+            assert!(phases.windows(2).all(|w| w[0] <= w[1]), "{phases:?}");
+        }
+        // No rows for trials that did not happen.
+        assert!(rows.iter().all(|r| (r[1] as usize) < truth.trials.len()));
+        sink.close(Duration::from_secs(5)).await.unwrap();
+        scope.close().await.unwrap();
+        w.stop().await;
+    });
+}

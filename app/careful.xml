@@ -18,6 +18,24 @@
     </dependencies>
   </module>
 
+  <!-- What the service sees: the camera image it reads, and yarpscope on /careful/scope:o
+       (its layout app/careful-scope.xml; yarpscope connects to the port itself). -->
+  <module>
+    <name>yarpview</name>
+    <parameters>--name /yarpview/careful/img:i</parameters>
+    <node>localhost</node>
+    <prefix></prefix>
+  </module>
+  <module>
+    <name>yarpscope</name>
+    <parameters>--xml app/careful-scope.xml</parameters>
+    <node>localhost</node>
+    <prefix></prefix>
+    <dependencies>
+      <port timeout="20">/careful/scope:o</port>
+    </dependencies>
+  </module>
+
   <connection>
     <from>/optotrak/markers:o</from>
     <to>/careful/mocap:i</to>
@@ -32,5 +50,10 @@
     <from>/keyboard/keys:o</from>
     <to>/careful/keys:i</to>
     <protocol>tcp</protocol>
+  </connection>
+  <connection>
+    <from>/icub/cam/left</from>
+    <to>/yarpview/careful/img:i</to>
+    <protocol>udp</protocol>
   </connection>
 </application>

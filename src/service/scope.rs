@@ -181,14 +181,20 @@ pub fn bottle(row: &Row) -> yarp_proto::bottle::Bottle {
     b
 }
 
-/// The field list as `careful serve --help` prints it: `index name: meaning`, one per line.
+/// The field list as `careful serve --help` prints it: a heading, then `index name: meaning`,
+/// one per line.
 pub fn fields_text() -> String {
-    FIELDS
+    let fields: Vec<String> = FIELDS
         .iter()
         .enumerate()
-        .map(|(i, (name, what))| format!("{i:>2} {name}: {what}"))
-        .collect::<Vec<_>>()
-        .join("\n")
+        .map(|(i, (name, what))| format!("  {i:>2} {name}: {what}"))
+        .collect();
+    format!(
+        "NAME/scope:o (for yarpscope, app/careful-scope.xml; proto/scope.md): one flat Bottle of \
+         float64 per feature frame while a transport goes on (MoCap frames; flow frames when no \
+         MoCap comes), written only while a reader is connected. Fields by index:\n{}",
+        fields.join("\n")
+    )
 }
 
 #[cfg(test)]

@@ -39,6 +39,9 @@
 //! - Every few seconds the name server is asked for the service's ports; when one is missing (the
 //!   server restarted, or a service that took the names over stopped) they are registered again at
 //!   their addresses; when another port holds one now, that is logged once.
+//! - The answer thread also writes `scope:o` (for yarpscope): a row per feature frame, assembled
+//!   by [`super::scope`] from the events and the answers in the order that thread sees them, and
+//!   only while a reader is connected.
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 

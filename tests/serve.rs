@@ -4,6 +4,9 @@
 //! final (or an explicit skip with its reason) per source in use; MoCap-only, camera-only and both;
 //! a stream lost and reconnected, the name server restarted, and floods of bad messages.
 
+#[path = "../crates/yarp/tests/common/real_yarp.rs"]
+mod real_yarp;
+
 use careful::experiment::ports::{self, ServicePort, DEFAULT_PREFIX};
 use careful::experiment::protocol::Protocol;
 use careful::flow::FlowMethod;
@@ -75,7 +78,12 @@ struct World {
 
 impl World {
     async fn start(config: ServeConfig) -> World {
-        let server = NameServer::bind("127.0.0.1:0").await.unwrap();
+        World::start_at(config, 0).await
+    }
+
+    /// As [`World::start`], the name server on loopback port `port` (0: any).
+    async fn start_at(config: ServeConfig, port: u16) -> World {
+        let server = NameServer::bind(("127.0.0.1", port)).await.unwrap();
         let addr = server.local_addr();
         let names = NameClient::new(addr.ip().to_string(), addr.port());
         let models = Models::load_for(&models_dir(), config.camera.flow.method)
@@ -1142,6 +1150,85 @@ fn scope_rows_follow_the_feature_frames_and_carry_the_published_answers() {
         assert!(rows.iter().all(|r| (r[1] as usize) < truth.trials.len()));
         sink.close(Duration::from_secs(5)).await.unwrap();
         scope.close().await.unwrap();
+        w.stop().await;
+    });
+}
+
+/// Real YARP's `yarp read` on `/careful/scope:o` prints each row as its floats, the same values
+/// our reader decodes (YARP prints a float64 with enough digits to read it back exactly).
+#[test]
+fn yarp_read_prints_the_scope_rows_as_floats() {
+    let Some(bin) = real_yarp::require_yarp("yarp_read_prints_the_scope_rows_as_floats") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, _) = session(dir.path(), &[17], false);
+    let port = real_yarp::free_port_block();
+    runtime().block_on(async {
+        let w = World::start_at(ServeConfig::default(), port).await;
+        let mut yw = real_yarp::YarpWorld::new(bin, port);
+        let reader = yw.spawn("yarp", &["read", "/test/yarp-scope"]);
+        let lines = real_yarp::Lines::of(yw.child(reader));
+        // It registers, then listens: connect once it answers.
+        let addr = loop {
+            if let Ok(Some(r)) = w.names.query("/test/yarp-scope").await {
+                break yarp::remote::registration_addr(&r);
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        real_yarp::wait_for_port(addr.port(), Duration::from_secs(20));
+        yarp::remote::connect(
+            &w.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            "/test/yarp-scope",
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        let ours = InputPort::open("/test/scope:i", &w.names, fifo())
+            .await
+            .unwrap();
+        yarp::remote::connect(
+            &w.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            ours.name(),
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        let (streams, sink) = w
+            .sources(&subject, &[ports::MOCAP_PORT, ports::KEYS_PORT])
+            .await;
+        let (_, rows) = tokio::join!(
+            w.run(&streams, &sink, 4.0),
+            scope_rows(&ours, Duration::from_secs(8))
+        );
+        assert!(rows.len() >= 10, "{} rows", rows.len());
+        let printed: Vec<Vec<f64>> = (0..rows.len())
+            .map(|i| {
+                let line = lines
+                    // Its own log lines ("[INFO] …") go to stdout too.
+                    .until(Duration::from_secs(20), |l| {
+                        !l.is_empty() && !l.starts_with('[')
+                    })
+                    .unwrap_or_else(|| panic!("yarp read printed {i} of {} rows", rows.len()));
+                line.split_whitespace()
+                    .map(|t| {
+                        t.parse::<f64>()
+                            .unwrap_or_else(|e| panic!("{t} in {line}: {e}"))
+                    })
+                    .collect()
+            })
+            .collect();
+        assert_eq!(printed, rows);
+        eprintln!(
+            "yarp read printed {} rows, e.g. {:?}",
+            printed.len(),
+            printed[0]
+        );
+        sink.close(Duration::from_secs(5)).await.unwrap();
+        ours.close().await.unwrap();
+        drop(yw);
         w.stop().await;
     });
 }

@@ -1,6 +1,8 @@
 //! The cost of putting one answer on the wire: `Prediction::from_answer` + `to_bottle` (what the
 //! service's encoder does per answer), the Bottle's binary form, and the reverse
-//! (`Bottle::decode` + `Prediction::from_bottle`), plus one RPC `status` answer.
+//! (`Bottle::decode` + `Prediction::from_bottle`), plus one RPC `status` answer, and one
+//! `scope:o` row (`service::scope`: the answer thread's work per feature frame, before the
+//! port's write).
 //!
 //! `cargo bench --bench wire`.
 
@@ -67,5 +69,41 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+fn scope(c: &mut Criterion) {
+    use careful::kinematics::Features;
+    use careful::pipeline::{Event, FeatureFrame, PathEvent, Source};
+    use careful::service::scope::{self, Scope};
+    let mut s = Scope::new(Some(17));
+    let at = |event| PathEvent {
+        run: 1,
+        arrival: 0.0,
+        event,
+    };
+    s.on_event(
+        Source::Mocap,
+        &at(Event::TrialStarted {
+            trial: 0,
+            key_press: 1.0,
+        }),
+    );
+    s.on_answer(&answer(false));
+    let frame = at(Event::Frame {
+        trial: 0,
+        frame: FeatureFrame {
+            t: 1700000013.5,
+            features: Features {
+                speed: 420.0,
+                ..Features::default()
+            },
+        },
+    });
+    c.bench_function("scope row (on_event + bottle + to_bytes)", |b| {
+        b.iter(|| {
+            let row = s.on_event(Source::Mocap, black_box(&frame)).unwrap();
+            scope::bottle(&row).to_bytes()
+        })
+    });
+}
+
+criterion_group!(benches, bench, scope);
 criterion_main!(benches);

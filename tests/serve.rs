@@ -187,6 +187,22 @@ impl World {
         answers
     }
 
+    /// A reader connected to the service's `scope:o`.
+    async fn scope_reader(&self) -> InputPort {
+        let scope = InputPort::open("/test/scope:i", &self.names, fifo())
+            .await
+            .unwrap();
+        yarp::remote::connect(
+            &self.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            scope.name(),
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        scope
+    }
+
     async fn stop(mut self) {
         self.service.stop();
         self.service.wait().await;
@@ -347,11 +363,20 @@ fn camera_only_and_both_sources_answer_with_fusion() {
     runtime().block_on(async {
         // Camera only: flow answers, no MoCap ones.
         let w = World::start(ServeConfig::default()).await;
+        let scope = w.scope_reader().await;
         let (streams, sink) = w
             .sources(&subject, &[ports::CAMERA_PORT, ports::KEYS_PORT])
             .await;
-        let answers = w.run(&streams, &sink, 1.0).await;
+        let (answers, rows) = tokio::join!(
+            w.run(&streams, &sink, 1.0),
+            scope_rows(&scope, Duration::from_secs(8))
+        );
         let (_, finals) = check_trials(&truth, &answers, &[AnswerSource::Flow]);
+        // No MoCap: the flow frames make the rows.
+        assert!(!rows.is_empty());
+        assert!(rows.iter().all(|r| r[4] == -1.0 && r[5] >= 0.0), "{rows:?}");
+        check_scope_answers(&rows, &answers);
+        scope.close().await.unwrap();
         assert!(finals >= 1, "no flow final: {answers:?}");
         sink.close(Duration::from_secs(5)).await.unwrap();
         w.stop().await;
@@ -363,6 +388,7 @@ fn camera_only_and_both_sources_answer_with_fusion() {
             ..ServeConfig::default()
         };
         let w = World::start(dis).await;
+        let scope = w.scope_reader().await;
         assert!(
             w.service
                 .status
@@ -379,8 +405,20 @@ fn camera_only_and_both_sources_answer_with_fusion() {
                 &[ports::MOCAP_PORT, ports::CAMERA_PORT, ports::KEYS_PORT],
             )
             .await;
-        let answers = w.run(&streams, &sink, 1.0).await;
+        let (answers, rows) = tokio::join!(
+            w.run(&streams, &sink, 1.0),
+            scope_rows(&scope, Duration::from_secs(8))
+        );
         let t = tally(&answers);
+        // MoCap leads; the flow speed and the flow and fused answers show in its rows.
+        assert!(rows.iter().all(|r| r[4] > 0.0), "{rows:?}");
+        assert!(rows.iter().any(|r| r[5] >= 0.0), "no flow speed in any row");
+        assert!(
+            rows.iter().any(|r| r[8] >= 0.0),
+            "no flow answer in any row"
+        );
+        check_scope_answers(&rows, &answers);
+        scope.close().await.unwrap();
         check_trials(&truth, &answers, &[AnswerSource::Mocap, AnswerSource::Flow]);
         for k in 0..truth.trials.len() as i32 {
             let has = |s| t.get(&(k, s)).is_some_and(|v| v[0].len() == 1);
@@ -1025,10 +1063,13 @@ fn a_replay_killed_during_a_transport_gets_that_trial_skipped_within_2_s() {
     });
 }
 
-/// Reads `/careful/scope:o` rows from `port` until `quiet` passes without one.
+/// Reads `/careful/scope:o` rows from `port` until `quiet` passes without one after the first
+/// (which may take a while: rows come with the first transport; a bug fails after 120 s).
 async fn scope_rows(port: &InputPort, quiet: Duration) -> Vec<Vec<f64>> {
     let mut rows = Vec::new();
-    while let Some(d) = port.read_timeout(quiet).await {
+    let mut wait = Duration::from_secs(120);
+    while let Some(d) = port.read_timeout(wait).await {
+        wait = quiet;
         let b = d.bottle().expect("a Bottle");
         let row: Vec<f64> = b
             .iter()
@@ -1231,4 +1272,26 @@ fn yarp_read_prints_the_scope_rows_as_floats() {
         drop(yw);
         w.stop().await;
     });
+}
+
+/// Every probability in a scope row is -1 or one that a Prediction of the row's trial and that
+/// source published.
+fn check_scope_answers(rows: &[Vec<f64>], answers: &[Prediction]) {
+    let sources = [AnswerSource::Mocap, AnswerSource::Flow, AnswerSource::Fused];
+    for r in rows {
+        for (s, source) in sources.into_iter().enumerate() {
+            for t in 0..2 {
+                let v = r[6 + 2 * s + t];
+                if v == -1.0 {
+                    continue;
+                }
+                assert!(
+                    answers.iter().any(|p| p.trial == r[1] as i32
+                        && p.source == source
+                        && [p.p_careful, p.p_heavy][t] == v),
+                    "{source:?} task {t}: {v} in {r:?} is no published answer's"
+                );
+            }
+        }
+    }
 }

@@ -49,18 +49,21 @@ pub enum Phase {
     After = 3,
 }
 
-/// What the rows are made from: the lead path's trial and phase, the newest flow speed and the
-/// newest answers of that trial.
+/// What the rows are made from: each path's trial and phase, the newest flow speed and the
+/// newest answers of the newest trial.
 #[derive(Debug, Clone, Default)]
 pub struct Scope {
     first_trial: Option<u32>,
-    /// Newest run in which the MoCap path gave an event: MoCap leads there.
-    mocap_run: u64,
     run: u64,
-    trial: u32,
-    phase: Phase,
-    flow_speed: Option<f64>,
-    /// P(careful), P(heavy) per answer source (MoCap, flow, fused).
+    /// Whether the MoCap path has seen a transport in this run: then MoCap leads (both paths see
+    /// every key press, so key events alone do not say a stream comes).
+    mocap_moves: bool,
+    /// Trial and phase per path (MoCap, flow).
+    at: [(u32, Phase); 2],
+    /// The newest flow frame's trial and speed.
+    flow_speed: Option<(u32, f64)>,
+    /// The trial of `p`, and P(careful), P(heavy) per answer source (MoCap, flow, fused).
+    p_trial: u32,
     p: [[Option<f64>; 2]; 3],
 }
 
@@ -75,88 +78,87 @@ impl Scope {
 
     /// Takes a path event; returns the row it makes, if any (a feature frame of the lead path).
     pub fn on_event(&mut self, source: Source, ev: &PathEvent) -> Option<Row> {
-        if source == Source::Mocap {
-            self.mocap_run = self.mocap_run.max(ev.run);
-        }
-        let lead = if self.mocap_run >= ev.run {
-            Source::Mocap
-        } else {
-            Source::Flow
-        };
         if ev.run < self.run {
             return None;
         }
         if ev.run > self.run {
             *self = Scope {
                 first_trial: self.first_trial,
-                mocap_run: self.mocap_run,
                 run: ev.run,
                 ..Scope::default()
             };
         }
-        let trial = match &ev.event {
-            Event::TrialStarted { trial, .. }
-            | Event::TransportStarted { trial, .. }
-            | Event::Frame { trial, .. }
-            | Event::TransportEnded { trial, .. }
-            | Event::TrialEnded { trial, .. } => *trial,
-        };
-        if source == Source::Flow {
-            if let Event::Frame { frame, .. } = &ev.event {
-                if trial == self.trial {
-                    self.flow_speed = Some(frame.features.speed);
-                }
+        let s = usize::from(source == Source::Flow);
+        let (trial, phase) = match &ev.event {
+            Event::TrialStarted { trial, .. } => (*trial, Phase::Waiting),
+            Event::TransportStarted { trial, .. } => (*trial, Phase::Transport),
+            Event::TransportEnded { trial, .. } => (*trial, Phase::After),
+            Event::Frame { trial, .. } | Event::TrialEnded { trial, .. } => {
+                let phase = if self.at[s].0 == *trial {
+                    self.at[s].1
+                } else {
+                    Phase::Transport
+                };
+                (*trial, phase)
             }
+        };
+        self.at[s] = (trial, phase);
+        if source == Source::Mocap
+            && matches!(
+                ev.event,
+                Event::TransportStarted { .. } | Event::Frame { .. }
+            )
+        {
+            self.mocap_moves = true;
         }
+        let Event::Frame { frame, .. } = &ev.event else {
+            return None;
+        };
+        let speed = frame.features.speed;
+        if source == Source::Flow {
+            self.flow_speed = Some((trial, speed));
+        }
+        let lead = if self.mocap_moves {
+            Source::Mocap
+        } else {
+            Source::Flow
+        };
         if source != lead {
             return None;
         }
-        match &ev.event {
-            Event::TrialStarted { .. } => {
-                self.trial = trial;
-                self.phase = Phase::Waiting;
-                self.flow_speed = None;
-                self.p = [[None; 2]; 3];
-                None
-            }
-            Event::TransportStarted { .. } => {
-                self.phase = Phase::Transport;
-                None
-            }
-            Event::TransportEnded { .. } => {
-                self.phase = Phase::After;
-                None
-            }
-            Event::TrialEnded { .. } => None,
-            Event::Frame { frame, .. } => {
-                let (hand, flow) = match source {
-                    Source::Mocap => (Some(frame.features.speed), self.flow_speed),
-                    Source::Flow => (None, Some(frame.features.speed)),
-                };
-                let n = |x: Option<f64>| x.unwrap_or(-1.0);
-                let p = self.p;
-                Some([
-                    frame.t,
-                    f64::from(trial),
-                    self.first_trial.map_or(-1.0, |f| f64::from(f + trial)),
-                    f64::from(self.phase as u8),
-                    n(hand),
-                    n(flow),
-                    n(p[0][0]),
-                    n(p[0][1]),
-                    n(p[1][0]),
-                    n(p[1][1]),
-                    n(p[2][0]),
-                    n(p[2][1]),
-                ])
-            }
-        }
+        let n = |x: Option<f64>| x.unwrap_or(-1.0);
+        let hand = (source == Source::Mocap).then_some(speed);
+        let flow = self.flow_speed.filter(|f| f.0 == trial).map(|f| f.1);
+        let p = if self.p_trial == trial {
+            self.p
+        } else {
+            [[None; 2]; 3]
+        };
+        Some([
+            frame.t,
+            f64::from(trial),
+            self.first_trial.map_or(-1.0, |f| f64::from(f + trial)),
+            f64::from(phase as u8),
+            n(hand),
+            n(flow),
+            n(p[0][0]),
+            n(p[0][1]),
+            n(p[1][0]),
+            n(p[1][1]),
+            n(p[2][0]),
+            n(p[2][1]),
+        ])
     }
 
-    /// Takes an answer as it is published: the newest probabilities of the lead path's trial.
+    /// Takes an answer as it is published: the newest probabilities of its trial (an answer of
+    /// an older trial than the newest one answered is late and not shown).
     pub fn on_answer(&mut self, a: &Answer) {
-        if (a.run, a.trial) != (self.run, self.trial) || a.stage == Stage::Skipped {
+        if a.run != self.run || a.trial < self.p_trial || a.stage == Stage::Skipped {
             return;
+        }
+        if a.trial > self.p_trial {
+            self.p_trial = a.trial;
+            self.p = [[None; 2]; 3];
         }
         let s = match a.source {
             AnswerSource::Mocap => 0,
@@ -279,18 +281,12 @@ mod tests {
         let mut early = answer(0, AnswerSource::Flow, Stage::Early, [Some(0.9), Some(0.7)]);
         early.task = Some(Task::Careful);
         s.on_answer(&early);
-        // A skip has no probabilities, another trial's answers are not this one's.
+        // A skip has no probabilities.
         s.on_answer(&answer(
             0,
             AnswerSource::Fused,
             Stage::Skipped,
             [None, None],
-        ));
-        s.on_answer(&answer(
-            1,
-            AnswerSource::Fused,
-            Stage::Final,
-            [Some(0.1), Some(0.1)],
         ));
         let row = s
             .on_event(Source::Mocap, &ev(1, frame(0, 1.0 + 1.0 / 22.0, 450.0)))
@@ -342,6 +338,23 @@ mod tests {
             .unwrap();
         assert_eq!(&row[..6], &[6.0, 1.0, 18.0, 1.0, 10.0, -1.0]);
         assert!(row[6..].iter().all(|&p| p == -1.0));
+        // Trial 1's answer, then a late final of trial 0: not shown in trial 1's rows.
+        s.on_answer(&answer(
+            1,
+            AnswerSource::Mocap,
+            Stage::Partial,
+            [Some(0.4), Some(0.6)],
+        ));
+        s.on_answer(&answer(
+            0,
+            AnswerSource::Fused,
+            Stage::Final,
+            [Some(0.1), Some(0.1)],
+        ));
+        let row = s
+            .on_event(Source::Mocap, &ev(1, frame(1, 6.05, 12.0)))
+            .unwrap();
+        assert_eq!(&row[6..], &[0.4, 0.6, -1.0, -1.0, -1.0, -1.0]);
         // Every value goes out as a float64.
         let b = bottle(&row);
         assert_eq!(b.len(), FIELDS.len());
@@ -357,6 +370,8 @@ mod tests {
             trial: 0,
             key_press: 0.5,
         };
+        // Both paths see the key press; the MoCap path sees no movement.
+        s.on_event(Source::Mocap, &ev(1, key.clone()));
         s.on_event(Source::Flow, &ev(1, key));
         let row = s
             .on_event(Source::Flow, &ev(1, frame(0, 1.0, 2.5)))

@@ -410,8 +410,14 @@ fn camera_only_and_both_sources_answer_with_fusion() {
             scope_rows(&scope, Duration::from_secs(8))
         );
         let t = tally(&answers);
-        // MoCap leads; the flow speed and the flow and fused answers show in its rows.
-        assert!(rows.iter().all(|r| r[4] > 0.0), "{rows:?}");
+        // MoCap leads from its first transport on (before it, the flow frames make the rows);
+        // the flow speed and the flow and fused answers show in its rows.
+        let first = rows
+            .iter()
+            .position(|r| r[4] > 0.0)
+            .expect("MoCap-led rows");
+        assert!(rows[first..].iter().all(|r| r[4] > 0.0), "{rows:?}");
+        assert!(rows[..first].iter().all(|r| r[4] == -1.0 && r[5] >= 0.0));
         assert!(rows.iter().any(|r| r[5] >= 0.0), "no flow speed in any row");
         assert!(
             rows.iter().any(|r| r[8] >= 0.0),

@@ -2,7 +2,8 @@
 //! yarpscope (`get(index).asFloat64()`). Pure: the answer thread hands it the path events and the
 //! answers it publishes, in that thread's order, and writes the rows it returns.
 //!
-//! A row is made per MoCap feature frame; in a run without MoCap input, per flow feature frame.
+//! A row is made per MoCap feature frame once the MoCap path has seen a transport in the run;
+//! before that (a run without MoCap input), per flow feature frame.
 //! Feature frames exist only while a path sees a transport, so rows come while the transport goes
 //! on. The field order is [`FIELDS`] (`proto/scope.md`).
 

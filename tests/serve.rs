@@ -4,6 +4,9 @@
 //! final (or an explicit skip with its reason) per source in use; MoCap-only, camera-only and both;
 //! a stream lost and reconnected, the name server restarted, and floods of bad messages.
 
+#[path = "../crates/yarp/tests/common/real_yarp.rs"]
+mod real_yarp;
+
 use careful::experiment::ports::{self, ServicePort, DEFAULT_PREFIX};
 use careful::experiment::protocol::Protocol;
 use careful::flow::FlowMethod;
@@ -75,7 +78,12 @@ struct World {
 
 impl World {
     async fn start(config: ServeConfig) -> World {
-        let server = NameServer::bind("127.0.0.1:0").await.unwrap();
+        World::start_at(config, 0).await
+    }
+
+    /// As [`World::start`], the name server on loopback port `port` (0: any).
+    async fn start_at(config: ServeConfig, port: u16) -> World {
+        let server = NameServer::bind(("127.0.0.1", port)).await.unwrap();
         let addr = server.local_addr();
         let names = NameClient::new(addr.ip().to_string(), addr.port());
         let models = Models::load_for(&models_dir(), config.camera.flow.method)
@@ -177,6 +185,22 @@ impl World {
         };
         let ((), answers) = tokio::join!(player, self.answers(rx, Duration::from_secs(4)));
         answers
+    }
+
+    /// A reader connected to the service's `scope:o`.
+    async fn scope_reader(&self) -> InputPort {
+        let scope = InputPort::open("/test/scope:i", &self.names, fifo())
+            .await
+            .unwrap();
+        yarp::remote::connect(
+            &self.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            scope.name(),
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        scope
     }
 
     async fn stop(mut self) {
@@ -339,11 +363,20 @@ fn camera_only_and_both_sources_answer_with_fusion() {
     runtime().block_on(async {
         // Camera only: flow answers, no MoCap ones.
         let w = World::start(ServeConfig::default()).await;
+        let scope = w.scope_reader().await;
         let (streams, sink) = w
             .sources(&subject, &[ports::CAMERA_PORT, ports::KEYS_PORT])
             .await;
-        let answers = w.run(&streams, &sink, 1.0).await;
+        let (answers, rows) = tokio::join!(
+            w.run(&streams, &sink, 1.0),
+            scope_rows(&scope, Duration::from_secs(8))
+        );
         let (_, finals) = check_trials(&truth, &answers, &[AnswerSource::Flow]);
+        // No MoCap: the flow frames make the rows.
+        assert!(!rows.is_empty());
+        assert!(rows.iter().all(|r| r[4] == -1.0 && r[5] >= 0.0), "{rows:?}");
+        check_scope_answers(&rows, &answers);
+        scope.close().await.unwrap();
         assert!(finals >= 1, "no flow final: {answers:?}");
         sink.close(Duration::from_secs(5)).await.unwrap();
         w.stop().await;
@@ -355,6 +388,7 @@ fn camera_only_and_both_sources_answer_with_fusion() {
             ..ServeConfig::default()
         };
         let w = World::start(dis).await;
+        let scope = w.scope_reader().await;
         assert!(
             w.service
                 .status
@@ -371,8 +405,26 @@ fn camera_only_and_both_sources_answer_with_fusion() {
                 &[ports::MOCAP_PORT, ports::CAMERA_PORT, ports::KEYS_PORT],
             )
             .await;
-        let answers = w.run(&streams, &sink, 1.0).await;
+        let (answers, rows) = tokio::join!(
+            w.run(&streams, &sink, 1.0),
+            scope_rows(&scope, Duration::from_secs(8))
+        );
         let t = tally(&answers);
+        // MoCap leads from its first transport on (before it, the flow frames make the rows);
+        // the flow speed and the flow and fused answers show in its rows.
+        let first = rows
+            .iter()
+            .position(|r| r[4] > 0.0)
+            .expect("MoCap-led rows");
+        assert!(rows[first..].iter().all(|r| r[4] > 0.0), "{rows:?}");
+        assert!(rows[..first].iter().all(|r| r[4] == -1.0 && r[5] >= 0.0));
+        assert!(rows.iter().any(|r| r[5] >= 0.0), "no flow speed in any row");
+        assert!(
+            rows.iter().any(|r| r[8] >= 0.0),
+            "no flow answer in any row"
+        );
+        check_scope_answers(&rows, &answers);
+        scope.close().await.unwrap();
         check_trials(&truth, &answers, &[AnswerSource::Mocap, AnswerSource::Flow]);
         for k in 0..truth.trials.len() as i32 {
             let has = |s| t.get(&(k, s)).is_some_and(|v| v[0].len() == 1);
@@ -1015,4 +1067,237 @@ fn a_replay_killed_during_a_transport_gets_that_trial_skipped_within_2_s() {
         );
         w.stop().await;
     });
+}
+
+/// Reads `/careful/scope:o` rows from `port` until `quiet` passes without one after the first
+/// (which may take a while: rows come with the first transport; a bug fails after 120 s).
+async fn scope_rows(port: &InputPort, quiet: Duration) -> Vec<Vec<f64>> {
+    let mut rows = Vec::new();
+    let mut wait = Duration::from_secs(120);
+    while let Some(d) = port.read_timeout(wait).await {
+        wait = quiet;
+        let b = d.bottle().expect("a Bottle");
+        let row: Vec<f64> = b
+            .iter()
+            .map(|v| match v {
+                Value::Float64(x) => *x,
+                other => panic!("a scope value that is not a float64: {other:?}"),
+            })
+            .collect();
+        let stamp = d.stamp.expect("a scope row without an envelope");
+        assert_eq!(stamp.time, row[0], "the envelope is the frame's time");
+        rows.push(row);
+    }
+    rows
+}
+
+#[test]
+fn scope_rows_follow_the_feature_frames_and_carry_the_published_answers() {
+    use careful::service::scope::FIELDS;
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, truth) = session(dir.path(), &[17, 18, 19], false);
+    runtime().block_on(async {
+        let w = World::start(ServeConfig {
+            first_trial: Some(17),
+            ..ServeConfig::default()
+        })
+        .await;
+        let scope = InputPort::open("/test/scope:i", &w.names, fifo())
+            .await
+            .unwrap();
+        yarp::remote::connect(
+            &w.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            scope.name(),
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        let (streams, sink) = w
+            .sources(&subject, &[ports::MOCAP_PORT, ports::KEYS_PORT])
+            .await;
+        let (answers, rows) = tokio::join!(
+            w.run(&streams, &sink, 4.0),
+            scope_rows(&scope, Duration::from_secs(8))
+        );
+        check_trials(&truth, &answers, &[AnswerSource::Mocap]);
+        assert!(!rows.is_empty());
+        assert!(rows.iter().all(|r| r.len() == FIELDS.len()));
+        let by_trial = |k: f64| -> Vec<&Vec<f64>> { rows.iter().filter(|r| r[1] == k).collect() };
+        for (k, _) in truth.trials.iter().enumerate() {
+            let trial_rows = by_trial(k as f64);
+            let mine: Vec<&Prediction> = answers
+                .iter()
+                .filter(|p| p.trial == k as i32 && p.source == AnswerSource::Mocap)
+                .collect();
+            let partials: Vec<&&Prediction> =
+                mine.iter().filter(|p| p.stage == Stage::Partial).collect();
+            // One row per feature frame: on the 22 Hz grid, in order, at least as many as the
+            // newest partial used, and every partial's newest frame is a row's.
+            let times: Vec<f64> = trial_rows.iter().map(|r| r[0]).collect();
+            assert!(
+                times
+                    .windows(2)
+                    .all(|w| ((w[1] - w[0]) * 22.0 - 1.0).abs() < 1e-4),
+                "trial {k}: {times:?}"
+            );
+            let most = partials.iter().map(|p| p.frames).max().unwrap_or(0);
+            assert!(
+                trial_rows.len() >= most as usize,
+                "trial {k}: {} rows, {most} frames",
+                trial_rows.len()
+            );
+            for p in &partials {
+                assert!(
+                    times.iter().any(|&t| (t - p.last_sample).abs() < 1e-9),
+                    "trial {k}: no row at {}",
+                    p.last_sample
+                );
+            }
+            for r in &trial_rows {
+                assert_eq!(r[2], 17.0 + k as f64, "protocol trial");
+                // Rows come while the transport goes on (or just after its end, the detector's
+                // delay), and the hand moves.
+                assert!(r[3] == 2.0 || r[3] == 3.0, "phase {}", r[3]);
+                assert!(r[4] > 0.0, "hand speed {}", r[4]);
+                // No camera: no flow speed, no flow or fused answers.
+                assert_eq!(r[5], -1.0);
+                assert!(r[8..].iter().all(|&p| p == -1.0), "{r:?}");
+            }
+            // The probabilities are the published Predictions', in their order (each task
+            // apart: an early answer is for one task).
+            for (field, of) in [
+                (6, (|p: &Prediction| p.p_careful) as fn(&Prediction) -> f64),
+                (7, |p: &Prediction| p.p_heavy),
+            ] {
+                let mut at: Option<usize> = None;
+                for r in &trial_rows {
+                    if r[field] == -1.0 {
+                        assert_eq!(at, None, "trial {k}: answers forgotten: {r:?}");
+                        continue;
+                    }
+                    let from = at.unwrap_or(0);
+                    let found = mine[from..]
+                        .iter()
+                        .position(|p| of(p) == r[field])
+                        .unwrap_or_else(|| panic!("trial {k}: {r:?} is no published answer's"));
+                    at = Some(from + found);
+                }
+            }
+            // The last partial's answer shows in a row unless it came after the last frame.
+            assert!(
+                trial_rows.iter().any(|r| r[6] != -1.0),
+                "trial {k}: no answer in any row"
+            );
+            // The phase goes 2 then 3, never back.
+            let phases: Vec<f64> = trial_rows.iter().map(|r| r[3]).collect();
+            assert!(phases.windows(2).all(|w| w[0] <= w[1]), "{phases:?}");
+        }
+        // No rows for trials that did not happen.
+        assert!(rows.iter().all(|r| (r[1] as usize) < truth.trials.len()));
+        sink.close(Duration::from_secs(5)).await.unwrap();
+        scope.close().await.unwrap();
+        w.stop().await;
+    });
+}
+
+/// Real YARP's `yarp read` on `/careful/scope:o` prints each row as its floats, the same values
+/// our reader decodes (YARP prints a float64 with enough digits to read it back exactly).
+#[test]
+fn yarp_read_prints_the_scope_rows_as_floats() {
+    let Some(bin) = real_yarp::require_yarp("yarp_read_prints_the_scope_rows_as_floats") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (subject, _) = session(dir.path(), &[17], false);
+    let port = real_yarp::free_port_block();
+    runtime().block_on(async {
+        let w = World::start_at(ServeConfig::default(), port).await;
+        let mut yw = real_yarp::YarpWorld::new(bin, port);
+        let reader = yw.spawn("yarp", &["read", "/test/yarp-scope"]);
+        let lines = real_yarp::Lines::of(yw.child(reader));
+        // It registers, then listens: connect once it answers.
+        let addr = loop {
+            if let Ok(Some(r)) = w.names.query("/test/yarp-scope").await {
+                break yarp::remote::registration_addr(&r);
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        real_yarp::wait_for_port(addr.port(), Duration::from_secs(20));
+        yarp::remote::connect(
+            &w.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            "/test/yarp-scope",
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        let ours = InputPort::open("/test/scope:i", &w.names, fifo())
+            .await
+            .unwrap();
+        yarp::remote::connect(
+            &w.names,
+            &ServicePort::Scope.name(DEFAULT_PREFIX),
+            ours.name(),
+            Some(Carrier::Tcp),
+        )
+        .await
+        .unwrap();
+        let (streams, sink) = w
+            .sources(&subject, &[ports::MOCAP_PORT, ports::KEYS_PORT])
+            .await;
+        let (_, rows) = tokio::join!(
+            w.run(&streams, &sink, 4.0),
+            scope_rows(&ours, Duration::from_secs(8))
+        );
+        assert!(rows.len() >= 10, "{} rows", rows.len());
+        let printed: Vec<Vec<f64>> = (0..rows.len())
+            .map(|i| {
+                let line = lines
+                    // Its own log lines ("[INFO] …") go to stdout too.
+                    .until(Duration::from_secs(20), |l| {
+                        !l.is_empty() && !l.starts_with('[')
+                    })
+                    .unwrap_or_else(|| panic!("yarp read printed {i} of {} rows", rows.len()));
+                line.split_whitespace()
+                    .map(|t| {
+                        t.parse::<f64>()
+                            .unwrap_or_else(|e| panic!("{t} in {line}: {e}"))
+                    })
+                    .collect()
+            })
+            .collect();
+        assert_eq!(printed, rows);
+        eprintln!(
+            "yarp read printed {} rows, e.g. {:?}",
+            printed.len(),
+            printed[0]
+        );
+        sink.close(Duration::from_secs(5)).await.unwrap();
+        ours.close().await.unwrap();
+        drop(yw);
+        w.stop().await;
+    });
+}
+
+/// Every probability in a scope row is -1 or one that a Prediction of the row's trial and that
+/// source published.
+fn check_scope_answers(rows: &[Vec<f64>], answers: &[Prediction]) {
+    let sources = [AnswerSource::Mocap, AnswerSource::Flow, AnswerSource::Fused];
+    for r in rows {
+        for (s, source) in sources.into_iter().enumerate() {
+            for t in 0..2 {
+                let v = r[6 + 2 * s + t];
+                if v == -1.0 {
+                    continue;
+                }
+                assert!(
+                    answers.iter().any(|p| p.trial == r[1] as i32
+                        && p.source == source
+                        && [p.p_careful, p.p_heavy][t] == v),
+                    "{source:?} task {t}: {v} in {r:?} is no published answer's"
+                );
+            }
+        }
+    }
 }

@@ -10,7 +10,7 @@ from . import calibration as C
 from .common import (CLASSES, FEATURES, FIXED_FRAMES, KIND_LAYOUT, OPSET, PADDED_FRAMES, PAPER, RATE_HZ,
                      SYNTHETIC_NOTE, torch_version)
 from .config import Config, Recipe
-from .data import Dataset, flow_method
+from .data import Dataset, camera, flow_method
 from .export import LSTM_STATE_INPUTS
 
 CARD_FORMAT = 2
@@ -82,7 +82,7 @@ def card_for(name: str, task: str, source: str, recipe: Recipe, onnx_bytes: byte
             "rate_hz": RATE_HZ,
             "names": ["features"] if kind == "cnn_lstm" else ["features", "mask"] + LSTM_STATE_INPUTS,
             "dynamic_time": kind == "lstm",
-            **({"flow_method": flow_method(ds)} if source == "flow" else {}),
+            **({"flow_method": flow_method(ds), "camera": camera(ds)} if source == "flow" else {}),
         },
         "output": {"name": "probabilities", "classes": CLASSES[task], "positive": 1},
         "normalisation": {"baked_into_graph": True, "transform": list(recipe.transforms), "mean": fit.mean,

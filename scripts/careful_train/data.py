@@ -253,6 +253,18 @@ def flow_method(ds: Dataset) -> str:
     return ds.meta.get("flow_method", "farneback")
 
 
+# The synthetic iCub camera every dataset so far was rendered with (`careful synth --camera`:
+# 320x240, grabbed at 30 Hz of which about 22 a second arrive): what a dataset without a
+# `camera` field had.
+PAPER_CAMERA = {"width": 320, "height": 240, "rate_hz": 22.0}
+
+
+def camera(ds: Dataset) -> dict:
+    """The image size and rate the dataset's flow was computed at (the card's `input.camera`)."""
+    cam = ds.meta.get("camera") or PAPER_CAMERA
+    return {"width": int(cam["width"]), "height": int(cam["height"]), "rate_hz": float(cam["rate_hz"])}
+
+
 def model_name(task: str, source: str, kind: str, ds: Dataset) -> str:
     """`<task>-<source>-<kind>`; flow models of a flow other than Farneback carry its name
     (`heavy-flow-dis-cnn_lstm`), so both sets can sit in one models/ folder."""

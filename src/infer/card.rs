@@ -250,6 +250,31 @@ pub struct CardInput {
     /// cards written before the field, which were all Farneback's). MoCap models: absent.
     #[serde(default)]
     pub flow_method: Option<String>,
+    /// Flow models: the image size and frame rate the training flow was computed at (absent on
+    /// cards written before the field: see [`ModelCard::camera`]). MoCap models: absent.
+    #[serde(default)]
+    pub camera: Option<CardCamera>,
+}
+
+/// The card's `input.camera`: the images a flow model's training flow came from.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
+pub struct CardCamera {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Images per second delivered to the flow, Hz.
+    pub rate_hz: f64,
+}
+
+impl CardCamera {
+    /// The camera every flow card written before `input.camera` was trained on: the synthetic
+    /// iCub camera, 320×240, about 22 images a second delivered (`models/README.md`).
+    pub const ICUB_PAPER: CardCamera = CardCamera {
+        width: crate::synth::camera::WIDTH,
+        height: crate::synth::camera::HEIGHT,
+        rate_hz: crate::flow::CAMERA_RATE_HZ,
+    };
 }
 
 /// The card's `output`.
@@ -642,6 +667,7 @@ impl ModelCard {
             return Err(mismatch("file", &self.file, "a file name next to the card"));
         }
         self.checked_flow_method(source)?;
+        self.checked_camera(source)?;
         if self.format == 1 {
             if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
                 if !(0.5..=1.0).contains(&t) {
@@ -739,6 +765,48 @@ impl ModelCard {
                 "input.flow_method",
                 m,
                 "absent (a MoCap model has no optical flow)",
+            )),
+        }
+    }
+
+    /// The camera a flow model's flow was computed at (the paper's iCub camera when the card does
+    /// not say); `None` for a MoCap model or a card [`ModelCard::check`] refuses.
+    pub fn camera(&self) -> Option<CardCamera> {
+        let source = parse_source(&self.source)?;
+        self.checked_camera(source).ok().flatten()
+    }
+
+    /// `input.camera` held against the card's source: a size of at least 16×16 pixels under
+    /// 8192 and a finite rate in (0, 1000] Hz for a flow model, none for a MoCap model.
+    fn checked_camera(&self, source: Source) -> Result<Option<CardCamera>, CardError> {
+        match (source, self.input.camera) {
+            (Source::Flow, None) => Ok(Some(CardCamera::ICUB_PAPER)),
+            (Source::Flow, Some(c)) => {
+                let side = 16..=8192;
+                if !side.contains(&c.width) {
+                    return Err(mismatch("input.camera.width", c.width, "16 to 8192 pixels"));
+                }
+                if !side.contains(&c.height) {
+                    return Err(mismatch(
+                        "input.camera.height",
+                        c.height,
+                        "16 to 8192 pixels",
+                    ));
+                }
+                if !(c.rate_hz.is_finite() && c.rate_hz > 0.0 && c.rate_hz <= 1000.0) {
+                    return Err(mismatch(
+                        "input.camera.rate_hz",
+                        c.rate_hz,
+                        "a rate in (0, 1000] Hz",
+                    ));
+                }
+                Ok(Some(c))
+            }
+            (Source::Mocap, None) => Ok(None),
+            (Source::Mocap, Some(c)) => Err(mismatch(
+                "input.camera",
+                c,
+                "absent (a MoCap model has no camera)",
             )),
         }
     }
@@ -992,5 +1060,44 @@ mod tests {
             e.to_string().contains("input.layout") && e.to_string().contains("fixed32"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_flow_card_states_its_camera_and_bad_ones_name_the_field() {
+        use serde_json::json;
+        let mut v = card();
+        // A MoCap card has no camera.
+        assert_eq!(parse(&v).camera(), None);
+        v["input"]["camera"] = json!({"width": 320, "height": 240, "rate_hz": 22});
+        assert_eq!(field_of(v.clone()), "input.camera");
+        v["source"] = json!("flow");
+        v["name"] = json!("careful-flow-lstm");
+        let c = parse(&v);
+        c.check().unwrap();
+        assert_eq!(
+            c.camera(),
+            Some(CardCamera {
+                width: 320,
+                height: 240,
+                rate_hz: 22.0
+            })
+        );
+        let bad = |k: &str, x: serde_json::Value| {
+            let mut w = v.clone();
+            w["input"]["camera"][k] = x;
+            w
+        };
+        assert_eq!(field_of(bad("width", json!(0))), "input.camera.width");
+        assert_eq!(
+            field_of(bad("height", json!(100_000))),
+            "input.camera.height"
+        );
+        assert_eq!(
+            field_of(bad("rate_hz", json!(-1.0))),
+            "input.camera.rate_hz"
+        );
+        // A flow card written before the field: the paper's camera.
+        v["input"].as_object_mut().unwrap().remove("camera");
+        assert_eq!(parse(&v).camera(), Some(CardCamera::ICUB_PAPER));
     }
 }

@@ -30,6 +30,27 @@ pub mod texture;
 /// messages").
 pub const CAMERA_RATE_HZ: f64 = 22.0;
 
+/// The images a flow is computed at: size and delivered rate (a flow card's `input.camera`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+pub struct CameraFormat {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Images per second delivered to the flow, Hz.
+    pub rate_hz: f64,
+}
+
+impl CameraFormat {
+    /// The synthetic iCub camera of the paper every flow model so far was trained on: 320×240,
+    /// about 22 images a second delivered (`models/README.md`).
+    pub const ICUB_PAPER: CameraFormat = CameraFormat {
+        width: crate::synth::camera::WIDTH,
+        height: crate::synth::camera::HEIGHT,
+        rate_hz: CAMERA_RATE_HZ,
+    };
+}
+
 /// Parameters of OpenCV's `calcOpticalFlowFarneback`.
 ///
 /// The defaults are the values OpenCV's own samples and most Farneback users take for video of
@@ -192,6 +213,9 @@ pub struct FlowParams {
     pub lowpass_order: usize,
     /// Cut-off of the low-pass in Hz.
     pub lowpass_cutoff_hz: f64,
+    /// The size the flow is computed at: an image of another size is first brought to it with
+    /// OpenCV's `resize` (`INTER_AREA`); `None`, or an image of this size: as it arrives.
+    pub size: Option<(u32, u32)>,
 }
 
 impl Default for FlowParams {
@@ -203,6 +227,7 @@ impl Default for FlowParams {
             frame_rate_hz: CAMERA_RATE_HZ,
             lowpass_order: 2,
             lowpass_cutoff_hz: 4.0,
+            size: None,
         }
     }
 }
@@ -219,6 +244,12 @@ impl FlowParams {
 
     fn check(&self) -> Result<(), FlowError> {
         self.farneback.check()?;
+        if let Some((w, h)) = self.size.filter(|&(w, h)| w == 0 || h == 0) {
+            return Err(FlowError::BadParam {
+                field: "size",
+                value: format!("{w}x{h}"),
+            });
+        }
         if !(self.magnitude_threshold >= 0.0 && self.magnitude_threshold.is_finite()) {
             return Err(FlowError::BadParam {
                 field: "magnitude_threshold",
@@ -339,6 +370,10 @@ pub struct FlowEstimator {
     flow: Mat,
     size: Option<(u32, u32)>,
     have_prev: bool,
+    /// The size the flow is computed at ([`FlowParams::size`]).
+    target: Option<(u32, u32)>,
+    /// The grey image at its arriving size, before the resize (reused).
+    arriving: Mat,
 }
 
 impl FlowEstimator {
@@ -368,6 +403,8 @@ impl FlowEstimator {
             flow: Mat::default(),
             size: None,
             have_prev: false,
+            target: params.size,
+            arriving: Mat::default(),
         })
     }
 
@@ -394,19 +431,43 @@ impl FlowEstimator {
                 need,
             });
         }
+        // The flow's size; the size check below is on it, so arriving sizes that resize to the
+        // same never restart the flow.
+        let resize = self.target.filter(|&t| t != (w, h));
+        let (fw, fh) = resize.unwrap_or((w, h));
         let changed = match self.size {
-            Some(s) if s != (w, h) => Some(s),
+            Some(s) if s != (fw, fh) => Some(s),
             _ => None,
         };
-        if self.size != Some((w, h)) {
+        if self.size != Some((fw, fh)) {
             let zero = Scalar::all(0.0);
-            self.prev = Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, zero)?;
-            self.next = Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, zero)?;
-            self.flow = Mat::new_rows_cols_with_default(h as i32, w as i32, CV_32FC2, zero)?;
-            self.size = Some((w, h));
+            let (r, c) = (fh as i32, fw as i32);
+            self.prev = Mat::new_rows_cols_with_default(r, c, CV_8UC1, zero)?;
+            self.next = Mat::new_rows_cols_with_default(r, c, CV_8UC1, zero)?;
+            self.flow = Mat::new_rows_cols_with_default(r, c, CV_32FC2, zero)?;
+            self.size = Some((fw, fh));
             self.have_prev = false;
         }
-        gray_into(image, self.next.data_bytes_mut()?)?;
+        if resize.is_some() {
+            let (r, c) = (self.arriving.rows(), self.arriving.cols());
+            if (r, c) != (h as i32, w as i32) {
+                let zero = Scalar::all(0.0);
+                self.arriving = Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC1, zero)?;
+            }
+            gray_into(image, self.arriving.data_bytes_mut()?)?;
+            // INTER_AREA averages the pixels each output pixel covers: no aliasing on the way
+            // down, which the flow of a textured scene would take for motion.
+            opencv::imgproc::resize(
+                &self.arriving,
+                &mut self.next,
+                opencv::core::Size::new(fw as i32, fh as i32),
+                0.0,
+                0.0,
+                opencv::imgproc::INTER_AREA,
+            )?;
+        } else {
+            gray_into(image, self.next.data_bytes_mut()?)?;
+        }
         if let Some(from) = changed {
             std::mem::swap(&mut self.prev, &mut self.next);
             self.have_prev = true;

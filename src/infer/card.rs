@@ -257,25 +257,7 @@ pub struct CardInput {
 }
 
 /// The card's `input.camera`: the images a flow model's training flow came from.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
-pub struct CardCamera {
-    /// Image width, pixels.
-    pub width: u32,
-    /// Image height, pixels.
-    pub height: u32,
-    /// Images per second delivered to the flow, Hz.
-    pub rate_hz: f64,
-}
-
-impl CardCamera {
-    /// The camera every flow card written before `input.camera` was trained on: the synthetic
-    /// iCub camera, 320×240, about 22 images a second delivered (`models/README.md`).
-    pub const ICUB_PAPER: CardCamera = CardCamera {
-        width: crate::synth::camera::WIDTH,
-        height: crate::synth::camera::HEIGHT,
-        rate_hz: crate::flow::CAMERA_RATE_HZ,
-    };
-}
+pub type CardCamera = crate::flow::CameraFormat;
 
 /// The card's `output`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]

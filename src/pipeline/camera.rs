@@ -2,14 +2,19 @@
 //! mean flow of the moving pixels, a causal 4 Hz low-pass ([`FlowStage`]); its norm into the
 //! transport detector and V = (u, v, Δt) into the features, one frame per image.
 //!
+//! With [`CameraParams::camera`] (the flow cards' `input.camera`) images are first matched to
+//! the camera the models were trained at ([`super::camera_match`]): resized, thinned to its
+//! rate, or refused with the trials skipped.
+//!
 //! The flow stage runs across trials (a key press does not make the previous image useless);
 //! the detector and the features start afresh at each press. The detector's bounds are
 //! corrected for the flow low-pass's delay ([`OnlineParams::flow`]).
 
+use super::camera_match::{match_size, Mismatch, RateMatch};
 use super::transport::TrialTransport;
 use super::trial::TrialTracker;
 use super::{Event, FeatureFrame, InputError, SetupError, SkipReason, Source};
-use crate::flow::{FlowMethod, FlowParams, FlowStage};
+use crate::flow::{CameraFormat, FlowMethod, FlowParams, FlowStage};
 use crate::kinematics::{flow_velocity, FeatureStream};
 use crate::segment::OnlineParams;
 use yarp_proto::image::Image;
@@ -25,6 +30,9 @@ pub struct CameraParams {
     pub record: bool,
     /// Most images recorded per trial (120 s at 22 Hz); past it they are counted, not kept.
     pub max_recorded_samples: usize,
+    /// The camera the flow models were trained at (their cards' `input.camera`): images are
+    /// brought to its size and rate; `None`: taken as they arrive.
+    pub camera: Option<CameraFormat>,
 }
 
 impl Default for CameraParams {
@@ -34,6 +42,7 @@ impl Default for CameraParams {
             detector: OnlineParams::flow(),
             record: false,
             max_recorded_samples: 2_640,
+            camera: None,
         }
     }
 }
@@ -59,18 +68,75 @@ pub struct CameraPath {
     stage: FlowStage,
     tracker: TrialTracker,
     trial: Option<CameraTrial>,
+    rate: Option<RateMatch>,
+    /// What could not be matched, each kind once, in the order noticed.
+    mismatches: Vec<Mismatch>,
+    /// The size of the last image, as it arrived.
+    image_size: Option<(u32, u32)>,
 }
 
 impl CameraPath {
     /// A path with the given settings.
     pub fn new(params: CameraParams) -> Result<CameraPath, SetupError> {
         crate::segment::OnlineDetector::new(params.detector)?;
+        let mut flow = params.flow;
+        if let Some(c) = params.camera {
+            flow.size = Some((c.width, c.height));
+        }
         Ok(CameraPath {
-            stage: FlowStage::new(params.flow)?,
+            stage: FlowStage::new(flow)?,
             params,
             tracker: TrialTracker::new(),
             trial: None,
+            rate: params.camera.map(|c| RateMatch::new(c.rate_hz)),
+            mismatches: Vec::new(),
+            image_size: None,
         })
+    }
+
+    /// What about the camera could not be matched to the flow models', each kind once (the
+    /// service warns once per entry).
+    pub fn mismatches(&self) -> &[Mismatch] {
+        &self.mismatches
+    }
+
+    /// The size of the last image as it arrived.
+    pub fn image_size(&self) -> Option<(u32, u32)> {
+        self.image_size
+    }
+
+    /// Images left out to bring a faster camera to the models' rate.
+    pub fn thinned(&self) -> u64 {
+        self.rate.as_ref().map_or(0, |r| r.thinned)
+    }
+
+    fn note(&mut self, m: Mismatch) {
+        let same_kind = |a: &Mismatch| std::mem::discriminant(a) == std::mem::discriminant(&m);
+        if !self.mismatches.iter().any(same_kind) {
+            self.mismatches.push(m);
+        }
+    }
+
+    /// Matches the image at `t` to the models' camera: whether the flow takes it. An image of
+    /// another aspect ratio ends the current trial, skipped.
+    fn matched(&mut self, t: f64, image: &Image, out: &mut Vec<Event>) -> bool {
+        self.image_size = Some((image.width, image.height));
+        let Some(card) = self.params.camera else {
+            return true;
+        };
+        if let Err(m) = match_size((image.width, image.height), &card) {
+            self.note(m);
+            self.abandon(SkipReason::CameraUnmatched(m.to_string()), out);
+            return false;
+        }
+        let Some(rate) = self.rate.as_mut() else {
+            return true;
+        };
+        let take = rate.take(t);
+        if let Some(m) = rate.slow() {
+            self.note(m);
+        }
+        take
     }
 
     /// The settings in use.
@@ -113,12 +179,18 @@ impl CameraPath {
     /// (a late key press applied at its stamp, [`super::aligned`]); the next image starts the flow.
     pub fn rewind(&mut self) {
         self.stage.reset();
+        if let Some(r) = self.rate.as_mut() {
+            r.reset();
+        }
     }
 
     /// After [`CameraPath::rewind`], an image from before a late key press again: the flow
     /// stage takes it (previous image, low-pass state) and no trial sees it, so the first
     /// image after the press gets its flow and the filter is where it was the first time.
     pub fn prime(&mut self, t: f64, image: &Image) {
+        if !self.matched(t, image, &mut Vec::new()) {
+            return;
+        }
         // An image the stage refused the first time is refused again; nothing else to do.
         let _ = self.stage.push(image, t);
     }
@@ -163,6 +235,9 @@ impl CameraPath {
 
     /// Takes the image taken at `t`; appends what it caused to `out`.
     pub fn image(&mut self, t: f64, image: &Image, out: &mut Vec<Event>) -> Result<(), InputError> {
+        if !self.matched(t, image, out) {
+            return Ok(());
+        }
         let sample = self.stage.push(image, t).map_err(|e| match e {
             crate::flow::FlowError::BadTime { t, previous } if previous.is_finite() => {
                 InputError::TimeNotIncreasing { t, previous }

@@ -31,6 +31,7 @@
 
 pub mod aligned;
 pub mod camera;
+pub mod camera_match;
 pub mod grid;
 pub mod hand;
 pub mod mocap;
@@ -144,6 +145,10 @@ pub enum SkipReason {
     /// why.
     #[error("the run ended before the trial was answered: {0}")]
     RunEnded(String),
+    /// The camera's images cannot be matched to the flow models' (another aspect ratio); the
+    /// text says how ([`camera_match`]).
+    #[error("camera not matched to the flow models: {0}")]
+    CameraUnmatched(String),
 }
 
 /// How a trial ended.

@@ -215,6 +215,25 @@ impl Engine for ModelEngine {
         }
     }
 
+    fn camera(&self) -> Option<crate::flow::CameraFormat> {
+        // The flow models of one folder were trained on one camera; should they disagree, the
+        // final models' (the `lstm` first) decide, and the disagreement is told.
+        let mut flow = self
+            .models
+            .iter()
+            .filter(|m| m.spec().source == Source::Flow)
+            .map(|m| (m.card().name.clone(), m.card().camera()));
+        let (first, camera) = flow.next()?;
+        for (name, other) in flow {
+            if other != camera {
+                tracing::warn!(
+                    "flow models trained at different cameras: {first} at {camera:?}, {name} at                      {other:?}; the camera path matches {first}'s"
+                );
+            }
+        }
+        camera
+    }
+
     fn describe(&self) -> Vec<String> {
         let models = self.models.iter().map(describe_model);
         models

@@ -262,6 +262,13 @@ fn stream_line(i: usize, s: &StreamStatus, k: &KeyStatus) -> String {
     } else {
         String::new()
     };
+    let image = match (i, s.image_size) {
+        (2, Some((w, h))) => format!(
+            ", {w}x{h} images, thinned to the models' rate {}",
+            s.thinned
+        ),
+        _ => String::new(),
+    };
     let what = if i == 0 {
         format!(
             "started a trial {} (late, applied at their stamp {}, of which too late for it {}); \
@@ -283,7 +290,7 @@ fn stream_line(i: usize, s: &StreamStatus, k: &KeyStatus) -> String {
         )
     };
     format!(
-        "{} {port}: {} messages, {presence}; {what}{retimed}",
+        "{} {port}: {} messages, {presence}{image}; {what}{retimed}",
         STREAMS[i], s.received
     )
 }

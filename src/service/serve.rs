@@ -50,6 +50,7 @@ pub use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
 use crate::align::runs::{RunState, Verdict};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
+use crate::pipeline::camera_match::Mismatch;
 use crate::pipeline::{
     AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath, PathEvent, Source,
 };
@@ -75,6 +76,11 @@ pub trait Engine: Send + 'static {
     fn infer(&mut self, request: &InferRequest) -> InferResult;
     /// One line per loaded model (name, task, source, kind, scores), for the `models` call.
     fn describe(&self) -> Vec<String>;
+    /// The camera the flow models were trained at (their cards' `input.camera`); `None`: the
+    /// camera path takes images as they arrive.
+    fn camera(&self) -> Option<crate::flow::CameraFormat> {
+        None
+    }
 }
 
 /// How the service runs.
@@ -331,6 +337,9 @@ impl Service {
         // The camera path, on a thread of its own.
         let camera_in = Arc::new(camera_in);
         let camera_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        // The flow models' camera, unless the configuration names one.
+        let mut config = config;
+        config.camera.camera = config.camera.camera.or(engine.camera());
         let camera_thread = spawn_camera(
             &config,
             CameraInputs {
@@ -812,6 +821,10 @@ fn camera_loop(
     let (mut keys_open, mut changes_open) = (true, true);
     let mut changed = runs.subscribe();
     let mut port_dropped = camera_in.dropped();
+    let mut camera_warned: Vec<Mismatch> = Vec::new();
+    let same_kind =
+        |a: &Mismatch, b: &Mismatch| std::mem::discriminant(a) == std::mem::discriminant(b);
+    let mut last_sender: Option<String> = None;
     let Some(rt) = own_timer() else { return };
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let wait = wait_for(path.next_deadline(), runs.next_deadline());
@@ -839,6 +852,9 @@ fn camera_loop(
                 let arrival = secs(d.arrival);
                 let decoded = d.image();
                 image = Some((arrival, decoded.is_err()));
+                if last_sender.as_deref() != Some(d.source.as_str()) {
+                    last_sender = Some(d.source.to_string());
+                }
                 if let Ok(img) = decoded {
                     let envelope = d.stamp.map(|s| s.time);
                     envelope_time = envelope.unwrap_or(arrival);
@@ -874,6 +890,21 @@ fn camera_loop(
                 port_dropped = dropped;
             }
             st.note_path(2, &path, false);
+            let camera = path.path();
+            let s = &mut st.streams[2];
+            s.image_size = camera.image_size();
+            s.thinned = camera.thinned();
+        }
+        // Each kind of mismatch once in the service's life, naming the port and the sender.
+        for m in path.path().mismatches() {
+            if !camera_warned.iter().any(|w| same_kind(w, m)) {
+                tracing::warn!(
+                    "camera {} (from {}): {m}",
+                    camera_in.name(),
+                    last_sender.as_deref().unwrap_or("an unknown sender")
+                );
+                camera_warned.push(*m);
+            }
         }
         for ev in out.drain(..) {
             if events

@@ -33,6 +33,10 @@ pub struct StreamStatus {
     pub clock_changes: u64,
     /// Receive rate over the last seconds, Hz.
     pub rate_hz: f64,
+    /// The camera: the size of its last image, as it arrived.
+    pub image_size: Option<(u32, u32)>,
+    /// The camera: images left out to bring it to the flow models' rate.
+    pub thinned: u64,
     /// Arrival times of the last messages, for the rate.
     recent: VecDeque<f64>,
 }

@@ -38,7 +38,7 @@ struct Run {
 
 fn timeline() -> Timeline {
     let cfg = SynthConfig::standard(3);
-    let traits = subject_traits(&cfg)[0].clone();
+    let traits = subject_traits(&cfg)[0];
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     Timeline::plan(
         &cfg.params,

@@ -42,11 +42,12 @@ pub struct CameraFormat {
 }
 
 impl CameraFormat {
-    /// The synthetic iCub camera of the paper every flow model so far was trained on: 320×240,
-    /// about 22 images a second delivered (`models/README.md`).
+    /// The synthetic iCub camera of the paper every flow model so far was trained on: 320×240
+    /// (`synth::camera`'s size, which `tests/camera_match.rs` renders at), about 22 images a
+    /// second delivered (`models/README.md`).
     pub const ICUB_PAPER: CameraFormat = CameraFormat {
-        width: crate::synth::camera::WIDTH,
-        height: crate::synth::camera::HEIGHT,
+        width: 320,
+        height: 240,
         rate_hz: CAMERA_RATE_HZ,
     };
 }

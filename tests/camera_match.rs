@@ -157,13 +157,14 @@ fn differences(a: &Found, b: &Found) -> (f64, f64, f64, f64) {
 #[test]
 fn a_640x480_30hz_camera_matched_gives_the_flow_of_the_papers_camera() {
     let tl = timeline();
-    let card = Some(CameraFormat::ICUB_PAPER);
+    let paper_camera = CameraFormat::ICUB_PAPER;
     // The card's camera is the renderer's.
     let size = (
         careful::synth::camera::WIDTH,
         careful::synth::camera::HEIGHT,
     );
-    assert_eq!(size, (card.unwrap().width, card.unwrap().height));
+    assert_eq!(size, (paper_camera.width, paper_camera.height));
+    let card = Some(paper_camera);
     let paper = run(&tl, 22.0, false, card);
     let lab = run(&tl, 30.0, true, card);
     assert_eq!(paper.found.len(), TRIALS);

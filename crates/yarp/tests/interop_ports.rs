@@ -8,11 +8,10 @@
 mod common;
 
 use common::real_yarp::{
-    close_stdin, free_port_block, require_yarp, send_line, wait_for_port, Lines, YarpWorld,
+    close_stdin, runtime, send_line, wait_registered, world, Lines, YarpWorld,
 };
 use std::time::{Duration, Instant};
 use yarp::input::InputPort;
-use yarp::nameclient::NameClient;
 use yarp::output::OutputPort;
 use yarp::port::{InputPolicy, PortOptions};
 use yarp::rpc::{RpcClient, RpcServer};
@@ -20,36 +19,6 @@ use yarp_proto::bottle::{Bottle, Value, Vocab};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
 use yarp_proto::stamp::Stamp;
-
-fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
-/// A real yarpserver on loopback and a client of ours pointed at it.
-fn world(test: &str) -> Option<(YarpWorld, NameClient)> {
-    let bin = require_yarp(test)?;
-    let port = free_port_block();
-    let mut w = YarpWorld::new(bin, port);
-    w.start_real_server();
-    Some((w, NameClient::new("127.0.0.1", port)))
-}
-
-/// Waits until the name server knows `name` and its port accepts connections.
-fn wait_registered(rt: &tokio::runtime::Runtime, names: &NameClient, name: &str) {
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while Instant::now() < deadline {
-        if let Ok(Some(r)) = rt.block_on(names.query(name)) {
-            wait_for_port(r.port, Duration::from_secs(10));
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    panic!("{name} never registered");
-}
 
 fn fifo() -> PortOptions {
     PortOptions {

@@ -11,6 +11,7 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use yarp::nameclient::NameClient;
 
 /// Where the real YARP binaries are, or why they are not there.
 pub fn yarp_bin() -> Result<PathBuf, String> {
@@ -278,4 +279,35 @@ pub fn send_line(child: &mut Child, line: &str) {
 /// stdout, as `yarp rpc` does) finishes.
 pub fn close_stdin(child: &mut Child) {
     drop(child.stdin.take());
+}
+
+/// The tokio runtime the interop tests drive our ports on.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// A real yarpserver on loopback and a client of ours pointed at it.
+pub fn world(test: &str) -> Option<(YarpWorld, NameClient)> {
+    let bin = require_yarp(test)?;
+    let port = free_port_block();
+    let mut w = YarpWorld::new(bin, port);
+    w.start_real_server();
+    Some((w, NameClient::new("127.0.0.1", port)))
+}
+
+/// Waits until the name server knows `name` and its port accepts connections.
+pub fn wait_registered(rt: &tokio::runtime::Runtime, names: &NameClient, name: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < deadline {
+        if let Ok(Some(r)) = rt.block_on(names.query(name)) {
+            wait_for_port(r.port, Duration::from_secs(10));
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    panic!("{name} never registered");
 }

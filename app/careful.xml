@@ -18,8 +18,9 @@
     </dependencies>
   </module>
 
-  <!-- What the service sees: the camera image it reads, and yarpscope on /careful/scope:o
-       (its layout app/careful-scope.xml; yarpscope connects to the port itself). -->
+  <!-- What the service sees: yarpview on /careful/debug/image:o (the camera image as the flow
+       used it, annotated: proto/debug-image.md), and yarpscope on /careful/scope:o (its layout
+       app/careful-scope.xml; yarpscope connects to the port itself). -->
   <module>
     <name>yarpview</name>
     <parameters>--name /yarpview/careful/img:i</parameters>
@@ -52,7 +53,7 @@
     <protocol>tcp</protocol>
   </connection>
   <connection>
-    <from>/icub/cam/left</from>
+    <from>/careful/debug/image:o</from>
     <to>/yarpview/careful/img:i</to>
     <protocol>udp</protocol>
   </connection>

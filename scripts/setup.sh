@@ -33,8 +33,9 @@ mkdir -p "$CACHE"
 
 # --- Debian packages -------------------------------------------------------
 # fonts-dejavu-core: the font `careful plot` measures and draws its text with (src/plot/figure.rs).
+# chromium: the headless browser tests/http_page.rs loads the rpc port's live page in (~290 MB).
 APT_PKGS=(clang libclang-dev pkg-config cmake libopencv-video-dev libopencv-dnn-dev
-          libopencv-imgcodecs-dev libace-dev swig unzip fonts-dejavu-core)
+          libopencv-imgcodecs-dev libace-dev swig unzip fonts-dejavu-core chromium)
 missing=()
 for p in "${APT_PKGS[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -79,6 +80,10 @@ export OPENCV_LINK_LIBS="$ocv_libs"
 export OPENCV_LINK_PATHS="/usr/lib/$multiarch"
 export OPENCV_INCLUDE_PATHS="$ocv_inc,/usr/include/$multiarch/opencv4"
 ENV
+
+if command -v chromium >/dev/null; then
+  echo "export CAREFUL_CHROMIUM=\"$(command -v chromium)\"" >> "$CACHE/env.sh"
+fi
 
 # --- real YARP 3.5 (optional; interop tests) --------------------------------
 if [ "$want_yarp" = 1 ]; then

@@ -4,7 +4,8 @@
 //! Butterworth low-pass at 4 Hz designed for the camera rate (22 Hz).
 //!
 //! [`FlowMethod::Dis`] puts OpenCV's DIS flow in Farneback's place, everything else the same: about
-//! 1 ms an image instead of 12, for a service that answers within 2 ms; models are trained for one
+//! a tenth of the cost an image (both in `docs/design.md` "Method", from `cargo bench --bench
+//! flow`), for a service that answers within 2 ms; models are trained for one
 //! or the other (`docs/design.md`, "Optical flow").
 //!
 //! Two ways in, same numbers:
@@ -24,6 +25,7 @@ use opencv::core::{Mat, Scalar, Vec2f, CV_32FC2, CV_8UC1};
 use opencv::prelude::*;
 use yarp_proto::image::{Image, PixelCode};
 
+pub mod bayer;
 pub mod texture;
 
 /// The camera rate the low-pass is designed for (iCub camera, `docs/design.md` "Ports and
@@ -145,8 +147,8 @@ impl FarnebackParams {
 }
 
 /// Makes OpenCV run its calls on the calling thread only (process-wide). The flow gains nothing
-/// from OpenCV's thread pool at 320×240 (`cargo bench --bench flow`: Farneback 12.9 ms with one
-/// thread or two), and the pool's threads would compete with the service's answer thread.
+/// from OpenCV's thread pool at 320×240 (`cargo bench --bench flow`: the same Farneback cost with
+/// one thread or two), and the pool's threads would compete with the service's answer thread.
 pub fn run_opencv_on_one_thread() -> Result<(), FlowError> {
     opencv::core::set_num_threads(1)?;
     Ok(())
@@ -157,11 +159,11 @@ pub fn run_opencv_on_one_thread() -> Result<(), FlowError> {
 #[serde(rename_all = "snake_case")]
 pub enum FlowMethod {
     /// Farneback's polynomial expansion with [`FlowParams::farneback`]: the paper's method
-    /// (`docs/design.md` "Method"), about 12 ms a frame at 320×240 on one core.
+    /// (`docs/design.md` "Method", which gives its cost per frame).
     #[default]
     Farneback,
     /// OpenCV's DIS (dense inverse search, Kroeger et al. 2016) at its ultrafast preset: about
-    /// 1 ms a frame at 320×240, for a camera path that must answer within a couple of
+    /// a tenth of Farneback's cost (`docs/design.md` "Method"), for a camera path that must answer within a couple of
     /// milliseconds. Its mean flow tracks Farneback's closely but not exactly, so models are
     /// trained for one method or the other (the card's `input.flow_method`).
     Dis,
@@ -612,6 +614,11 @@ impl FlowStage {
     /// The parameters in use.
     pub fn params(&self) -> &FlowParams {
         &self.params
+    }
+
+    /// The dense flow field of the last frame pair (CV_32FC2, px/frame, at the flow's size).
+    pub fn field(&self) -> &Mat {
+        self.estimator.field()
     }
 
     /// Starts over: no previous frame, filter state forgotten.

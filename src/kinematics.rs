@@ -25,6 +25,8 @@
 //!
 //! [`FeatureStream`] is the streaming form; [`features`] runs the same code over a batch.
 
+use nalgebra::Vector3;
+
 /// Speeds at or below this are "at rest": curvature is set to 0 rather than divided by ~0.
 pub const SPEED_EPSILON: f64 = 1e-9;
 
@@ -76,39 +78,25 @@ pub fn flow_velocity(u: f64, v: f64, dt: f64) -> [f64; 3] {
     [u, v, dt]
 }
 
-/// Cross product.
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-/// Euclidean norm.
-fn norm(a: [f64; 3]) -> f64 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
-
 /// Features of one frame from its velocity and acceleration (the shared implementation).
 ///
 /// Computed on vectors scaled by their largest component, so huge (finite) inputs overflow
 /// neither the cross product nor `|V|³`.
-fn frame_features(v: [f64; 3], a: [f64; 3]) -> Features {
-    let scale = v.iter().chain(&a).fold(0.0f64, |m, c| m.max(c.abs()));
+fn frame_features(v: Vector3<f64>, a: Vector3<f64>) -> Features {
+    let scale = v.amax().max(a.amax());
     if scale == 0.0 {
         return at_rest();
     }
-    let vs = v.map(|c| c / scale);
-    let as_ = a.map(|c| c / scale);
-    let speed_scaled = norm(vs);
+    let vs = v / scale;
+    let as_ = a / scale;
+    let speed_scaled = vs.norm();
     let speed = speed_scaled * scale;
     if !speed.is_finite() {
         return at_rest();
     }
     let curvature = if speed > SPEED_EPSILON {
         // |V x A| / |V|^3 = |vs x as| / (scale * |vs|^3)
-        let c = norm(cross(vs, as_)) / (speed_scaled * speed_scaled * speed_scaled) / scale;
+        let c = vs.cross(&as_).norm() / (speed_scaled * speed_scaled * speed_scaled) / scale;
         if c.is_finite() {
             c.min(CURVATURE_MAX)
         } else {
@@ -143,7 +131,7 @@ fn at_rest() -> Features {
 /// Streaming features: one velocity sample in, one feature frame out.
 #[derive(Debug, Clone, Default)]
 pub struct FeatureStream {
-    previous: Option<[f64; 3]>,
+    previous: Option<Vector3<f64>>,
 }
 
 impl FeatureStream {
@@ -158,10 +146,8 @@ impl FeatureStream {
             self.previous = None;
             return at_rest();
         }
-        let a = match self.previous {
-            Some(p) => [v[0] - p[0], v[1] - p[1], v[2] - p[2]],
-            None => [0.0; 3],
-        };
+        let v = Vector3::from(v);
+        let a = self.previous.map_or_else(Vector3::zeros, |p| v - p);
         self.previous = Some(v);
         frame_features(v, a)
     }
@@ -184,7 +170,7 @@ pub fn features(velocities: &[[f64; 3]]) -> Vec<Features> {
 pub fn velocities(positions: &[[f64; 3]], dt: f64) -> Vec<[f64; 3]> {
     positions
         .windows(2)
-        .map(|w| [0, 1, 2].map(|d| (w[1][d] - w[0][d]) / dt))
+        .map(|w| ((Vector3::from(w[1]) - Vector3::from(w[0])) / dt).into())
         .collect()
 }
 
@@ -202,7 +188,9 @@ impl VelocityStream {
 
     /// Velocity at the newest position (`None` for the first one, which has no predecessor).
     pub fn push(&mut self, p: [f64; 3], dt: f64) -> Option<[f64; 3]> {
-        let v = self.previous.map(|q| [0, 1, 2].map(|d| (p[d] - q[d]) / dt));
+        let v = self
+            .previous
+            .map(|q| ((Vector3::from(p) - Vector3::from(q)) / dt).into());
         self.previous = Some(p);
         v
     }

@@ -41,6 +41,20 @@ fn the_application_connects_every_source_to_its_service_port() {
             "no connection {from} -> {to} in {connections:?}"
         );
     }
+    // yarpview shows the service's debug image, not the raw camera.
+    let debug = ServicePort::DebugImage.name(DEFAULT_PREFIX);
+    assert!(
+        connections
+            .iter()
+            .any(|(f, t)| *f == debug && t == "/yarpview/careful/img:i"),
+        "yarpview does not read {debug}: {connections:?}"
+    );
+    assert!(
+        !connections
+            .iter()
+            .any(|(f, t)| f == ports::CAMERA_PORT && t.starts_with("/yarpview")),
+        "yarpview still reads the camera: {connections:?}"
+    );
     let module = root
         .children()
         .find(|c| c.has_tag_name("module"))
@@ -59,8 +73,10 @@ fn the_application_connects_every_source_to_its_service_port() {
         "careful {params} --help: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // The help lists the scope port's fields, by index, in the row's order.
+    // The help lists the scope port's fields, by index, in the row's order, and names the
+    // debug image's port.
     let help = String::from_utf8_lossy(&out.stdout);
+    assert!(help.contains("NAME/debug/image:o"), "{help}");
     for (i, (name, _)) in careful::service::scope::FIELDS.iter().enumerate() {
         assert!(
             help.contains(&format!("{i:>2} {name}: ")),
@@ -186,7 +202,10 @@ fn yarpmanager_loads_the_application_with_its_viewers() {
             ports::KEYS_PORT,
             ServicePort::Keys.name(DEFAULT_PREFIX)
         ),
-        format!("{} - /yarpview/careful/img:i", ports::CAMERA_PORT),
+        format!(
+            "{} - /yarpview/careful/img:i",
+            ServicePort::DebugImage.name(DEFAULT_PREFIX)
+        ),
     ];
     for c in want {
         assert!(connections.contains(&c), "no {c} in {connections}");

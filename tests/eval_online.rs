@@ -123,7 +123,7 @@ fn the_report_agrees_with_the_answers_on_the_port() {
         .iter()
         .map(|e| {
             let t = e.truth.expect("a synthetic trial has its truth");
-            let trial = e.to_trial();
+            let trial = e.clone();
             (
                 e.trial as i32,
                 (

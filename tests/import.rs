@@ -362,10 +362,7 @@ fn the_datasets_own_layout_becomes_sessions() {
         ]
     );
     let table = Protocol::standard();
-    assert_eq!(
-        s.trials.iter().map(|t| t.to_trial()).collect::<Vec<_>>(),
-        table.select(&[17, 18, 19]).trials
-    );
+    assert_eq!(s.trials.clone(), table.select(&[17, 18, 19]).trials);
 
     // The iCub camera: one image_jpg stream, stamps from data.txt (trials 17, 18) and data.log
     // (trial 19), frames copied byte for byte and decodable.

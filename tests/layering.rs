@@ -356,6 +356,8 @@ const PURE: &[&str] = &[
     "src/features",
     "src/service/answers.rs",
     "src/service/scope.rs",
+    "src/service/debug_view.rs",
+    "src/service/live.rs",
 ];
 
 fn is_ident(c: char) -> bool {

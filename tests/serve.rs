@@ -301,7 +301,7 @@ fn check_trials(
                     assert!(frames.windows(2).all(|w| w[0] < w[1]), "{frames:?}");
                 }
                 finals += 1;
-                right += usize::from((f.p_careful >= 0.5) == entry.to_trial().careful());
+                right += usize::from((f.p_careful >= 0.5) == entry.careful());
             }
         }
     }

@@ -201,9 +201,7 @@ fn value_rows_are_written_as_their_bottle_text() {
 mod session_toml {
     use careful::experiment::markers::MarkerLayout;
     use careful::experiment::protocol::Protocol;
-    use careful::session::format::{
-        SessionFile, Source, StreamEntry, StreamKind, TrialEntry, FORMAT_VERSION,
-    };
+    use careful::session::format::{SessionFile, Source, StreamEntry, StreamKind, FORMAT_VERSION};
     use careful::synth::params::SynthParams;
     use std::path::Path;
 
@@ -228,11 +226,7 @@ mod session_toml {
                 layout: Some(MarkerLayout::XyzVisible),
                 rate_hz: Some(100.0),
             }],
-            trials: table
-                .trials
-                .iter()
-                .map(|t| TrialEntry::from_trial(t, None))
-                .collect(),
+            trials: table.trials.clone(),
         }
     }
 
@@ -257,7 +251,7 @@ mod session_toml {
         assert!(text.contains("kind = \"synth\""));
         assert!(text.contains("not_careful_median_s = 1.47"));
         assert_eq!(back.trials.len(), 80);
-        assert_eq!(back.trials[79].to_trial(), Protocol::standard().trials[79]);
+        assert_eq!(back.trials[79], Protocol::standard().trials[79]);
     }
 
     #[test]

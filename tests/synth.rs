@@ -3,9 +3,10 @@
 //! shelves hide the hand), the session folders, the camera and the timing options.
 
 use careful::experiment::markers::{MarkerLayout, OPTOTRAK_MISSING};
+use careful::experiment::protocol::TrialTruth;
 use careful::experiment::protocol::{Protocol, Start, Trial, Weight};
 use careful::session::dumper::{DumpFolder, DumpType, Payload};
-use careful::session::format::{SessionFile, StreamKind, TrialTruth};
+use careful::session::format::{SessionFile, StreamKind};
 use careful::synth::motion::{self, Timeline};
 use careful::synth::params::SynthParams;
 use careful::synth::{subject_dir, subject_traits, synthesize, SynthConfig};

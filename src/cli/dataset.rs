@@ -61,10 +61,9 @@ pub struct DatasetArgs {
     pub verbose: bool,
 }
 
-/// Runs `careful dataset`.
-pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
-    let began = Instant::now();
-    let params = DatasetParams {
+/// The dataset parameters the options ask for.
+fn params_of(args: &DatasetArgs) -> DatasetParams {
+    DatasetParams {
         bounds: match args.bounds {
             BoundsArg::Offline => Bounds::Offline,
             BoundsArg::Online => Bounds::Online,
@@ -84,7 +83,13 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             camera: CameraParams::with_flow(args.flow),
             ..EvalParams::default()
         },
-    };
+    }
+}
+
+/// Runs `careful dataset`.
+pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
+    let began = Instant::now();
+    let params = params_of(args);
     let ds = build(&args.sessions, &params)?;
     let sha = ds.write(&args.out)?;
     let s = ds.summary();

@@ -180,31 +180,8 @@ async fn replay_all(args: &OnlineArgs, dir: &Path, first_trial: u32) -> anyhow::
     )
     .await
     .context("starting the service")?;
-    let opts = PortOptions {
-        reader_queue: 1 << 16,
-        input_policy: InputPolicy::Fifo { bound: 1 << 16 },
-        ..PortOptions::default()
-    };
     let prefix = ports::DEFAULT_PREFIX;
-    let watch = InputPort::open("/careful/eval/watch:i", &names, opts.clone()).await?;
-    remote::connect(
-        &names,
-        &ServicePort::Prediction.name(prefix),
-        watch.name(),
-        Some(Carrier::Tcp),
-    )
-    .await
-    .context("connecting the watcher to the service's prediction:o")?;
-    for tap in &args.tap {
-        remote::connect(
-            &names,
-            &ServicePort::Prediction.name(prefix),
-            tap,
-            Some(Carrier::Tcp),
-        )
-        .await
-        .with_context(|| format!("--tap {tap}: connecting the service's prediction:o to it"))?;
-    }
+    let watch = open_watch(&names, &args.tap).await?;
     let mut client = RpcClient::connect(
         &names,
         &ServicePort::Rpc.name(prefix),
@@ -262,6 +239,36 @@ async fn replay_all(args: &OnlineArgs, dir: &Path, first_trial: u32) -> anyhow::
     Ok(out)
 }
 
+/// The watcher on the service's `prediction:o`, with the `--tap` readers connected to it too.
+async fn open_watch(names: &NameClient, taps: &[String]) -> anyhow::Result<InputPort> {
+    let opts = PortOptions {
+        reader_queue: 1 << 16,
+        input_policy: InputPolicy::Fifo { bound: 1 << 16 },
+        ..PortOptions::default()
+    };
+    let prefix = ports::DEFAULT_PREFIX;
+    let watch = InputPort::open("/careful/eval/watch:i", names, opts).await?;
+    remote::connect(
+        names,
+        &ServicePort::Prediction.name(prefix),
+        watch.name(),
+        Some(Carrier::Tcp),
+    )
+    .await
+    .context("connecting the watcher to the service's prediction:o")?;
+    for tap in taps {
+        remote::connect(
+            names,
+            &ServicePort::Prediction.name(prefix),
+            tap,
+            Some(Carrier::Tcp),
+        )
+        .await
+        .with_context(|| format!("--tap {tap}: connecting the service's prediction:o to it"))?;
+    }
+    Ok(watch)
+}
+
 /// Replays one session and reads the answers until every trial has a final or skipped answer
 /// per source in use (or the service is silent for 5 s after the replay).
 async fn replay_one(
@@ -277,23 +284,7 @@ async fn replay_one(
         .map(|s| s.info.source_port().unwrap_or("/eval/stream").to_string())
         .collect();
     let schedule = Schedule::new(&streams, args.speed)?;
-    let opts = PortOptions {
-        reader_queue: 4096,
-        input_policy: InputPolicy::Fifo { bound: 4096 },
-        ..PortOptions::default()
-    };
-    let sink = PortSink::open(&port_names, names, opts).await?;
-    let prefix = ports::DEFAULT_PREFIX;
-    for (port, name) in sink.ports().iter().zip(&port_names) {
-        let to = match name.as_str() {
-            ports::KEYS_PORT => ServicePort::Keys,
-            ports::MOCAP_PORT => ServicePort::Mocap,
-            ports::CAMERA_PORT => ServicePort::Camera,
-            _ => continue,
-        };
-        remote::connect(names, port.name(), &to.name(prefix), Some(Carrier::Tcp)).await?;
-    }
-    sink.wait_for_readers(Duration::from_secs(5)).await;
+    let sink = open_sink(names, &port_names).await?;
     let ropts = ReplayOptions {
         pace: Pace::Clock { speed: args.speed },
         ..ReplayOptions::default()
@@ -350,6 +341,28 @@ async fn replay_one(
     played?;
     sink.close(Duration::from_secs(5)).await?;
     Ok((answers, bad))
+}
+
+/// The replay's ports, connected to the service's inputs (the ports they stand for).
+async fn open_sink(names: &NameClient, port_names: &[String]) -> anyhow::Result<PortSink> {
+    let opts = PortOptions {
+        reader_queue: 4096,
+        input_policy: InputPolicy::Fifo { bound: 4096 },
+        ..PortOptions::default()
+    };
+    let sink = PortSink::open(port_names, names, opts).await?;
+    let prefix = ports::DEFAULT_PREFIX;
+    for (port, name) in sink.ports().iter().zip(port_names) {
+        let to = match name.as_str() {
+            ports::KEYS_PORT => ServicePort::Keys,
+            ports::MOCAP_PORT => ServicePort::Mocap,
+            ports::CAMERA_PORT => ServicePort::Camera,
+            _ => continue,
+        };
+        remote::connect(names, port.name(), &to.name(prefix), Some(Carrier::Tcp)).await?;
+    }
+    sink.wait_for_readers(Duration::from_secs(5)).await;
+    Ok(sink)
 }
 
 fn pct(x: Option<f64>) -> String {
@@ -476,17 +489,9 @@ fn plot(args: &OnlineArgs, outcome: &Outcome) -> anyhow::Result<Option<String>> 
     Ok(Some(name))
 }
 
-fn write_report(args: &OnlineArgs, outcome: &Outcome) -> anyhow::Result<()> {
-    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("creating {}", parent.display()))?;
-    }
-    let plot = plot(args, outcome)?;
+/// The report's opening paragraph: what was replayed, how, and what came back.
+fn what_was_run(args: &OnlineArgs, outcome: &Outcome) -> String {
     let mut md = String::new();
-    let _ = writeln!(
-        md,
-        "# Online accuracy on unseen subjects (`careful eval online`)\n"
-    );
     let _ = writeln!(
         md,
         "{} synthetic subjects never trained on (`careful synth --seed {}`; the shipped models were trained on seed 1), protocol trials {}, replayed at {}× through the real service (online segmentation, real ports on loopback, {}) {}; every answer read back from `/careful/prediction:o` and scored against the session's truth (labels, and the true transport at 5 % of its peak speed). {} trials scored{}, {} answers, {} undecodable, replay and answers in {:.0} s.{}\n",
@@ -530,6 +535,21 @@ fn write_report(args: &OnlineArgs, outcome: &Outcome) -> anyhow::Result<()> {
             format!(" Models: {}.", args.label)
         }
     );
+    md
+}
+
+fn write_report(args: &OnlineArgs, outcome: &Outcome) -> anyhow::Result<()> {
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let plot = plot(args, outcome)?;
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# Online accuracy on unseen subjects (`careful eval online`)\n"
+    );
+    md.push_str(&what_was_run(args, outcome));
     let _ = writeln!(
         md,
         "For comparison: the ICSR 2021 study (arXiv 2109.00460) reads carefulness online from the iCub camera at up to **81.3 %**; the models' own leave-one-subject-out numbers are on their cards (`reports/`, and below).\n"

@@ -57,7 +57,11 @@ pub enum Command {
     /// Builds the training set (`dataset.npz`) from sessions, by the pipeline the service runs.
     Dataset(dataset::DatasetArgs),
     /// Runs the online service: YARP ports in, answers on NAME/prediction:o while the person moves.
-    #[command(after_help = crate::service::scope::fields_text())]
+    #[command(after_help = format!(
+        "{}\n\n{}",
+        crate::service::scope::fields_text(),
+        crate::service::debug_view::help_text()
+    ))]
     Serve(serve::ServeArgs),
     /// Evaluations: `careful eval online` replays unseen synthetic subjects through the service
     /// and scores its answers (reports/online.md).

@@ -4,7 +4,7 @@
 
 use super::yarp_io::NameServerArg;
 use crate::session::dumper::DumpType;
-use crate::session::record::{RecordOptions, Recorder};
+use crate::session::record::{RecordOptions, RecordReport, Recorder};
 use anyhow::bail;
 use clap::Args;
 use std::path::PathBuf;
@@ -123,6 +123,16 @@ async fn record(args: RecordArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let report = recorder.stop().await?;
+    print_report(&report);
+    if let Some(e) = report.error {
+        eprintln!("careful record: {e}");
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// What each stream wrote, and whether the writer fell behind.
+fn print_report(report: &RecordReport) {
     for s in &report.streams {
         eprintln!(
             "{} -> {}: {} messages{}{}",
@@ -148,9 +158,4 @@ async fn record(args: RecordArgs) -> anyhow::Result<ExitCode> {
             report.behind, report.max_queued
         );
     }
-    if let Some(e) = report.error {
-        eprintln!("careful record: {e}");
-        return Ok(ExitCode::FAILURE);
-    }
-    Ok(ExitCode::SUCCESS)
 }

@@ -3,7 +3,8 @@
 
 use super::yarp_io::NameServerArg;
 use crate::session::replay::{
-    count_messages, play, Pace, PortMap, PortSink, ReplayOptions, Schedule, StreamSource,
+    count_messages, play, Pace, PortMap, PortSink, ReplayError, ReplayOptions, ReplayReport,
+    Schedule, StreamSource,
 };
 use anyhow::{bail, Context};
 use clap::Args;
@@ -95,21 +96,7 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     for (s, n) in streams.iter().zip(&names) {
         eprintln!("{} ({}) -> {n}", s.folder, s.info.kind.info_name());
     }
-    for c in &args.connect {
-        let (out, reader) = c
-            .split_once('=')
-            .with_context(|| format!("--connect {c:?}: expected PORT=READER"))?;
-        let i = names.iter().position(|n| n == out).with_context(|| {
-            format!(
-                "--connect {c:?}: no replay port {out} (ports: {})",
-                names.join(" ")
-            )
-        })?;
-        sink.ports()[i]
-            .connect(reader, Carrier::Tcp)
-            .await
-            .with_context(|| format!("--connect {c:?}"))?;
-    }
+    connect_readers(&args.connect, &names, &sink).await?;
     if args.wait > 0.0
         && !sink
             .wait_for_readers(Duration::from_secs_f64(args.wait))
@@ -121,22 +108,7 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
             args.wait
         );
     }
-    let progress = if std::io::stdout().is_terminal() {
-        // The total comes from counting data.log lines, which takes a while for big sessions:
-        // done on the side while the replay starts.
-        let pb = indicatif::ProgressBar::new(0);
-        let (counted, bar) = (streams.clone(), pb.clone());
-        std::thread::spawn(move || bar.set_length(count_messages(&counted)));
-        pb.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} messages ({per_sec}, eta {eta})",
-            )
-            .context("progress template")?,
-        );
-        pb
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let progress = progress_bar(&streams)?;
     let ropts = ReplayOptions {
         pace,
         spin: Duration::from_secs_f64(args.spin_ms / 1e3),
@@ -150,7 +122,16 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     progress.finish_and_clear();
     let dropped = sink.dropped();
     sink.close(Duration::from_secs(5)).await?;
-    for (n, d) in names.iter().zip(dropped) {
+    outcome(result, &names, &dropped)
+}
+
+/// Says what was dropped and how the replay went; the exit code.
+fn outcome(
+    result: Option<Result<ReplayReport, ReplayError>>,
+    names: &[String],
+    dropped: &[u64],
+) -> anyhow::Result<ExitCode> {
+    for (n, &d) in names.iter().zip(dropped) {
         if d > 0 {
             eprintln!(
                 "careful replay: {n}: {d} messages dropped for slow readers (not seen by them); \
@@ -180,4 +161,47 @@ async fn replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Connects each `--connect PORT=READER`: the replay port `PORT` to the reader `READER`.
+async fn connect_readers(
+    connect: &[String],
+    names: &[String],
+    sink: &PortSink,
+) -> anyhow::Result<()> {
+    for c in connect {
+        let (out, reader) = c
+            .split_once('=')
+            .with_context(|| format!("--connect {c:?}: expected PORT=READER"))?;
+        let i = names.iter().position(|n| n == out).with_context(|| {
+            format!(
+                "--connect {c:?}: no replay port {out} (ports: {})",
+                names.join(" ")
+            )
+        })?;
+        sink.ports()[i]
+            .connect(reader, Carrier::Tcp)
+            .await
+            .with_context(|| format!("--connect {c:?}"))?;
+    }
+    Ok(())
+}
+
+/// A progress bar on a terminal (hidden otherwise).
+fn progress_bar(streams: &[StreamSource]) -> anyhow::Result<indicatif::ProgressBar> {
+    if !std::io::stdout().is_terminal() {
+        return Ok(indicatif::ProgressBar::hidden());
+    }
+    // The total comes from counting data.log lines, which takes a while for big sessions:
+    // done on the side while the replay starts.
+    let pb = indicatif::ProgressBar::new(0);
+    let (counted, bar) = (streams.to_vec(), pb.clone());
+    std::thread::spawn(move || bar.set_length(count_messages(&counted)));
+    pb.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} messages ({per_sec}, eta {eta})",
+        )
+        .context("progress template")?,
+    );
+    Ok(pb)
 }

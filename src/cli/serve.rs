@@ -38,9 +38,9 @@ pub struct ServeArgs {
     /// `#` and `//` comments); the command line overrides it.
     #[arg(long, value_name = "FILE.ini")]
     pub from: Option<PathBuf>,
-    /// The optical flow the camera path computes: `farneback` (the paper's, ~12 ms an image on
-    /// one core) or `dis` (~1 ms, for flow answers within 2 ms). The flow models used are those
-    /// trained on it (their card's `input.flow_method`).
+    /// The optical flow the camera path computes: `farneback` (the paper's) or `dis` (about ten
+    /// times cheaper, for flow answers within 2 ms; both costs in docs/design.md "Method"). The
+    /// flow models used are those trained on it (their card's `input.flow_method`).
     #[arg(long, default_value = "farneback", value_parser = FlowMethod::parse, value_name = "farneback|dis")]
     pub flow: FlowMethod,
     /// Connects the usual sources (--source-mocap, --source-camera, --source-keys) to the
@@ -86,11 +86,11 @@ pub struct ServeArgs {
     /// How often the name server is asked whether the ports are still registered, seconds.
     #[arg(long, default_value_t = 2.0, value_name = "S")]
     pub check_registration_s: f64,
-    /// CPUs for the camera path (its ~13 ms of Farneback flow per image); every other thread of
-    /// the service runs on the other CPUs this process may use, so a MoCap answer never waits
-    /// behind the flow. `auto`: the upper half when there are two or more, with Farneback flow
-    /// (DIS flow's ~1 ms an image runs unpinned: pinning only added a hop); `off`: no pinning; or
-    /// a list such as `3` or `2-3,6`.
+    /// CPUs for the camera path (its Farneback flow per image, docs/design.md "Method"); every
+    /// other thread of the service runs on the other CPUs this process may use, so a MoCap answer
+    /// never waits behind the flow. `auto`: the upper half when there are two or more, with
+    /// Farneback flow (DIS flow, ten times cheaper, runs unpinned: pinning only added a hop);
+    /// `off`: no pinning; or a list such as `3` or `2-3,6`.
     #[arg(long, default_value = "auto", value_name = "auto|off|LIST")]
     pub camera_cpus: CameraCpus,
     /// Register the port names even when a running port holds one (another service under the

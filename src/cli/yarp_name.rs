@@ -15,6 +15,8 @@ use yarp_proto::names::{Registration, END_OF_MESSAGE};
 pub enum YarpCommand {
     /// Runs a YARP name server (like `yarpserver`) until Ctrl-C or SIGTERM.
     Server(ServerArgs),
+    /// Finds the name server by multicast (like `yarp detect`).
+    Detect(DetectArgs),
     /// Asks the name server (like `yarp name …`).
     #[command(subcommand)]
     Name(NameCommand),
@@ -47,6 +49,20 @@ pub struct ServerArgs {
     /// Most connections served at once.
     #[arg(long, default_value_t = yarp::nameserver::DEFAULT_MAX_CONNECTIONS)]
     pub max_connections: usize,
+}
+
+/// Options of `careful yarp detect`.
+#[derive(Args, Debug)]
+pub struct DetectArgs {
+    /// Write the server found to the namespace's YARP conf file, so clients use it.
+    #[arg(long)]
+    pub write: bool,
+    /// Seconds to wait for an answer.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout: f64,
+    /// Address of the interface to ask on (default: the one the route to 224.2.1.1 takes).
+    #[arg(long, default_value = "0.0.0.0")]
+    pub ip: std::net::Ipv4Addr,
 }
 
 /// `careful yarp name` sub-commands.
@@ -93,6 +109,7 @@ pub fn run(cmd: YarpCommand) -> anyhow::Result<ExitCode> {
     rt.block_on(async move {
         match cmd {
             YarpCommand::Server(args) => server(args).await,
+            YarpCommand::Detect(args) => detect(args).await,
             YarpCommand::Name(n) => name(n).await,
             YarpCommand::Read(a) => super::yarp_io::read(a).await,
             YarpCommand::Write(a) => super::yarp_io::write(a).await,
@@ -101,6 +118,47 @@ pub fn run(cmd: YarpCommand) -> anyhow::Result<ExitCode> {
             YarpCommand::Rpc(a) => super::yarp_io::rpc_session(a).await,
         }
     })
+}
+
+async fn detect(args: DetectArgs) -> anyhow::Result<ExitCode> {
+    let env = yarp::conf::process_env();
+    let namespace = yarp::conf::namespace(&env);
+    let (group, port) = yarp_proto::discovery::DISCOVERY_GROUP;
+    let wait = std::time::Duration::from_secs_f64(args.timeout.clamp(0.1, 600.0));
+    let found = yarp::discovery::detect(&namespace, args.ip, wait)
+        .await
+        .with_context(|| {
+            format!(
+                "cannot ask on the multicast group {group}:{port} from {} (does this host have \
+                 a multicast route? `ip route add 224.0.0.0/4 dev IFACE`)",
+                args.ip
+            )
+        })?;
+    let Some(reg) = found else {
+        eprintln!(
+            "no name server for {namespace} answered on {group}:{port} within {:.1} s; multicast \
+             may not cross between these hosts: write the server's address to the conf file by \
+             hand (`HOST PORT yarp` in {})",
+            wait.as_secs_f64(),
+            env.conf_path(&namespace).display()
+        );
+        return Ok(ExitCode::from(1));
+    };
+    println!(
+        "{} is available at ip {} port {}",
+        reg.name, reg.host, reg.port
+    );
+    if args.write {
+        let path = env.conf_path(&namespace);
+        let sa = ServerAddress {
+            host: reg.host.clone(),
+            port: reg.port,
+            mode: "yarp".into(),
+        };
+        yarp::conf::write_conf(&path, &sa)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
@@ -121,7 +179,15 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
         max_connections: args.max_connections,
         ..NameServerConfig::default()
     };
-    let handle = NameServer::bind_with((listen.ip.as_str(), listen.port), config)
+    // As yarpserver, on every interface when the address is one other hosts reach, so clients
+    // on this host can come through 127.0.0.1 too (they are registered at listen.ip); a server
+    // on loopback stays there.
+    let bind_ip = match listen.ip.parse::<std::net::IpAddr>() {
+        Ok(ip) if ip.is_loopback() => listen.ip.as_str(),
+        Ok(std::net::IpAddr::V6(_)) => "::",
+        _ => "0.0.0.0",
+    };
+    let handle = NameServer::bind_with((bind_ip, listen.port), config)
         .await
         .with_context(|| {
             format!(
@@ -144,7 +210,11 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
             conf::format_conf(&sa).trim_end()
         );
     }
-    eprintln!("name server {namespace} at tcp://{addr}/ (Ctrl-C stops it)");
+    eprintln!(
+        "name server {namespace} at tcp://{}:{}/ (listening on {addr}; Ctrl-C stops it)",
+        listen.ip,
+        addr.port()
+    );
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("installing the SIGTERM handler")?;
     tokio::select! {

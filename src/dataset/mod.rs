@@ -263,6 +263,57 @@ fn source_row(
 
 /// Builds the dataset from session folders (each a subject folder or a folder of them).
 pub fn build(sessions: &[PathBuf], params: &DatasetParams) -> Result<Dataset, DatasetError> {
+    let (mut trials, has_flow) = run_sessions(sessions, params)?;
+    let sources: Vec<Source> = params.sources.clone().unwrap_or_else(|| {
+        if has_flow {
+            vec![Source::Mocap, Source::Flow]
+        } else {
+            vec![Source::Mocap]
+        }
+    });
+    trials.sort_by_key(|t| (t.subject, t.trial));
+    let mut rows = Vec::new();
+    let mut refused = Vec::new();
+    for t in &trials {
+        if t.entry.is_familiarization() && !params.include_familiarization {
+            continue;
+        }
+        if let Some(row) = trial_row(t, &sources, params, &mut refused) {
+            rows.push(row);
+        }
+    }
+    let mut before_balance = BTreeMap::new();
+    for r in &rows {
+        *before_balance
+            .entry(class_name(r.heavy, r.careful))
+            .or_insert(0) += 1;
+    }
+    let balanced_out = if params.balance && !rows.is_empty() {
+        balance(&mut rows, params.seed)
+    } else {
+        0
+    };
+    if rows.is_empty() {
+        return Err(DatasetError::Empty {
+            refused: refused.len(),
+        });
+    }
+    Ok(Dataset {
+        rows,
+        sources,
+        refused,
+        balanced_out,
+        before_balance,
+        params: params.clone(),
+        sessions: sessions.to_vec(),
+    })
+}
+
+/// Runs every session folder's trials; the trials, and whether every folder had the flow.
+fn run_sessions(
+    sessions: &[PathBuf],
+    params: &DatasetParams,
+) -> Result<(Vec<TrialResult>, bool), DatasetError> {
     let eval = EvalParams {
         keep_frames: true,
         ..params.eval
@@ -270,8 +321,8 @@ pub fn build(sessions: &[PathBuf], params: &DatasetParams) -> Result<Dataset, Da
     let mut trials: Vec<TrialResult> = Vec::new();
     let mut seen: BTreeMap<u32, PathBuf> = BTreeMap::new();
     let mut has_flow = true;
-    // Folders in parallel (each also runs its subjects in parallel): the camera path costs ~15 ms
-    // of CPU a frame, so a folder per subject one after the other left a core idle.
+    // Folders in parallel (each also runs its subjects in parallel): the camera path's flow costs
+    // milliseconds of CPU a frame, so a folder per subject one after the other left a core idle.
     let runs: Vec<Result<Vec<TrialResult>, EvalError>> = sessions
         .par_iter()
         .map(|dir| run_session(dir, &eval))
@@ -304,112 +355,87 @@ pub fn build(sessions: &[PathBuf], params: &DatasetParams) -> Result<Dataset, Da
         has_flow &= flow_here;
         trials.extend(run);
     }
-    let sources: Vec<Source> = params.sources.clone().unwrap_or_else(|| {
-        if has_flow {
-            vec![Source::Mocap, Source::Flow]
-        } else {
-            vec![Source::Mocap]
-        }
-    });
-    trials.sort_by_key(|t| (t.subject, t.trial));
-    let mut rows = Vec::new();
-    let mut refused = Vec::new();
-    for t in &trials {
-        let trial = t.entry.to_trial();
-        if trial.is_familiarization() && !params.include_familiarization {
+    Ok((trials, has_flow))
+}
+
+/// The row of one trial, or `None` (with the reasons added to `refused`) when a source asked
+/// for is refused.
+fn trial_row(
+    t: &TrialResult,
+    sources: &[Source],
+    params: &DatasetParams,
+    refused: &mut Vec<RefusedSource>,
+) -> Option<Row> {
+    let trial = &t.entry;
+    let mut row = Row {
+        subject: t.subject,
+        trial: t.trial,
+        careful: trial.careful(),
+        heavy: trial.heavy(),
+        direction: trial.direction(),
+        shelf_level: trial.shelf_level,
+        shelf_position: trial.shelf_position,
+        sources: [None, None],
+    };
+    let mut ok = true;
+    for (k, source) in Source::ALL.into_iter().enumerate() {
+        if !sources.contains(&source) {
             continue;
         }
-        let mut row = Row {
-            subject: t.subject,
-            trial: t.trial,
-            careful: trial.careful(),
-            heavy: trial.heavy(),
-            direction: trial.direction(),
-            shelf_level: trial.shelf_level,
-            shelf_position: trial.shelf_position,
-            sources: [None, None],
+        let result = match source {
+            Source::Mocap => Some(&t.mocap),
+            Source::Flow => t.flow.as_ref(),
         };
-        let mut ok = true;
-        for (k, source) in Source::ALL.into_iter().enumerate() {
-            if !sources.contains(&source) {
-                continue;
+        let r = match result {
+            Some(r) => source_row(t, r, source, params.bounds),
+            None => Err(Refused::NoStream),
+        };
+        match r {
+            Ok(s) => row.sources[k] = Some(s),
+            Err(reason) => {
+                ok = false;
+                refused.push(RefusedSource {
+                    subject: t.subject,
+                    trial: t.trial,
+                    source,
+                    reason,
+                });
             }
-            let result = match source {
-                Source::Mocap => Some(&t.mocap),
-                Source::Flow => t.flow.as_ref(),
-            };
-            let r = match result {
-                Some(r) => source_row(t, r, source, params.bounds),
-                None => Err(Refused::NoStream),
-            };
-            match r {
-                Ok(s) => row.sources[k] = Some(s),
-                Err(reason) => {
-                    ok = false;
-                    refused.push(RefusedSource {
-                        subject: t.subject,
-                        trial: t.trial,
-                        source,
-                        reason,
-                    });
-                }
-            }
-        }
-        if ok {
-            rows.push(row);
         }
     }
-    let mut before_balance = BTreeMap::new();
-    for r in &rows {
-        *before_balance
+    ok.then_some(row)
+}
+
+/// Keeps as many rows of each class as the smallest class has, drawn with `seed`; how many
+/// rows were left out. A class with no row at all leaves nothing to balance against: all kept.
+fn balance(rows: &mut Vec<Row>, seed: u64) -> usize {
+    let mut by_class: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (i, r) in rows.iter().enumerate() {
+        by_class
             .entry(class_name(r.heavy, r.careful))
-            .or_insert(0) += 1;
+            .or_default()
+            .push(i);
     }
-    let mut balanced_out = 0;
-    if params.balance && !rows.is_empty() {
-        let mut by_class: BTreeMap<String, Vec<usize>> = BTreeMap::new();
-        for (i, r) in rows.iter().enumerate() {
-            by_class
-                .entry(class_name(r.heavy, r.careful))
-                .or_default()
-                .push(i);
+    let smallest = if by_class.len() == 4 {
+        by_class.values().map(Vec::len).min().unwrap_or(0)
+    } else {
+        usize::MAX
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut keep = vec![false; rows.len()];
+    for idx in by_class.values_mut() {
+        idx.shuffle(&mut rng);
+        for &i in idx.iter().take(smallest) {
+            keep[i] = true;
         }
-        // A class with no row at all leaves nothing to balance against: keep what there is.
-        let smallest = if by_class.len() == 4 {
-            by_class.values().map(Vec::len).min().unwrap_or(0)
-        } else {
-            usize::MAX
-        };
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(params.seed);
-        let mut keep = vec![false; rows.len()];
-        for idx in by_class.values_mut() {
-            idx.shuffle(&mut rng);
-            for &i in idx.iter().take(smallest) {
-                keep[i] = true;
-            }
-        }
-        let before = rows.len();
-        let mut k = 0;
-        rows.retain(|_| {
-            k += 1;
-            keep[k - 1]
-        });
-        balanced_out = before - rows.len();
     }
-    if rows.is_empty() {
-        return Err(DatasetError::Empty {
-            refused: refused.len(),
-        });
-    }
-    Ok(Dataset {
-        rows,
-        sources,
-        refused,
-        balanced_out,
-        before_balance,
-        params: params.clone(),
-        sessions: sessions.to_vec(),
-    })
+    let before = rows.len();
+    let mut k = 0;
+    rows.retain(|_| {
+        k += 1;
+        keep[k - 1]
+    });
+    before - rows.len()
 }
 
 /// Counts of one group of rows.
@@ -544,6 +570,51 @@ impl Dataset {
         })
     }
 
+    /// Adds the arrays of `source` (the `k`-th of [`Source::ALL`]): the fixed and padded
+    /// features, the mask, frame counts, which rows have it, and the bounds.
+    fn write_source<W: std::io::Write + std::io::Seek>(
+        &self,
+        npz: &mut ndarray_npy::NpzWriter<W>,
+        k: usize,
+        source: Source,
+    ) -> Result<(), ndarray_npy::WriteNpzError> {
+        let name = source.name();
+        let n = self.rows.len();
+        let mut fixed = Array3::<f32>::zeros((n, FIXED_FRAMES, FEATURES));
+        let mut padded = Array3::<f32>::zeros((n, PADDED_FRAMES, FEATURES));
+        let mut mask = Array2::<bool>::from_elem((n, PADDED_FRAMES), false);
+        let mut frames = Array1::<i32>::zeros(n);
+        let mut ok = Array1::<bool>::from_elem(n, false);
+        let mut start = Array1::<f64>::from_elem(n, f64::NAN);
+        let mut end = Array1::<f64>::from_elem(n, f64::NAN);
+        for (i, r) in self.rows.iter().enumerate() {
+            let Some(s) = &r.sources[k] else { continue };
+            for (j, v) in s.fixed.values().iter().enumerate() {
+                fixed[[i, j / FEATURES, j % FEATURES]] = *v;
+            }
+            for (j, v) in s.padded.values().iter().enumerate() {
+                padded[[i, j / FEATURES, j % FEATURES]] = *v;
+            }
+            if let Some(m) = s.padded.mask() {
+                for (j, v) in m.iter().enumerate() {
+                    mask[[i, j]] = *v > 0.5;
+                }
+            }
+            frames[i] = i32::try_from(s.padded.length()).unwrap_or(i32::MAX);
+            ok[i] = true;
+            start[i] = s.start;
+            end[i] = s.end;
+        }
+        npz.add_array(format!("{name}_fixed"), &fixed)?;
+        npz.add_array(format!("{name}_padded"), &padded)?;
+        npz.add_array(format!("{name}_mask"), &mask)?;
+        npz.add_array(format!("{name}_frames"), &frames)?;
+        npz.add_array(format!("{name}_ok"), &ok)?;
+        npz.add_array(format!("{name}_start"), &start)?;
+        npz.add_array(format!("{name}_end"), &end)?;
+        Ok(())
+    }
+
     fn write_npz(&self, path: &Path) -> Result<(), DatasetError> {
         let npz_err = |e: &dyn fmt::Display| DatasetError::Npz {
             path: path.to_path_buf(),
@@ -554,47 +625,8 @@ impl Dataset {
             source,
         })?;
         let mut npz = ndarray_npy::NpzWriter::new(std::io::BufWriter::new(file));
-        let n = self.rows.len();
         for (k, source) in Source::ALL.into_iter().enumerate() {
-            let name = source.name();
-            let mut fixed = Array3::<f32>::zeros((n, FIXED_FRAMES, FEATURES));
-            let mut padded = Array3::<f32>::zeros((n, PADDED_FRAMES, FEATURES));
-            let mut mask = Array2::<bool>::from_elem((n, PADDED_FRAMES), false);
-            let mut frames = Array1::<i32>::zeros(n);
-            let mut ok = Array1::<bool>::from_elem(n, false);
-            let mut start = Array1::<f64>::from_elem(n, f64::NAN);
-            let mut end = Array1::<f64>::from_elem(n, f64::NAN);
-            for (i, r) in self.rows.iter().enumerate() {
-                let Some(s) = &r.sources[k] else { continue };
-                for (j, v) in s.fixed.values().iter().enumerate() {
-                    fixed[[i, j / FEATURES, j % FEATURES]] = *v;
-                }
-                for (j, v) in s.padded.values().iter().enumerate() {
-                    padded[[i, j / FEATURES, j % FEATURES]] = *v;
-                }
-                if let Some(m) = s.padded.mask() {
-                    for (j, v) in m.iter().enumerate() {
-                        mask[[i, j]] = *v > 0.5;
-                    }
-                }
-                frames[i] = i32::try_from(s.padded.length()).unwrap_or(i32::MAX);
-                ok[i] = true;
-                start[i] = s.start;
-                end[i] = s.end;
-            }
-            npz.add_array(format!("{name}_fixed"), &fixed)
-                .map_err(|e| npz_err(&e))?;
-            npz.add_array(format!("{name}_padded"), &padded)
-                .map_err(|e| npz_err(&e))?;
-            npz.add_array(format!("{name}_mask"), &mask)
-                .map_err(|e| npz_err(&e))?;
-            npz.add_array(format!("{name}_frames"), &frames)
-                .map_err(|e| npz_err(&e))?;
-            npz.add_array(format!("{name}_ok"), &ok)
-                .map_err(|e| npz_err(&e))?;
-            npz.add_array(format!("{name}_start"), &start)
-                .map_err(|e| npz_err(&e))?;
-            npz.add_array(format!("{name}_end"), &end)
+            self.write_source(&mut npz, k, source)
                 .map_err(|e| npz_err(&e))?;
         }
         let col_i8 = |f: &dyn Fn(&Row) -> i8| -> Array1<i8> { self.rows.iter().map(f).collect() };

@@ -148,7 +148,7 @@ pub fn truths(session: &SessionFile) -> BTreeMap<u32, TrialTruth> {
         .filter(|_| session.labels_known)
         .filter_map(|e| {
             let t = e.truth?;
-            let trial = e.to_trial();
+            let trial = e.clone();
             Some((
                 e.trial,
                 TrialTruth {

@@ -9,6 +9,7 @@
 //! session's table is the `k`-th press. Frames that do not decode, and images that do not load,
 //! are skipped and counted, as live; the hole they leave is the offline rule's to judge.
 
+use crate::experiment::protocol::{Trial, TrialTruth};
 use crate::mocap::MarkerFrame;
 use crate::pipeline::offline::{flow_offline, mocap_offline, OfflineRule, OfflineSegmentation};
 use crate::pipeline::{
@@ -17,7 +18,7 @@ use crate::pipeline::{
 };
 use crate::segment::Phase;
 use crate::session::dumper::{DumpFolder, Payload};
-use crate::session::format::{SessionFile, StreamKind, TrialEntry, TrialTruth};
+use crate::session::format::{SessionFile, StreamKind};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -138,7 +139,7 @@ pub struct TrialResult {
     /// Trial number.
     pub trial: u32,
     /// The session's row for the trial (labels, shelf slot, truth).
-    pub entry: TrialEntry,
+    pub entry: Trial,
     /// Key press starting the trial, session clock (NaN when the session has none for it).
     pub key_press: f64,
     /// Key press ending it (`None` for a last trial without one).
@@ -499,7 +500,7 @@ fn run_subject(
         },
     );
     let (mut mocap, mut flow) = (mocap?.into_iter(), flow?.map(|f| f.into_iter()));
-    let rows: Vec<(usize, &TrialEntry)> = match only {
+    let rows: Vec<(usize, &Trial)> = match only {
         None => data.file.trials.iter().enumerate().collect(),
         Some(k) => vec![(k, &data.file.trials[k])],
     };

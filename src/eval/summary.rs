@@ -111,25 +111,8 @@ pub fn summarise(trials: Vec<TrialResult>) -> SessionEvaluation {
 }
 
 fn summarise_source(trials: &[TrialResult], kind: Source) -> SourceSummary {
-    let mut s = SourceSummary {
-        source: kind,
-        trials: 0,
-        segmented: 0,
-        refused: Vec::new(),
-        online_missed: Vec::new(),
-        online_start_error: stats(&[]),
-        online_redated_start_error: stats(&[]),
-        online_end_error: stats(&[]),
-        start_delay: stats(&[]),
-        end_delay: stats(&[]),
-        offline_start_vs_truth: stats(&[]),
-        offline_end_vs_truth: stats(&[]),
-        offline_start_bias: stats(&[]),
-        offline_end_bias: stats(&[]),
-        online_start_vs_truth: stats(&[]),
-        online_end_vs_truth: stats(&[]),
-        end_delay_vs_truth: stats(&[]),
-    };
+    let (mut count, mut segmented) = (0, 0);
+    let (mut refused, mut online_missed) = (Vec::new(), Vec::new());
     let mut v: [Vec<f64>; 12] = Default::default();
     for t in trials {
         let r = match kind {
@@ -139,7 +122,7 @@ fn summarise_source(trials: &[TrialResult], kind: Source) -> SourceSummary {
                 None => continue,
             },
         };
-        s.trials += 1;
+        count += 1;
         let excluded = |reason: String| Excluded {
             subject: t.subject,
             trial: t.trial,
@@ -153,11 +136,11 @@ fn summarise_source(trials: &[TrialResult], kind: Source) -> SourceSummary {
         let off = match &r.offline {
             Ok(p) => *p,
             Err(why) => {
-                s.refused.push(excluded(why.to_string()));
+                refused.push(excluded(why.to_string()));
                 continue;
             }
         };
-        s.segmented += 1;
+        segmented += 1;
         if let Some(g) = &t.truth {
             v[5].push((off.start - g.transport_start_5pc).abs());
             v[6].push((off.end - g.transport_end_5pc).abs());
@@ -169,7 +152,7 @@ fn summarise_source(trials: &[TrialResult], kind: Source) -> SourceSummary {
                 v[0].push((ts - off.start).abs());
                 v[3].push(at - off.start);
             }
-            None => s.online_missed.push(excluded("no online start".into())),
+            None => online_missed.push(excluded("no online start".into())),
         }
         match r.online.end {
             Some((te, redated, at)) => {
@@ -177,20 +160,26 @@ fn summarise_source(trials: &[TrialResult], kind: Source) -> SourceSummary {
                 v[2].push((te - off.end).abs());
                 v[4].push(at - off.end);
             }
-            None => s.online_missed.push(excluded("no online end".into())),
+            None => online_missed.push(excluded("no online end".into())),
         }
     }
-    s.online_start_error = stats(&v[0]);
-    s.online_redated_start_error = stats(&v[1]);
-    s.online_end_error = stats(&v[2]);
-    s.start_delay = stats(&v[3]);
-    s.end_delay = stats(&v[4]);
-    s.offline_start_vs_truth = stats(&v[5]);
-    s.offline_end_vs_truth = stats(&v[6]);
-    s.offline_start_bias = stats(&v[7]);
-    s.offline_end_bias = stats(&v[8]);
-    s.online_start_vs_truth = stats(&v[9]);
-    s.online_end_vs_truth = stats(&v[10]);
-    s.end_delay_vs_truth = stats(&v[11]);
-    s
+    SourceSummary {
+        source: kind,
+        trials: count,
+        segmented,
+        refused,
+        online_missed,
+        online_start_error: stats(&v[0]),
+        online_redated_start_error: stats(&v[1]),
+        online_end_error: stats(&v[2]),
+        start_delay: stats(&v[3]),
+        end_delay: stats(&v[4]),
+        offline_start_vs_truth: stats(&v[5]),
+        offline_end_vs_truth: stats(&v[6]),
+        offline_start_bias: stats(&v[7]),
+        offline_end_bias: stats(&v[8]),
+        online_start_vs_truth: stats(&v[9]),
+        online_end_vs_truth: stats(&v[10]),
+        end_delay_vs_truth: stats(&v[11]),
+    }
 }

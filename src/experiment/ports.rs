@@ -38,17 +38,20 @@ pub enum ServicePort {
     Rpc,
     /// One flat float64 Bottle per feature frame, for yarpscope (`proto/scope.md`).
     Scope,
+    /// The camera image as the flow used it, annotated, for yarpview (`proto/debug-image.md`).
+    DebugImage,
 }
 
 impl ServicePort {
     /// Every port of the service.
-    pub const ALL: [ServicePort; 6] = [
+    pub const ALL: [ServicePort; 7] = [
         ServicePort::Mocap,
         ServicePort::Camera,
         ServicePort::Keys,
         ServicePort::Prediction,
         ServicePort::Rpc,
         ServicePort::Scope,
+        ServicePort::DebugImage,
     ];
 
     /// The name's suffix after the prefix (`/mocap:i`, …).
@@ -60,6 +63,7 @@ impl ServicePort {
             ServicePort::Prediction => "/prediction:o",
             ServicePort::Rpc => "/rpc",
             ServicePort::Scope => "/scope:o",
+            ServicePort::DebugImage => "/debug/image:o",
         }
     }
 

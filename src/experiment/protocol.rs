@@ -98,8 +98,10 @@ impl ShelfPosition {
     }
 }
 
-/// One row of the trial table.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// One row of the trial table: the protocol's columns, and in a synthetic session the ground
+/// truth of its phases.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Trial {
     /// Trial number, 1-based, in execution order.
     pub trial: u32,
@@ -119,6 +121,44 @@ pub struct Trial {
     pub position_label: String,
     /// The slot's number (1..=8).
     pub position_number: u32,
+    /// Ground truth of the phases (synthetic sessions; `None` in a protocol table).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TrialTruth>,
+}
+
+/// Ground truth of one trial's phases, in seconds on the session clock (synthetic sessions).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialTruth {
+    /// The key press that starts the trial.
+    pub key_press: f64,
+    /// The hand leaves rest.
+    pub reach_start: f64,
+    /// The hand reaches the glass.
+    pub reach_end: f64,
+    /// The glass starts moving (speed leaves zero).
+    pub transport_start: f64,
+    /// The glass is set down (speed back to zero).
+    pub transport_end: f64,
+    /// Hand speed first exceeds 5 % of the transport peak (the paper's transport start).
+    pub transport_start_5pc: f64,
+    /// Hand speed last exceeds 5 % of the transport peak (the paper's transport end).
+    pub transport_end_5pc: f64,
+    /// The hand leaves the glass.
+    pub return_start: f64,
+    /// The hand is back at rest.
+    pub return_end: f64,
+    /// The key press of the next trial (end of this one).
+    pub next_key_press: f64,
+    /// Straight-line distance of the transport, mm.
+    pub transport_path_mm: f64,
+}
+
+impl TrialTruth {
+    /// The transport duration as the paper measures it (5 % of peak speed on both sides).
+    pub fn transport_duration(&self) -> f64 {
+        self.transport_end_5pc - self.transport_start_5pc
+    }
 }
 
 impl Trial {
@@ -164,7 +204,7 @@ impl fmt::Display for ProtocolError {
 impl std::error::Error for ProtocolError {}
 
 /// The trial table.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Protocol {
     /// Trials in execution order.
     pub trials: Vec<Trial>,
@@ -244,6 +284,7 @@ impl RawTrial {
             shelf_position,
             position_label: self.position_label.clone(),
             position_number,
+            truth: None,
         })
     }
 }

@@ -552,6 +552,39 @@ impl ModelCard {
         let task = one_of("task", &self.task, Task::parse, &["careful", "heavy"])?;
         let source = one_of("source", &self.source, parse_source, &["mocap", "flow"])?;
         let kind = one_of("kind", &self.kind, Kind::parse, &["cnn_lstm", "lstm"])?;
+        self.check_input(kind)?;
+        self.check_output(task)?;
+        if !self.normalisation.baked_into_graph {
+            return Err(mismatch(
+                "normalisation.baked_into_graph",
+                false,
+                "true (the service feeds raw features)",
+            ));
+        }
+        let plain = !self.file.is_empty()
+            && !self.file.contains(['/', '\\'])
+            && self.file != "."
+            && self.file != "..";
+        if !plain {
+            return Err(mismatch("file", &self.file, "a file name next to the card"));
+        }
+        self.checked_flow_method(source)?;
+        self.checked_camera(source)?;
+        if self.format == 1 {
+            if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
+                if !(0.5..=1.0).contains(&t) {
+                    return Err(mismatch("early.threshold", t, "a confidence in [0.5, 1]"));
+                }
+            }
+        } else {
+            self.check_format2(kind)?;
+        }
+        Ok(ModelSpec { task, source, kind })
+    }
+
+    /// The input fields against what a model of `kind` takes: layout, frames, feature order,
+    /// rate, input names and a dynamic time axis.
+    fn check_input(&self, kind: Kind) -> Result<(), CardError> {
         let layout = kind.layout();
         if self.input.layout != layout.name() {
             return Err(mismatch(
@@ -614,6 +647,11 @@ impl ModelCard {
                 format!("{} for kind {kind}", kind == Kind::Lstm),
             ));
         }
+        Ok(())
+    }
+
+    /// The output fields against what a model for `task` answers: name, classes, positive.
+    fn check_output(&self, task: Task) -> Result<(), CardError> {
         if self.output.name != OUTPUT_NAME {
             return Err(mismatch(
                 "output.name",
@@ -634,32 +672,7 @@ impl ModelCard {
         if self.output.positive != 1 {
             return Err(mismatch("output.positive", self.output.positive, "1"));
         }
-        if !self.normalisation.baked_into_graph {
-            return Err(mismatch(
-                "normalisation.baked_into_graph",
-                false,
-                "true (the service feeds raw features)",
-            ));
-        }
-        let plain = !self.file.is_empty()
-            && !self.file.contains(['/', '\\'])
-            && self.file != "."
-            && self.file != "..";
-        if !plain {
-            return Err(mismatch("file", &self.file, "a file name next to the card"));
-        }
-        self.checked_flow_method(source)?;
-        self.checked_camera(source)?;
-        if self.format == 1 {
-            if let Some(t) = self.early.as_ref().and_then(|e| e.threshold) {
-                if !(0.5..=1.0).contains(&t) {
-                    return Err(mismatch("early.threshold", t, "a confidence in [0.5, 1]"));
-                }
-            }
-        } else {
-            self.check_format2(kind)?;
-        }
-        Ok(ModelSpec { task, source, kind })
+        Ok(())
     }
 
     /// The format-2 fields: `role`, `calibration` for each role the card has, `early`'s rule.

@@ -285,6 +285,11 @@ where
         &self.path
     }
 
+    /// The path itself, to change what it keeps (not what it has been fed).
+    pub fn path_mut(&mut self) -> &mut P {
+        &mut self.path
+    }
+
     /// The run the path is in.
     pub fn run(&self) -> u64 {
         self.run

@@ -14,7 +14,7 @@ use super::camera_match::{match_size, Mismatch, RateMatch};
 use super::transport::TrialTransport;
 use super::trial::TrialTracker;
 use super::{Event, FeatureFrame, InputError, SetupError, SkipReason, Source};
-use crate::flow::{CameraFormat, FlowMethod, FlowParams, FlowStage};
+use crate::flow::{CameraFormat, FlowMethod, FlowParams, FlowSample, FlowStage};
 use crate::kinematics::{flow_velocity, FeatureStream};
 use crate::segment::OnlineParams;
 use yarp_proto::image::Image;
@@ -62,6 +62,18 @@ struct CameraTrial {
     common: TrialTransport,
 }
 
+/// The newest image the flow took, with its flow: what the service's debug image draws
+/// ([`CameraPath::keep_seen`]).
+#[derive(Debug, Clone)]
+pub struct Seen {
+    /// The image as it arrived (its pixels shared with the message, not copied).
+    pub image: Image,
+    /// Its time.
+    pub t: f64,
+    /// Its flow from the image before; the dense field is [`CameraPath::flow_field`].
+    pub flow: FlowSample,
+}
+
 /// Follows the camera image by image (see the module docs).
 pub struct CameraPath {
     params: CameraParams,
@@ -73,6 +85,9 @@ pub struct CameraPath {
     mismatches: Vec<Mismatch>,
     /// The size of the last image, as it arrived.
     image_size: Option<(u32, u32)>,
+    /// Whether to keep [`Seen`] (only while someone looks: it holds the image).
+    keep_seen: bool,
+    seen: Option<Seen>,
 }
 
 impl CameraPath {
@@ -91,7 +106,28 @@ impl CameraPath {
             rate: params.camera.map(|c| RateMatch::new(c.rate_hz)),
             mismatches: Vec::new(),
             image_size: None,
+            keep_seen: false,
+            seen: None,
         })
+    }
+
+    /// Whether to keep the newest image the flow took ([`CameraPath::take_seen`]); off, nothing
+    /// is kept (the image's pixels are not held past the call).
+    pub fn keep_seen(&mut self, on: bool) {
+        self.keep_seen = on;
+        if !on {
+            self.seen = None;
+        }
+    }
+
+    /// The newest image the flow took since the last call, while [`CameraPath::keep_seen`] is on.
+    pub fn take_seen(&mut self) -> Option<Seen> {
+        self.seen.take()
+    }
+
+    /// The dense flow field of the newest image pair (CV_32FC2, px/frame, at the flow's size).
+    pub fn flow_field(&self) -> &opencv::core::Mat {
+        self.stage.field()
     }
 
     /// What about the camera could not be matched to the flow models', each kind once (the
@@ -217,7 +253,9 @@ impl CameraPath {
 
     /// Starts over as if just made, with the same settings.
     pub fn restart(&mut self) -> Result<(), SetupError> {
+        let keep_seen = self.keep_seen;
         *self = Self::new(self.params)?;
+        self.keep_seen = keep_seen;
         Ok(())
     }
 
@@ -245,6 +283,13 @@ impl CameraPath {
             crate::flow::FlowError::BadTime { t, .. } => InputError::BadTime(t),
             e => InputError::Flow(e),
         })?;
+        if let (true, Some(flow)) = (self.keep_seen, sample) {
+            self.seen = Some(Seen {
+                image: image.clone(),
+                t,
+                flow,
+            });
+        }
         let Some(trial) = self.trial.as_mut() else {
             return Ok(());
         };

@@ -40,7 +40,7 @@ mod transport;
 pub mod trial;
 
 pub use aligned::{AlignParams, AlignedPath, PathEvent};
-pub use camera::{CameraParams, CameraPath};
+pub use camera::{CameraParams, CameraPath, Seen};
 pub use mocap::{MocapParams, MocapPath};
 pub use trial::{HandMarkerChoice, TrialTracker};
 

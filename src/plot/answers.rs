@@ -29,10 +29,11 @@ use super::figure::{
     self, colour, font, Drawn, Figure, Rgb, BLACK, FLOW, FUSED, GREY, GRID, MOCAP,
 };
 use super::PlotError;
+use crate::experiment::protocol::TrialTruth;
 use crate::service::answers::{AnswerSource, Stage};
 use crate::service::wire::Prediction;
 use crate::session::dumper::{DumpFolder, Payload};
-use crate::session::format::{SessionFile, TrialTruth};
+use crate::session::format::SessionFile;
 use crate::session::replay::StreamSource;
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
@@ -202,7 +203,7 @@ pub fn trials(answers: Vec<Prediction>, session: Option<&SessionFile>) -> Vec<Tr
                 truth,
                 labels: entry
                     .filter(|_| session.is_some_and(|s| s.labels_known))
-                    .map(|e| (e.to_trial().careful(), e.to_trial().heavy())),
+                    .map(|e| (e.careful(), e.heavy())),
             }
         })
         .collect()

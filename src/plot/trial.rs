@@ -84,25 +84,7 @@ pub fn read_trial_csv(text: &str, file: &str) -> Result<TrialSeries, PlotError> 
             continue;
         }
         let Some(cols) = columns else {
-            let find = |name: &str| record.iter().position(|f| f == name);
-            let (Some(t), Some(m), Some(f)) = (find("t"), find("mocap_speed"), find("flow_speed"))
-            else {
-                let got: Vec<&str> = record.iter().collect();
-                return Err(err(
-                    line,
-                    format!(
-                        "header must name t, mocap_speed, flow_speed; got {:?}",
-                        got.join(",")
-                    ),
-                ));
-            };
-            if record.len() != 3 {
-                return Err(err(
-                    line,
-                    format!("header has {} columns, 3 expected", record.len()),
-                ));
-            }
-            columns = Some([t, m, f]);
+            columns = Some(header_columns(&record).map_err(|what| err(line, what))?);
             continue;
         };
         if record.len() != 3 {
@@ -148,6 +130,23 @@ pub fn read_trial_csv(text: &str, file: &str) -> Result<TrialSeries, PlotError> 
         ));
     }
     Ok(out)
+}
+
+/// The columns of `t`, `mocap_speed` and `flow_speed` in the header line, or what is wrong
+/// with it.
+fn header_columns(record: &csv::StringRecord) -> Result<[usize; 3], String> {
+    let find = |name: &str| record.iter().position(|f| f == name);
+    let (Some(t), Some(m), Some(f)) = (find("t"), find("mocap_speed"), find("flow_speed")) else {
+        let got: Vec<&str> = record.iter().collect();
+        return Err(format!(
+            "header must name t, mocap_speed, flow_speed; got {:?}",
+            got.join(",")
+        ));
+    };
+    if record.len() != 3 {
+        return Err(format!("header has {} columns, 3 expected", record.len()));
+    }
+    Ok([t, m, f])
 }
 
 /// One source ready to draw: filtered speed and its segmentation (or why it has none).

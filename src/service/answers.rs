@@ -24,7 +24,8 @@
 //! for that k is the fused `early` answer of the task. Fused partials stop with the fused final.
 //! Every probability is the calibrated one (the engine calibrates, `infer`). So every trial ends with exactly one final or one
 //! skipped per source in use, and a fused final when both are final. A source is in use once its
-//! stream has delivered a sample; a MoCap-only or camera-only set-up answers for that source only.
+//! stream has delivered a sample (a frame or transport start announced, or a trial that ended
+//! judging samples); a MoCap-only or camera-only set-up answers for that source only.
 //!
 //! Trials are numbered within a run (`PathEvent::run`): after a reset or a new run the paths count
 //! key presses from 0 again, and the answer stage keeps each run's trials apart, so an old run's
@@ -469,6 +470,11 @@ impl Answers {
                 outcome,
                 ..
             } => {
+                if outcome_saw_samples(outcome) {
+                    // The stream delivered, but no transport showed (a slow camera's first
+                    // trial): the source is in use, and the trial is answered skipped.
+                    self.source_seen(source, run);
+                }
                 let in_use = self.in_use(source, run);
                 let st = &mut self.trial(run, *trial).sources[s];
                 if st.final_requested || st.closed {
@@ -682,6 +688,22 @@ fn fused_partial(
             });
         }
     }
+}
+
+/// Whether a trial's outcome says its stream delivered samples during it (the path judged
+/// them): such a source is in use even when no frame or transport start was announced.
+fn outcome_saw_samples(outcome: &TrialOutcome) -> bool {
+    matches!(
+        outcome,
+        TrialOutcome::Transport(_)
+            | TrialOutcome::Skipped(
+                SkipReason::NoReach
+                    | SkipReason::NoTransportStart
+                    | SkipReason::TransportNotEnded
+                    | SkipReason::AbsentDuringTransport(_)
+                    | SkipReason::CameraUnmatched(_)
+            )
+    )
 }
 
 #[cfg(test)]
@@ -1003,24 +1025,44 @@ mod tests {
     fn a_trial_without_transport_is_skipped_once_with_its_reason_for_a_source_in_use() {
         let mut a = Answers::new(plan());
         let (mut req, mut out) = (Vec::new(), Vec::new());
-        let ended = |trial| {
+        let ended = |trial, reason| {
             ev(Event::TrialEnded {
                 trial,
                 key_press: 0.0,
                 next_key_press: Some(1.0),
-                outcome: TrialOutcome::Skipped(SkipReason::NoReach),
+                outcome: TrialOutcome::Skipped(reason),
                 recording: None,
             })
         };
         // The camera never delivered anything: no answer for it.
-        a.on_event(Source::Flow, &ended(0), &mut req, &mut out);
+        let none = SkipReason::NoSamples(Source::Flow);
+        a.on_event(Source::Flow, &ended(0, none), &mut req, &mut out);
         assert!(out.is_empty());
         a.source_seen(Source::Mocap, 1);
-        a.on_event(Source::Mocap, &ended(0), &mut req, &mut out);
-        a.on_event(Source::Mocap, &ended(0), &mut req, &mut out);
+        a.on_event(
+            Source::Mocap,
+            &ended(0, SkipReason::NoReach),
+            &mut req,
+            &mut out,
+        );
+        a.on_event(
+            Source::Mocap,
+            &ended(0, SkipReason::NoReach),
+            &mut req,
+            &mut out,
+        );
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].stage, Stage::Skipped);
         assert_eq!(out[0].skip, Some(SkipCause::Pipeline(SkipReason::NoReach)));
+        // A stream that delivered without ever showing a transport (the first trial of a
+        // slow camera): its trial ends saying so, and is answered skipped, once.
+        let mut b = Answers::new(plan());
+        let reached = SkipReason::NoTransportStart;
+        b.on_event(Source::Flow, &ended(0, reached.clone()), &mut req, &mut out);
+        b.on_event(Source::Flow, &ended(0, reached.clone()), &mut req, &mut out);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[1].skip, Some(SkipCause::Pipeline(reached)));
+        assert!(b.in_use(Source::Flow, 1));
     }
 
     #[test]

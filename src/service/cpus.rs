@@ -1,6 +1,7 @@
 //! Which CPUs the camera path runs on, and which the rest of the service.
 //!
-//! The camera path spends ~14 ms of CPU on each image (Farneback flow); the MoCap path a few hundred
+//! The camera path spends milliseconds of CPU on each image (Farneback flow: its cost is in
+//! `docs/design.md` "Method"); the MoCap path a few hundred
 //! microseconds per answer. Sharing CPUs, a MoCap answer woken while the camera thread runs waits
 //! out the scheduler's slice (~3 ms under EEVDF): measured on 2 vCPUs, `cargo bench --bench serve`,
 //! MoCap p99 3.6–5.5 ms unpinned against 1.1–2.8 ms with the camera on a CPU of its own (flow p99
@@ -137,9 +138,9 @@ impl fmt::Display for CameraCpus {
 }
 
 /// What `choice` means for a camera path computing `flow`: `auto` pins only Farneback's flow,
-/// whose ~13 ms an image would hold the MoCap answers up; DIS's ~1 ms does not, and pinning it
-/// adds a hop between CPUs to every flow answer (`cargo bench --bench serve`, 2026-12-24: flow
-/// p99 1.91 ms unpinned, 2.64 ms pinned). `off` and a list mean what they say for either flow.
+/// whose cost an image (`docs/design.md` "Method") would hold the MoCap answers up; DIS's tenth
+/// of it does not, and pinning it adds a hop between CPUs to every flow answer (`cargo bench
+/// --bench serve`, 2026-12-24: flow p99 1.91 ms unpinned, 2.64 ms pinned). `off` and a list mean what they say for either flow.
 pub fn for_flow(choice: &CameraCpus, flow: crate::flow::FlowMethod) -> CameraCpus {
     match (choice, flow) {
         (CameraCpus::Auto, crate::flow::FlowMethod::Dis) => CameraCpus::Off,

@@ -6,7 +6,10 @@
 pub mod answers;
 pub mod clocks;
 pub mod cpus;
+pub mod debug_view;
 pub mod engine;
+pub mod jpeg;
+pub mod live;
 pub mod names;
 pub mod rpc;
 pub mod runs;

@@ -19,6 +19,8 @@
 
 use super::serve::{Control, RpcHook};
 use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
+use std::sync::{Arc, Mutex};
+use yarp::http::{Request, Response};
 use yarp::port::PortOptions;
 use yarp::rpc::RpcServer;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
@@ -320,6 +322,10 @@ pub fn status_lines(st: &Status, now: f64) -> Vec<String> {
     for (i, s) in st.streams.iter().enumerate() {
         lines.push(stream_line(i, s, &st.keys));
     }
+    lines.push(format!(
+        "debug images drawn {} (only while debug/image:o has a reader)",
+        st.debug_images
+    ));
     lines.extend(super::clocks::status_lines(st, STREAMS));
     // Sorted once each (the lock on the status is held while this runs).
     let sorted = |v: &std::collections::VecDeque<f64>| {
@@ -353,22 +359,58 @@ pub fn hook() -> RpcHook {
     Box::new(|name, names, status, control| {
         Box::pin(async move {
             // Answering takes microseconds (a lock and some formatting): inline, no thread hop.
-            RpcServer::open_inline(&name, &names, PortOptions::default(), move |request| {
-                let now = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0.0, |d| d.as_secs_f64());
-                let (reply, command) = {
-                    let st = status.lock().unwrap_or_else(|e| e.into_inner());
-                    answer(&request, &st, now)
-                };
-                if let Some(c) = command {
-                    let _ = control.send(c);
-                }
-                reply
-            })
-            .await
+            let page_status = status.clone();
+            let port =
+                RpcServer::open_inline(&name, &names, PortOptions::default(), move |request| {
+                    let now = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0.0, |d| d.as_secs_f64());
+                    let (reply, command) = {
+                        let st = status.lock().unwrap_or_else(|e| e.into_inner());
+                        answer(&request, &st, now)
+                    };
+                    if let Some(c) = command {
+                        let _ = control.send(c);
+                    }
+                    reply
+                })
+                .await?;
+            port.set_http_handler(Arc::new(move |r| live_page(r, &page_status)));
+            Ok(port)
         })
     })
+}
+
+/// The live page on the rpc port: `GET /` is the page ([`super::live::PAGE`]), `GET /state` its
+/// data as JSON; the rest (`/?format=json`, the port's index) is left to the port.
+pub fn live_page(request: &Request, status: &Mutex<Status>) -> Option<Response> {
+    if request.method != "GET" {
+        return None;
+    }
+    match request.path().as_str() {
+        "/" if !request.wants_json() => Some(Response::html(super::live::PAGE)),
+        "/state" => {
+            let st = status.lock().unwrap_or_else(|e| e.into_inner());
+            let mut page = st.live.to_json();
+            page["run"] = st.run.number.into();
+            page["trials_started"] = st.trials.into();
+            page["published"] = st.published.into();
+            page["streams"] = st
+                .streams
+                .iter()
+                .map(|s| {
+                    serde_json::json!({
+                        "port": s.port,
+                        "received": s.received,
+                        "rate_hz": s.rate_hz,
+                        "present": s.present,
+                    })
+                })
+                .collect();
+            Some(Response::json(page.to_string()))
+        }
+        _ => None,
+    }
 }
 
 #[cfg(test)]
@@ -523,6 +565,7 @@ mod tests {
                 "key presses /careful/keys:i: 9 messages, 0.25 Hz; started a trial 4 (late, applied at their stamp 1, of which too late for it 0); started none 5 (duplicate 2, behind the run 3, of the run before 0, dropped while held 0)",
                 "MoCap /careful/mocap:i: 1200 messages, 100.0 Hz, present; late 2, dropped 0, duplicated 0, behind the run 5, undecodable 0, absences 0; its clock changed alone 1 time(s), re-timed by +2.000 s",
                 "camera /careful/camera:i: 10 messages, 0.0 Hz, absent; late 0, dropped 3, duplicated 0, behind the run 0, undecodable 0, absences 1",
+                "debug images drawn 0 (only while debug/image:o has a reader)",
                 "latency ms over the last 3 answers: median 4.0, 95th percentile 5.8, max 6.0; inference median 1.5",
                 "models loaded: 2",
                 "  careful mocap lstm",

@@ -5,7 +5,9 @@
 //!                        └──► camera thread (AlignedPath<CameraPath>, Farneback) ─┤ PathEvents
 //! mocap:i ─────────────────► MoCap task                                         ▼
 //! camera:i ────────────────► camera thread      answer thread (service::answers + the models)
-//!                                                                               │
+//!                              │    ▲ newest answers (watch)                   │
+//!        debug/image:o ◄───────┘    └──────────────────────────────────────────┤
+//!   (only while read)                                                          │
 //! rpc ◄──► RPC handler (status, reset, models, quit, …) ── control ──► ────────┘──► prediction:o
 //!
 //!            every key press, frame and image is first judged by the one run watch
@@ -42,6 +44,11 @@
 //! - The answer thread also writes `scope:o` (for yarpscope): a row per feature frame, assembled
 //!   by [`super::scope`] from the events and the answers in the order that thread sees them, and
 //!   only while a reader is connected.
+//! - The camera thread also writes `debug/image:o` (for yarpview): each image the flow took,
+//!   brought to the flow's size and annotated by [`super::debug_view`] with the camera path's
+//!   events and the newest answers, which the answer thread hands on in a `watch` (one way:
+//!   answers → camera thread). Only while a reader is connected: otherwise no image is kept
+//!   or drawn. It keeps the input image's envelope.
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 
@@ -60,7 +67,7 @@ use crate::pipeline::{
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, SystemTime};
+use std::time::{Duration, Instant, SystemTime};
 use tokio::sync::mpsc;
 use yarp::input::InputPort;
 use yarp::message::Delivery;
@@ -68,6 +75,7 @@ use yarp::nameclient::NameClient;
 use yarp::output::OutputPort;
 use yarp::port::{InputPolicy, PortOptions};
 use yarp::remote::PortError;
+use yarp::warnings::{Verdict as WarnVerdict, WarnLimiter};
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
 
@@ -220,13 +228,63 @@ fn secs(t: SystemTime) -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// Logs an undecodable message once per sender (bounded memory).
+/// What the camera thread has said about `(recv bayer)` connections, so each thing once.
 #[derive(Default)]
-struct OncePerPeer(HashSet<String>);
+struct BayerTold {
+    substituted: bool,
+    refused: bool,
+}
+
+/// Demosaics a frame from a `(recv bayer)` connection (the mosaic is no image the flow can
+/// read); says once when a method is done bilinear, and once when frames are refused.
+fn debayer(
+    img: &yarp_proto::image::Image,
+    how: &yarp_proto::mcast::Debayer,
+    port: &str,
+    sender: &str,
+    told: &mut BayerTold,
+) -> Result<yarp_proto::image::Image, ()> {
+    match crate::flow::bayer::demosaic(img, how) {
+        Ok(m) => {
+            if let Some(asked) = m.substituted.filter(|_| !told.substituted) {
+                told.substituted = true;
+                tracing::warn!(
+                    "{port}: {sender} asks for (method {}); OpenCV has no such demosaicing, so \
+                     its frames are demosaiced bilinear",
+                    asked.name()
+                );
+            }
+            Ok(m.image)
+        }
+        Err(e) => {
+            if !told.refused {
+                told.refused = true;
+                tracing::warn!(
+                    "{port}: frames from {sender} skipped (counted undecodable in `status`): {e}; \
+                     connect without +recv.bayer if the camera already sends rgb"
+                );
+            }
+            Err(())
+        }
+    }
+}
+
+/// Logs an undecodable message once per sender: the ports' [`WarnLimiter`], keyed by the
+/// sender's port name, once each (bounded memory).
+struct OncePerPeer(WarnLimiter<String>);
+
+impl Default for OncePerPeer {
+    fn default() -> Self {
+        OncePerPeer(WarnLimiter::once_each(1024))
+    }
+}
 
 impl OncePerPeer {
     fn warn(&mut self, port: &str, sender: &str, what: &str) {
-        if self.0.len() < 1024 && self.0.insert(sender.to_string()) {
+        let verdict = self
+            .0
+            .check(sender.to_string(), "undecodable", Instant::now());
+        if matches!(verdict, WarnVerdict::Log { .. }) {
             tracing::warn!(
                 "{port}: a message from {sender} is not {what}; skipping such messages \
                  (counted in `status`); check that {sender} sends the format docs/design.md \
@@ -279,14 +337,16 @@ impl Service {
             camera: camera_in,
             out,
             scope,
+            debug,
         } = open_ports(&names, &prefix, config.mocap_queue).await?;
 
-        let status = Arc::new(Mutex::new(Status::at_start(
-            engine.describe(),
-            [keys_in.name(), mocap_in.name(), camera_in.name()],
-            now(),
-        )));
         let inputs = [keys_in.name(), mocap_in.name(), camera_in.name()];
+        let mut at_start = Status::at_start(engine.describe(), inputs, now());
+        // The live page's camera: the debug image port's MJPEG (a browser on it is a reader,
+        // so the debug image is drawn while the page is open).
+        super::jpeg::install(&debug);
+        at_start.live.camera_url = Some(format!("http://{}/?action=stream", debug.addr()));
+        let status = Arc::new(Mutex::new(at_start));
         let (clocks, clock_warnings) =
             Clocks::new(inputs, &config.clock, status.clone(), names.clone())?;
         let clock_warnings = tokio::spawn(clock_warnings);
@@ -294,9 +354,7 @@ impl Service {
         let (control_tx, control_rx) = mpsc::unbounded_channel::<Control>();
         let rpc_port = match rpc {
             Some(hook) => {
-                let (name, names, st) = (pname(ServicePort::Rpc), names.clone(), status.clone());
-                let port = hook(name.clone(), names, st, control_tx.clone()).await;
-                Some(port.map_err(|source| ServeError::Port { name, source })?)
+                Some(open_rpc(hook, pname(ServicePort::Rpc), &names, &status, &control_tx).await?)
             }
             None => None,
         };
@@ -320,26 +378,17 @@ impl Service {
 
         // The MoCap path.
         let mocap_in = Arc::new(mocap_in);
-        let mocap_path = AlignedPath::new(
-            MocapPath::new(config.mocap)?,
-            &pname(ServicePort::Keys),
-            &pname(ServicePort::Mocap),
-            config.align,
-        )?
-        .watched_as(KEYS, MOCAP);
-        let mocap_task = tokio::spawn(mocap_loop(
-            mocap_path,
-            MocapInputs {
-                port: mocap_in.clone(),
-                keys: mkey_rx,
-                runs: runs.clone(),
-            },
-            events_tx.clone(),
-            status.clone(),
-        ));
+        let mocap = MocapInputs {
+            port: mocap_in.clone(),
+            keys: mkey_rx,
+            runs: runs.clone(),
+        };
+        let mocap_task = spawn_mocap(&config, mocap, events_tx.clone(), status.clone())?;
 
         // The camera path, on a thread of its own.
         let camera_in = Arc::new(camera_in);
+        let debug = Arc::new(debug);
+        let (board_tx, board_rx) = tokio::sync::watch::channel(super::debug_view::Board::default());
         let camera_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         // The flow models' camera, unless the configuration names one.
         let mut config = config;
@@ -351,6 +400,7 @@ impl Service {
                 keys: ckey_rx,
                 runs: runs.clone(),
             },
+            DebugOut::new(debug.clone(), board_rx, &config),
             events_tx.clone(),
             status.clone(),
             camera_stop.clone(),
@@ -364,44 +414,36 @@ impl Service {
         let answers_thread = spawn_answers(
             &config,
             engine,
-            Publisher {
-                out: out.clone(),
-                scope: scope.clone(),
-                rows: super::scope::Scope::new(config.first_trial),
-                status: status.clone(),
+            Publisher::new(
+                [out.clone(), scope.clone()],
+                status.clone(),
                 encode,
-                first_trial: config.first_trial,
-                count: 0,
-                scope_count: 0,
-                newest_input: f64::NAN,
-            },
+                config.first_trial,
+                board_tx,
+            ),
             events_rx,
             status.clone(),
         )?;
 
-        let addrs: Vec<(String, SocketAddr)> = vec![
-            (keys_in.name().to_string(), keys_in.addr()),
-            (mocap_in.name().to_string(), mocap_in.addr()),
-            (camera_in.name().to_string(), camera_in.addr()),
-            (out.name().to_string(), out.addr()),
-            (scope.name().to_string(), scope.addr()),
-        ]
-        .into_iter()
-        .chain(rpc_port.as_ref().map(|r| (r.name().to_string(), r.addr())))
-        .collect();
+        let addrs: Vec<(String, SocketAddr)> = [&keys_in, &mocap_in, &camera_in]
+            .iter()
+            .map(|p| (p.name().to_string(), p.addr()))
+            .chain(
+                [&out, &scope, &debug]
+                    .iter()
+                    .map(|p| (p.name().to_string(), p.addr())),
+            )
+            .chain(rpc_port.as_ref().map(|r| (r.name().to_string(), r.addr())))
+            .collect();
         let names_list: Vec<String> = addrs.iter().map(|(n, _)| n.clone()).collect();
-        let watchdog = tokio::spawn(watch_registration(
-            names.clone(),
-            addrs,
-            config.check_registration,
-        ));
+        let watchdog = watch_registration(names.clone(), addrs, config.check_registration);
+        let watchdog = tokio::spawn(watchdog);
 
-        let service_camera_stop = camera_stop.clone();
         let done = tokio::spawn(
             Running {
                 answers_thread,
                 camera_thread,
-                camera_stop,
+                camera_stop: camera_stop.clone(),
                 tasks: vec![
                     control_forward,
                     watchdog,
@@ -411,6 +453,7 @@ impl Service {
                 ],
                 out,
                 scope,
+                debug,
                 keys_in,
                 mocap_in,
                 camera_in,
@@ -423,19 +466,20 @@ impl Service {
             control: control_tx,
             done: Some(done),
             quit,
-            camera_stop: service_camera_stop,
+            camera_stop,
             names: names_list,
         })
     }
 }
 
-/// The service's five data ports, opened and registered.
+/// The service's six data ports, opened and registered.
 struct Ports {
     keys: InputPort,
     mocap: InputPort,
     camera: InputPort,
     out: OutputPort,
     scope: OutputPort,
+    debug: OutputPort,
 }
 
 async fn open_ports(
@@ -478,12 +522,24 @@ async fn open_ports(
     )
     .await
     .map_err(open_err(pname(ServicePort::Scope)))?;
+    // Images are big and a viewer wants the newest: a short queue per reader.
+    let debug = OutputPort::open(
+        &pname(ServicePort::DebugImage),
+        names,
+        PortOptions {
+            reader_queue: 4,
+            ..PortOptions::default()
+        },
+    )
+    .await
+    .map_err(open_err(pname(ServicePort::DebugImage)))?;
     Ok(Ports {
         keys,
         mocap,
         camera,
         out,
         scope,
+        debug,
     })
 }
 
@@ -510,6 +566,7 @@ async fn forward_control(
 fn spawn_camera(
     config: &ServeConfig,
     inputs: CameraInputs,
+    debug: DebugOut,
     events: std::sync::mpsc::Sender<AnswerInput>,
     status: Arc<Mutex<Status>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -530,7 +587,7 @@ fn spawn_camera(
         .name("careful-camera".into())
         .spawn(move || {
             pin(camera_cpus.as_deref(), "camera");
-            camera_loop(path, inputs, events, status, stop)
+            camera_loop(path, inputs, debug, events, status, stop)
         })
         .map_err(|e| ServeError::Thread("camera", e))
 }
@@ -561,6 +618,7 @@ struct Running {
     tasks: Vec<tokio::task::JoinHandle<()>>,
     out: Arc<OutputPort>,
     scope: Arc<OutputPort>,
+    debug: Arc<OutputPort>,
     keys_in: Arc<InputPort>,
     mocap_in: Arc<InputPort>,
     camera_in: Arc<InputPort>,
@@ -603,6 +661,9 @@ impl Running {
         let _ = tokio::task::spawn_blocking(move || camera.join()).await;
         if let Ok(p) = Arc::try_unwrap(self.camera_in) {
             close(p.close().await, "camera:i");
+        }
+        if let Ok(p) = Arc::try_unwrap(self.debug) {
+            close(p.close().await, "debug/image:o");
         }
         if let Some(r) = self.rpc_port {
             close(r.close().await, "rpc");
@@ -684,6 +745,36 @@ fn wait_for(a: Option<f64>, b: Option<f64>) -> Duration {
 
 /// The MoCap path's task: MoCap frames from the port, key presses from the keys task, the run
 /// watch's changes and timers; its events to the answer thread.
+/// Opens the rpc port through the caller's hook.
+async fn open_rpc(
+    hook: RpcHook,
+    name: String,
+    names: &NameClient,
+    status: &Arc<Mutex<Status>>,
+    control: &mpsc::UnboundedSender<Control>,
+) -> Result<yarp::rpc::RpcServer, ServeError> {
+    let port = hook(name.clone(), names.clone(), status.clone(), control.clone());
+    port.await
+        .map_err(|source| ServeError::Port { name, source })
+}
+
+/// Starts the MoCap path's task.
+fn spawn_mocap(
+    config: &ServeConfig,
+    inputs: MocapInputs,
+    events: std::sync::mpsc::Sender<AnswerInput>,
+    status: Arc<Mutex<Status>>,
+) -> Result<tokio::task::JoinHandle<()>, ServeError> {
+    let path = AlignedPath::new(
+        MocapPath::new(config.mocap)?,
+        &ServicePort::Keys.name(&config.prefix),
+        &ServicePort::Mocap.name(&config.prefix),
+        config.align,
+    )?
+    .watched_as(KEYS, MOCAP);
+    Ok(tokio::spawn(mocap_loop(path, inputs, events, status)))
+}
+
 async fn mocap_loop(
     mut path: AlignedPath<MocapPath>,
     inputs: MocapInputs,
@@ -818,11 +909,74 @@ struct CameraInputs {
     runs: Arc<Runs>,
 }
 
+/// What the camera thread writes on `debug/image:o`: the port, the newest answers from the
+/// answer thread, the view that draws them.
+struct DebugOut {
+    port: Arc<OutputPort>,
+    board: tokio::sync::watch::Receiver<super::debug_view::Board>,
+    view: super::debug_view::DebugView,
+    count: u64,
+    failed: bool,
+}
+
+impl DebugOut {
+    fn new(
+        port: Arc<OutputPort>,
+        board: tokio::sync::watch::Receiver<super::debug_view::Board>,
+        config: &ServeConfig,
+    ) -> DebugOut {
+        DebugOut {
+            port,
+            board,
+            view: super::debug_view::DebugView::new(
+                config.first_trial,
+                config.camera.flow.magnitude_threshold,
+            ),
+            count: 0,
+            failed: false,
+        }
+    }
+
+    /// Draws and writes the image the flow just took, if it is `delivered` (the image that
+    /// arrived in this step: an older one released now would carry the wrong envelope).
+    fn image_taken(
+        &mut self,
+        path: &mut CameraPath,
+        delivered: &yarp_proto::image::Image,
+        envelope: Option<String>,
+    ) {
+        let Some(seen) = path.take_seen() else { return };
+        // The same pixels, not a copy: the path holds the message's bytes.
+        if seen.image.data.as_ptr() != delivered.data.as_ptr() {
+            return;
+        }
+        self.view.on_flow(seen.flow.speed());
+        let board = *self.board.borrow();
+        match self.view.render(&seen.image, path.flow_field(), &board) {
+            Ok(img) => {
+                self.port.write_with_envelope(&img, envelope);
+                self.count += 1;
+            }
+            Err(e) => {
+                if !self.failed {
+                    tracing::warn!(
+                        "{}: {e}; no debug image for such images (logged once)",
+                        self.port.name()
+                    );
+                    self.failed = true;
+                }
+            }
+        }
+    }
+}
+
 /// The camera path's thread: images from the port, key presses from the keys task, the run
-/// watch's changes and timers; its events to the answer thread.
+/// watch's changes and timers; its events to the answer thread, its images with what it made
+/// of them to `debug/image:o` while someone reads it.
 fn camera_loop(
     mut path: AlignedPath<CameraPath>,
     inputs: CameraInputs,
+    mut debug: DebugOut,
     events: std::sync::mpsc::Sender<AnswerInput>,
     status: Arc<Mutex<Status>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -848,6 +1002,7 @@ fn camera_loop(
     let mut changed = runs.subscribe();
     let mut port_dropped = camera_in.dropped();
     let mut camera_warned: Vec<Mismatch> = Vec::new();
+    let mut bayer_told = BayerTold::default();
     let same_kind =
         |a: &Mismatch, b: &Mismatch| std::mem::discriminant(a) == std::mem::discriminant(b);
     let mut last_sender: Option<String> = None;
@@ -868,6 +1023,8 @@ fn camera_loop(
         let mut envelope_time = f64::NAN;
         // An image's arrival, and whether it did not decode.
         let mut image: Option<(f64, bool)> = None;
+        // The image and its envelope, while `debug/image:o` has a reader.
+        let mut shown: Option<(yarp_proto::image::Image, Option<String>)> = None;
         match next {
             In::Key(k) => {
                 envelope_time = k.envelope.unwrap_or(k.arrival);
@@ -876,7 +1033,10 @@ fn camera_loop(
             }
             In::Image(d) => {
                 let arrival = secs(d.arrival);
-                let decoded = d.image();
+                let decoded = d.image().map_err(|_| ()).and_then(|img| match d.debayer {
+                    None => Ok(img),
+                    Some(how) => debayer(&img, &how, camera_in.name(), &d.source, &mut bayer_told),
+                });
                 image = Some((arrival, decoded.is_err()));
                 if last_sender.as_deref() != Some(d.source.as_str()) {
                     last_sender = Some(d.source.to_string());
@@ -886,8 +1046,12 @@ fn camera_loop(
                     envelope_time = envelope.unwrap_or(arrival);
                     let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
                     path.sync(&state, arrival, &mut out);
+                    let looking = debug.port.has_readers();
+                    path.path_mut().keep_seen(looking);
+                    // A clone shares the message's bytes.
+                    shown = looking.then(|| (img.clone(), d.envelope.clone()));
                     path.sample_as(verdict, arrival, img, &mut out);
-                } else {
+                } else if d.debayer.is_none() {
                     warned.warn(camera_in.name(), &d.source, "an image");
                 }
             }
@@ -905,6 +1069,12 @@ fn camera_loop(
             }
             In::Closed => break,
         }
+        for ev in &out {
+            debug.view.on_event(ev);
+        }
+        if let Some((img, envelope)) = shown {
+            debug.image_taken(path.path_mut(), &img, envelope);
+        }
         {
             let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
             if let Some((arrival, undecodable)) = image {
@@ -920,6 +1090,7 @@ fn camera_loop(
             let s = &mut st.streams[2];
             s.image_size = camera.image_size();
             s.thinned = camera.thinned();
+            st.debug_images = debug.count;
         }
         // Each kind of mismatch once in the service's life, naming the port and the sender.
         for m in path.path().mismatches() {
@@ -1053,13 +1224,45 @@ struct Publisher {
     count: i32,
     scope_count: i32,
     newest_input: f64,
+    /// The newest answers, for the camera thread's debug image.
+    board: super::debug_view::Board,
+    board_tx: tokio::sync::watch::Sender<super::debug_view::Board>,
 }
 
 impl Publisher {
+    /// Writes answers on `prediction:o` and rows on `scope:o` (`ports`, in that order).
+    fn new(
+        ports: [Arc<OutputPort>; 2],
+        status: Arc<Mutex<Status>>,
+        encode: Encoder,
+        first_trial: Option<u32>,
+        board_tx: tokio::sync::watch::Sender<super::debug_view::Board>,
+    ) -> Publisher {
+        let [out, scope] = ports;
+        Publisher {
+            out,
+            scope,
+            rows: super::scope::Scope::new(first_trial),
+            status,
+            encode,
+            first_trial,
+            count: 0,
+            scope_count: 0,
+            newest_input: f64::NAN,
+            board: super::debug_view::Board::default(),
+            board_tx,
+        }
+    }
+
     /// The row of a feature frame on `scope:o`, its envelope the frame's time; nothing is made
     /// while no reader is connected (the state still follows the events).
     fn scope_row(&mut self, source: Source, ev: &crate::pipeline::PathEvent) {
         if let Some(row) = self.rows.on_event(source, ev) {
+            self.status
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .live
+                .on_row(ev.run, &row);
             if self.scope.has_readers() {
                 self.scope_count = self.scope_count.wrapping_add(1);
                 let stamp = Stamp::new(self.scope_count, row[0]);
@@ -1075,7 +1278,11 @@ impl Publisher {
         let mut st = self.status.lock().unwrap_or_else(|e| e.into_inner());
         for a in published.drain(..) {
             self.rows.on_answer(&a);
+            if self.board.on_answer(&a) {
+                self.board_tx.send_replace(self.board);
+            }
             let trial_no = self.first_trial.map(|f| f + a.trial);
+            st.live.on_answer(&a, trial_no);
             // Measured before encoding, so the answer can carry it.
             let latency = (now() - a.arrival) * 1e3;
             let bottle = (self.encode)(&a, trial_no, latency);

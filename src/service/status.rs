@@ -129,6 +129,12 @@ pub struct Status {
     pub models: Vec<String>,
     /// The streams' clocks (key presses, MoCap, camera): offset, uncertainty, state.
     pub clocks: [ClockStatus; 3],
+    /// Images drawn for `debug/image:o`, in the service's life (none while no reader is
+    /// connected).
+    pub debug_images: u64,
+    /// What the rpc port's live page shows (the trials of every run so far, the current
+    /// trial's traces).
+    pub live: super::live::Live,
 }
 
 impl Status {

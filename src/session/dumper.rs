@@ -283,41 +283,42 @@ pub fn parse_info(text: &str, path: &Path) -> Result<InfoLog, DumpError> {
         if line.trim().is_empty() {
             continue;
         }
-        let rest = line.strip_prefix('[').ok_or_else(|| {
-            syntax(
-                n,
-                format!("expected \"[time] /port [connected]\", found {line:?}"),
-            )
-        })?;
-        let (time_text, rest) = rest
-            .split_once("] ")
-            .ok_or_else(|| syntax(n, "field 1: no \"] \" after the time".into()))?;
-        let time = parse_time(time_text)
-            .ok_or_else(|| syntax(n, format!("field 1 {time_text:?} is not a time")))?;
-        let (port, state) = rest
-            .rsplit_once(' ')
-            .ok_or_else(|| syntax(n, "field 3: missing [connected]/[disconnected]".into()))?;
-        let connected = match state {
-            "[connected]" => true,
-            "[disconnected]" => false,
-            other => {
-                return Err(syntax(
-                    n,
-                    format!("field 3 {other:?} is not [connected] or [disconnected]"),
-                ))
-            }
-        };
-        events.push(ConnectionEvent {
-            time,
-            port: port.to_string(),
-            connected,
-        });
+        events.push(connection_event(line).map_err(|detail| syntax(n, detail))?);
     }
     Ok(InfoLog {
         kind,
         video,
         stamp_mode,
         events,
+    })
+}
+
+/// One connection line of `info.log` (`[time] /port [connected]`), or what is wrong with it.
+fn connection_event(line: &str) -> Result<ConnectionEvent, String> {
+    let rest = line
+        .strip_prefix('[')
+        .ok_or_else(|| format!("expected \"[time] /port [connected]\", found {line:?}"))?;
+    let (time_text, rest) = rest
+        .split_once("] ")
+        .ok_or("field 1: no \"] \" after the time")?;
+    let time =
+        parse_time(time_text).ok_or_else(|| format!("field 1 {time_text:?} is not a time"))?;
+    let (port, state) = rest
+        .rsplit_once(' ')
+        .ok_or("field 3: missing [connected]/[disconnected]")?;
+    let connected = match state {
+        "[connected]" => true,
+        "[disconnected]" => false,
+        other => {
+            return Err(format!(
+                "field 3 {other:?} is not [connected] or [disconnected]"
+            ))
+        }
+    };
+    Ok(ConnectionEvent {
+        time,
+        port: port.to_string(),
+        connected,
     })
 }
 

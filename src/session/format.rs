@@ -34,7 +34,7 @@
 //! ```
 
 use crate::experiment::markers::MarkerLayout;
-use crate::experiment::protocol::{Carefulness, ShelfLevel, ShelfPosition, Start, Trial, Weight};
+use crate::experiment::protocol::{Carefulness, Trial};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -74,101 +74,6 @@ pub struct StreamEntry {
     /// Nominal rate in Hz, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rate_hz: Option<f64>,
-}
-
-/// Ground truth of one trial's phases, in seconds on the session clock (synthetic sessions).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrialTruth {
-    /// The key press that starts the trial.
-    pub key_press: f64,
-    /// The hand leaves rest.
-    pub reach_start: f64,
-    /// The hand reaches the glass.
-    pub reach_end: f64,
-    /// The glass starts moving (speed leaves zero).
-    pub transport_start: f64,
-    /// The glass is set down (speed back to zero).
-    pub transport_end: f64,
-    /// Hand speed first exceeds 5 % of the transport peak (the paper's transport start).
-    pub transport_start_5pc: f64,
-    /// Hand speed last exceeds 5 % of the transport peak (the paper's transport end).
-    pub transport_end_5pc: f64,
-    /// The hand leaves the glass.
-    pub return_start: f64,
-    /// The hand is back at rest.
-    pub return_end: f64,
-    /// The key press of the next trial (end of this one).
-    pub next_key_press: f64,
-    /// Straight-line distance of the transport, mm.
-    pub transport_path_mm: f64,
-}
-
-impl TrialTruth {
-    /// The transport duration as the paper measures it (5 % of peak speed on both sides).
-    pub fn transport_duration(&self) -> f64 {
-        self.transport_end_5pc - self.transport_start_5pc
-    }
-}
-
-/// One row of the trial table in a session.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrialEntry {
-    /// Trial number.
-    pub trial: u32,
-    /// Block name.
-    pub block: String,
-    /// Weight class (label).
-    pub weight: Weight,
-    /// Carefulness (label).
-    pub carefulness: Carefulness,
-    /// Where the glass starts.
-    pub start: Start,
-    /// Shelf level.
-    pub shelf_level: ShelfLevel,
-    /// Shelf position.
-    pub shelf_position: ShelfPosition,
-    /// Slot letter.
-    pub position_label: String,
-    /// Slot number.
-    pub position_number: u32,
-    /// Ground truth of the phases (synthetic sessions).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub truth: Option<TrialTruth>,
-}
-
-impl TrialEntry {
-    /// A row from the protocol table, with optional ground truth.
-    pub fn from_trial(t: &Trial, truth: Option<TrialTruth>) -> TrialEntry {
-        TrialEntry {
-            trial: t.trial,
-            block: t.block.clone(),
-            weight: t.weight,
-            carefulness: t.carefulness,
-            start: t.start,
-            shelf_level: t.shelf_level,
-            shelf_position: t.shelf_position,
-            position_label: t.position_label.clone(),
-            position_number: t.position_number,
-            truth,
-        }
-    }
-
-    /// The protocol row.
-    pub fn to_trial(&self) -> Trial {
-        Trial {
-            trial: self.trial,
-            block: self.block.clone(),
-            weight: self.weight,
-            carefulness: self.carefulness,
-            start: self.start,
-            shelf_level: self.shelf_level,
-            shelf_position: self.shelf_position,
-            position_label: self.position_label.clone(),
-            position_number: self.position_number,
-        }
-    }
 }
 
 /// How the published dataset's camera folders are laid out (`careful import`).
@@ -233,7 +138,7 @@ pub struct SessionFile {
     pub streams: Vec<StreamEntry>,
     /// The trial table, in execution order.
     #[serde(default)]
-    pub trials: Vec<TrialEntry>,
+    pub trials: Vec<Trial>,
 }
 
 /// Why `session.toml` could not be read or written.
@@ -274,7 +179,7 @@ impl SessionFile {
         let mut d: Vec<f64> = self
             .trials
             .iter()
-            .filter(|t| t.carefulness == carefulness && !t.to_trial().is_familiarization())
+            .filter(|t| t.carefulness == carefulness && !t.is_familiarization())
             .filter_map(|t| t.truth.map(|g| g.transport_duration()))
             .collect();
         if d.is_empty() {

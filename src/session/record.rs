@@ -228,20 +228,44 @@ fn secs(t: SystemTime) -> f64 {
         .unwrap_or(0.0)
 }
 
+/// Refuses a source list that is empty, names a port twice or holds a name YARP would refuse.
+fn check_sources(sources: &[String]) -> Result<(), RecordError> {
+    let mut seen = BTreeSet::new();
+    for s in sources {
+        yarp::remote::validate_name(s).map_err(|e| RecordError::Source(e.to_string()))?;
+        if !seen.insert(s.clone()) {
+            return Err(RecordError::Source(format!("{s} is given twice")));
+        }
+    }
+    if sources.is_empty() {
+        return Err(RecordError::Source("none given".into()));
+    }
+    Ok(())
+}
+
+/// Sends the writer a tick every quarter of the flush interval (10 to 100 ms), so it flushes
+/// on time while no message comes.
+fn spawn_ticker(tx: &mpsc::Sender<Record>, flush_interval: Duration) {
+    // The ticker holds the channel only weakly: when the pumps are gone, the writer ends.
+    let ticker = tx.downgrade();
+    let every = (flush_interval / 4).clamp(Duration::from_millis(10), Duration::from_millis(100));
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(every);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tick.tick().await;
+            let Some(tx) = ticker.upgrade() else { break };
+            // A full queue means the writer is busy and checks the time anyway.
+            let _ = tx.try_send(Record::Tick);
+        }
+    });
+}
+
 impl Recorder {
     /// Opens the input ports, starts the writer and asks every source to connect (sources not
     /// up yet are retried every half second until they connect).
     pub async fn start(names: &NameClient, opts: RecordOptions) -> Result<Recorder, RecordError> {
-        let mut seen = BTreeSet::new();
-        for s in &opts.sources {
-            yarp::remote::validate_name(s).map_err(|e| RecordError::Source(e.to_string()))?;
-            if !seen.insert(s.clone()) {
-                return Err(RecordError::Source(format!("{s} is given twice")));
-            }
-        }
-        if opts.sources.is_empty() {
-            return Err(RecordError::Source("none given".into()));
-        }
+        check_sources(&opts.sources)?;
         std::fs::create_dir_all(&opts.out).map_err(|source| RecordError::Io {
             path: opts.out.clone(),
             source,
@@ -277,20 +301,7 @@ impl Recorder {
                     source,
                 })?
         };
-        // The ticker holds the channel only weakly: when the pumps are gone, the writer ends.
-        let ticker = tx.downgrade();
-        let every =
-            (opts.flush_interval / 4).clamp(Duration::from_millis(10), Duration::from_millis(100));
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(every);
-            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-            loop {
-                tick.tick().await;
-                let Some(tx) = ticker.upgrade() else { break };
-                // A full queue means the writer is busy and checks the time anyway.
-                let _ = tx.try_send(Record::Tick);
-            }
-        });
+        spawn_ticker(&tx, opts.flush_interval);
         let mut pumps = Vec::new();
         for (stream, port) in ports.into_iter().enumerate() {
             let pump = Pump {

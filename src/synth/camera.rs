@@ -6,7 +6,7 @@
 //! Rendering is plain pixel loops over each shape's bounding box into a caller-owned image; no
 //! allocation per frame.
 
-use super::motion::{rotate, Attitude, GlassState, Scene, Vec3, TABLE_Z};
+use super::motion::{Attitude, GlassState, Point, Scene, Vec3, TABLE_Z};
 use yarp_proto::image::{Image, PixelCode};
 
 /// Frame width in pixels.
@@ -26,35 +26,19 @@ pub struct Pinhole {
     focal: f64,
 }
 
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
+/// `a` scaled to length 1 (a zero vector stays near zero rather than dividing by 0).
 fn unit(a: Vec3) -> Vec3 {
-    let n = dot(a, a).sqrt().max(1e-12);
-    [a[0] / n, a[1] / n, a[2] / n]
-}
-fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+    a / a.norm().max(1e-12)
 }
 
 impl Pinhole {
     /// The robot's eye: across the table, looking back at the person's workspace.
     pub fn icub() -> Pinhole {
-        let centre = [0.0, 1500.0, 1150.0];
-        let target = [0.0, 350.0, 880.0];
-        let fwd = unit(sub(target, centre));
-        let right = unit(cross(fwd, [0.0, 0.0, 1.0]));
-        let up = cross(right, fwd);
+        let centre = Vec3::new(0.0, 1500.0, 1150.0);
+        let target = Vec3::new(0.0, 350.0, 880.0);
+        let fwd = unit(target - centre);
+        let right = unit(fwd.cross(&Vec3::z()));
+        let up = right.cross(&fwd);
         Pinhole {
             centre,
             fwd,
@@ -66,13 +50,13 @@ impl Pinhole {
 
     /// Pixel coordinates and depth (mm) of a scene point; `None` behind the camera.
     pub fn project(&self, p: Vec3) -> Option<(f64, f64, f64)> {
-        let d = sub(p, self.centre);
-        let z = dot(d, self.fwd);
+        let d = p - self.centre;
+        let z = d.dot(&self.fwd);
         if z < 50.0 {
             return None;
         }
-        let u = WIDTH as f64 / 2.0 + self.focal * dot(d, self.right) / z;
-        let v = HEIGHT as f64 / 2.0 - self.focal * dot(d, self.up) / z;
+        let u = WIDTH as f64 / 2.0 + self.focal * d.dot(&self.right) / z;
+        let v = HEIGHT as f64 / 2.0 - self.focal * d.dot(&self.up) / z;
         Some((u, v, z))
     }
 }
@@ -147,7 +131,7 @@ impl Tile {
 #[derive(Clone, Copy, Debug)]
 pub struct View {
     /// Grasp point of the hand, mm.
-    pub grasp: Vec3,
+    pub grasp: Point,
     /// Hand attitude.
     pub attitude: Attitude,
     /// The glass, if on the table.
@@ -188,7 +172,7 @@ impl CameraRenderer {
         // The table's far edge (on the person's side) as an image row.
         let table_row = self
             .cam
-            .project([0.0, 0.0, TABLE_Z])
+            .project(Vec3::new(0.0, 0.0, TABLE_Z))
             .map(|p| p.1)
             .unwrap_or(h as f64 * 0.6);
         for y in 0..h {
@@ -208,22 +192,25 @@ impl CameraRenderer {
             }
         }
         // The person's torso behind the table, static.
-        let torso = [[-180.0, -200.0, TABLE_Z], [180.0, -200.0, TABLE_Z + 520.0]];
+        let torso = [
+            Vec3::new(-180.0, -200.0, TABLE_Z),
+            Vec3::new(180.0, -200.0, TABLE_Z + 520.0),
+        ];
         self.fill_box(torso[0], torso[1], seed ^ 0x13, [90.0, 60.0, 60.0]);
         // Shelves: two boards per shelf, on the person's left and right.
         for (x0, x1) in [(-600.0, -140.0), (140.0, 600.0)] {
             for z in [TABLE_Z + 20.0, TABLE_Z + 320.0, TABLE_Z + 620.0] {
                 self.fill_box(
-                    [x0, 600.0, z],
-                    [x1, 600.0, z + 20.0],
+                    Vec3::new(x0, 600.0, z),
+                    Vec3::new(x1, 600.0, z + 20.0),
                     seed ^ 0x14,
                     [120.0, 80.0, 40.0],
                 );
             }
             for x in [x0, x1] {
                 self.fill_box(
-                    [x - 10.0, 600.0, TABLE_Z],
-                    [x + 10.0, 600.0, TABLE_Z + 640.0],
+                    Vec3::new(x - 10.0, 600.0, TABLE_Z),
+                    Vec3::new(x + 10.0, 600.0, TABLE_Z + 640.0),
                     seed ^ 0x15,
                     [110.0, 75.0, 35.0],
                 );
@@ -232,8 +219,8 @@ impl CameraRenderer {
         // The scale.
         let s = Scene::scale();
         self.fill_box(
-            [s[0] - 90.0, s[1], TABLE_Z],
-            [s[0] + 90.0, s[1], TABLE_Z + 35.0],
+            Vec3::new(s[0] - 90.0, s[1], TABLE_Z),
+            Vec3::new(s[0] + 90.0, s[1], TABLE_Z + 35.0),
             seed ^ 0x16,
             [60.0, 60.0, 65.0],
         );
@@ -276,9 +263,10 @@ impl CameraRenderer {
                 .copy_from_slice(&self.background[y * row..(y + 1) * row]);
         }
         let r = view.attitude.matrix();
-        let at = |v: Vec3| add(view.grasp, rotate(&r, v));
-        let palm = at([-50.0, -15.0, 0.0]);
-        let wrist = at([-120.0, -15.0, 0.0]);
+        let grasp = Vec3::from(view.grasp);
+        let at = |v: Vec3| grasp + r * v;
+        let palm = at(Vec3::new(-50.0, -15.0, 0.0));
+        let wrist = at(Vec3::new(-120.0, -15.0, 0.0));
         let shoulder = Scene::shoulder();
         let elbow = elbow(shoulder, wrist);
         if let Some(g) = view.glass {
@@ -286,12 +274,7 @@ impl CameraRenderer {
         }
         self.draw_limb(frame, shoulder, elbow, 55.0, 45.0, &self.sleeve);
         self.draw_limb(frame, elbow, wrist, 42.0, 32.0, &self.sleeve);
-        self.draw_hand(
-            frame,
-            palm,
-            rotate(&r, [1.0, 0.0, 0.0]),
-            rotate(&r, [0.0, 0.0, 1.0]),
-        );
+        self.draw_hand(frame, palm, r * Vec3::x(), r * Vec3::z());
     }
 
     /// A tapered capsule between two scene points, textured along its axis.
@@ -303,7 +286,7 @@ impl CameraRenderer {
         let (dx, dy) = (pb.0 - pa.0, pb.1 - pa.1);
         let len2 = (dx * dx + dy * dy).max(1e-9);
         let len = len2.sqrt();
-        let length_mm = dot(sub(b, a), sub(b, a)).sqrt();
+        let length_mm = (b - a).norm();
         let rmax = ra.max(rb);
         let bbox = bounds(
             pa.0.min(pb.0) - rmax,
@@ -339,7 +322,7 @@ impl CameraRenderer {
         };
         let axis = |v: Vec3, len: f64| {
             self.cam
-                .project(add(palm, [v[0] * len, v[1] * len, v[2] * len]))
+                .project(palm + v * len)
                 .map(|p| (p.0 - c.0, p.1 - c.1))
         };
         let (Some(mut e1), Some(mut e2)) = (axis(fwd, 55.0), axis(up, 42.0)) else {
@@ -384,8 +367,9 @@ impl CameraRenderer {
 
     /// The glass: an upright cylinder's silhouette, with water when full.
     fn draw_glass(&self, frame: &mut Image, g: &GlassState) {
-        let top = add(g.centre, [0.0, 0.0, 55.0]);
-        let bottom = add(g.centre, [0.0, 0.0, -55.0]);
+        let centre = Vec3::from(g.centre);
+        let top = centre + Vec3::new(0.0, 0.0, 55.0);
+        let bottom = centre - Vec3::new(0.0, 0.0, 55.0);
         let (Some(pt), Some(pb)) = (self.cam.project(top), self.cam.project(bottom)) else {
             return;
         };
@@ -517,26 +501,15 @@ fn add_noise(frame: &mut Image, sd: f64, seed: u64) {
 /// The elbow of a two-link arm (upper arm 300 mm, forearm 270 mm), hanging down and out.
 fn elbow(shoulder: Vec3, wrist: Vec3) -> Vec3 {
     let (l1, l2) = (300.0, 270.0);
-    let d = sub(wrist, shoulder);
-    let dist = dot(d, d).sqrt().clamp(40.0, l1 + l2 - 1.0);
+    let d = wrist - shoulder;
+    let dist = d.norm().clamp(40.0, l1 + l2 - 1.0);
     let dir = unit(d);
     let along = (l1 * l1 - l2 * l2 + dist * dist) / (2.0 * dist);
     let h = (l1 * l1 - along * along).max(0.0).sqrt();
     // The elbow bends toward down-and-right, orthogonal to the shoulder–wrist line.
-    let pole = [0.6, 0.0, -1.0];
-    let perp = unit(sub(
-        pole,
-        [
-            dir[0] * dot(pole, dir),
-            dir[1] * dot(pole, dir),
-            dir[2] * dot(pole, dir),
-        ],
-    ));
-    [
-        shoulder[0] + dir[0] * along + perp[0] * h,
-        shoulder[1] + dir[1] * along + perp[1] * h,
-        shoulder[2] + dir[2] * along + perp[2] * h,
-    ]
+    let pole = Vec3::new(0.6, 0.0, -1.0);
+    let perp = unit(pole - dir * pole.dot(&dir));
+    shoulder + dir * along + perp * h
 }
 
 /// Clips a pixel rectangle to the frame; `None` when it lies outside.
@@ -572,6 +545,7 @@ mod tests {
     use super::*;
 
     fn view(grasp: Vec3) -> View {
+        let grasp = grasp.into();
         View {
             grasp,
             attitude: Attitude {
@@ -646,15 +620,11 @@ mod tests {
         assert_eq!(offsets.len(), 5);
         assert!((offsets[0] - 0.018).abs() < 1e-12 && (offsets[4] - 0.002).abs() < 1e-12);
         let r = CameraRenderer::new(1);
-        let (from, to) = (Scene::scale(), [60.0, 380.0, 835.0]);
+        let (from, to) = (Scene::scale(), Vec3::new(60.0, 380.0, 835.0));
         let views: Vec<View> = (0..5)
             .map(|k| {
                 let f = k as f64 / 4.0;
-                view([
-                    from[0] + (to[0] - from[0]) * f,
-                    from[1] + (to[1] - from[1]) * f,
-                    from[2] + (to[2] - from[2]) * f,
-                ])
+                view(from + (to - from) * f)
             })
             .collect();
         let mut sensor = Sensor::new(0.0);
@@ -699,8 +669,8 @@ mod tests {
         for p in [
             Scene::scale(),
             Scene::rest(),
-            [480.0, 690.0, 815.0],
-            [-480.0, 690.0, 1115.0],
+            Vec3::new(480.0, 690.0, 815.0),
+            Vec3::new(-480.0, 690.0, 1115.0),
         ] {
             let (u, v, _) = cam.project(p).unwrap();
             assert!(
@@ -709,7 +679,7 @@ mod tests {
             );
         }
         // Facing the person: their right (+x) appears on the image's left.
-        assert!(cam.project([300.0, 400.0, 800.0]).unwrap().0 < 160.0);
+        assert!(cam.project(Vec3::new(300.0, 400.0, 800.0)).unwrap().0 < 160.0);
     }
 
     #[test]
@@ -718,7 +688,7 @@ mod tests {
         let mut a = CameraRenderer::new_frame();
         let mut b = CameraRenderer::new_frame();
         r.render(&view(Scene::scale()), &mut a);
-        r.render(&view([20.0, 380.0, 835.0]), &mut b);
+        r.render(&view(Vec3::new(20.0, 380.0, 835.0)), &mut b);
         let changed = a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count();
         assert!(changed > 100, "the hand moved in the image: {changed}");
         assert!(

@@ -28,7 +28,7 @@ use crate::experiment::ports::{CAMERA_PORT, KEYS_PORT, MOCAP_PORT};
 use crate::experiment::protocol::{self, Protocol};
 use crate::session::dumper::{DumpError, DumpOptions, DumpType, DumpWriter};
 use crate::session::format::{
-    SessionError, SessionFile, Source, StreamEntry, StreamKind, TrialEntry, FORMAT_VERSION,
+    SessionError, SessionFile, Source, StreamEntry, StreamKind, FORMAT_VERSION,
 };
 use motion::{MarkerSampler, SubjectTraits, Timeline};
 use params::SynthParams;
@@ -154,15 +154,8 @@ pub fn synthesize(cfg: &SynthConfig, out: &Path) -> Result<Vec<SubjectReport>, S
         .collect()
 }
 
-/// Synthesises one subject's session into `subject_dir(out, subject)`.
-pub fn synthesize_subject(
-    cfg: &SynthConfig,
-    subject: u32,
-    traits: &SubjectTraits,
-    out: &Path,
-) -> Result<SubjectReport, SynthError> {
-    let p = &cfg.params;
-    let dir = subject_dir(out, subject);
+/// `dir`, created, unless it exists and is not empty.
+fn empty_dir(dir: PathBuf) -> Result<PathBuf, SynthError> {
     if dir.exists()
         && std::fs::read_dir(&dir)
             .map(|mut d| d.next().is_some())
@@ -177,27 +170,12 @@ pub fn synthesize_subject(
         path: dir.clone(),
         detail: e.to_string(),
     })?;
+    Ok(dir)
+}
 
-    let start = p.start_time + (subject as f64 - 1.0) * 3600.0;
-    let mut plan_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 1));
-    let timeline = Timeline::plan(p, traits, &cfg.protocol.trials, start + 1.0, &mut plan_rng);
-    let end = timeline.end + 1.0;
-
-    let window = Window {
-        cfg,
-        subject,
-        tl: &timeline,
-        start,
-        end,
-        dir: &dir,
-    };
-    let mocap_frames = write_mocap(&window)?;
-    let key_presses = write_keys(&window)?;
-    let camera_frames = match cfg.camera {
-        Some(kind) => write_camera(&window, kind)?,
-        None => 0,
-    };
-
+/// The streams a synthetic session records: MoCap, keys and, when asked for, the camera.
+fn stream_entries(cfg: &SynthConfig) -> Vec<StreamEntry> {
+    let p = &cfg.params;
     let mut streams = vec![
         StreamEntry {
             port: MOCAP_PORT.into(),
@@ -223,12 +201,49 @@ pub fn synthesize_subject(
             rate_hz: Some(p.camera.rate_hz),
         });
     }
+    streams
+}
+
+/// Synthesises one subject's session into `subject_dir(out, subject)`.
+pub fn synthesize_subject(
+    cfg: &SynthConfig,
+    subject: u32,
+    traits: &SubjectTraits,
+    out: &Path,
+) -> Result<SubjectReport, SynthError> {
+    let p = &cfg.params;
+    let dir = empty_dir(subject_dir(out, subject))?;
+
+    let start = p.start_time + (subject as f64 - 1.0) * 3600.0;
+    let mut plan_rng = ChaCha8Rng::seed_from_u64(sub_seed(cfg.seed, subject, 1));
+    let timeline = Timeline::plan(p, traits, &cfg.protocol.trials, start + 1.0, &mut plan_rng);
+    let end = timeline.end + 1.0;
+
+    let window = Window {
+        cfg,
+        subject,
+        tl: &timeline,
+        start,
+        end,
+        dir: &dir,
+    };
+    let mocap_frames = write_mocap(&window)?;
+    let key_presses = write_keys(&window)?;
+    let camera_frames = match cfg.camera {
+        Some(kind) => write_camera(&window, kind)?,
+        None => 0,
+    };
+
+    let streams = stream_entries(cfg);
     let trials = cfg
         .protocol
         .trials
         .iter()
         .zip(&timeline.truth)
-        .map(|(t, g)| TrialEntry::from_trial(t, Some(*g)))
+        .map(|(t, g)| protocol::Trial {
+            truth: Some(*g),
+            ..t.clone()
+        })
         .collect::<Vec<_>>();
     let file = SessionFile {
         format: FORMAT_VERSION,

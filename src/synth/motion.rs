@@ -15,36 +15,23 @@
 //! top is at z = 720.
 
 use super::params::SynthParams;
-use crate::experiment::protocol::{ShelfLevel, ShelfPosition, Start, Trial};
-use crate::session::format::TrialTruth;
+use crate::experiment::protocol::{ShelfLevel, ShelfPosition, Start, Trial, TrialTruth};
+use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
 use std::f64::consts::PI;
 
-/// A 3-D point or vector in mm.
-pub type Vec3 = [f64; 3];
+/// A 3-D point or vector in mm, for the scene's geometry.
+pub type Vec3 = Vector3<f64>;
+
+/// A point as plain coordinates (mm), the form handed to the camera and the marker sampler.
+pub type Point = [f64; 3];
 
 /// One Optotrak frame: 15 markers × (x, y, z, visible) with visible 0 = seen, 1 = occluded.
 pub type MarkerRows = [[f64; 4]; 15];
 
 /// Number of markers.
 pub const MARKERS: usize = 15;
-
-fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn scale(a: Vec3, k: f64) -> Vec3 {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn norm(a: Vec3) -> f64 {
-    dot(a, a).sqrt()
-}
 
 /// Table top height, mm.
 pub const TABLE_Z: f64 = 720.0;
@@ -62,12 +49,12 @@ pub struct Scene;
 impl Scene {
     /// Hand rest position (grasp point with the hand flat on the table).
     pub fn rest() -> Vec3 {
-        [170.0, 160.0, TABLE_Z + 30.0]
+        Vec3::new(170.0, 160.0, TABLE_Z + 30.0)
     }
 
     /// The grasp point when the glass stands on the scale.
     pub fn scale() -> Vec3 {
-        [0.0, 380.0, TABLE_Z + 40.0 + GRASP_HEIGHT]
+        Vec3::new(0.0, 380.0, TABLE_Z + 40.0 + GRASP_HEIGHT)
     }
 
     /// Surface height of a shelf level, mm.
@@ -85,21 +72,21 @@ impl Scene {
 
     /// The grasp point when the glass stands in a slot.
     pub fn slot(level: ShelfLevel, pos: ShelfPosition) -> Vec3 {
-        [
+        Vec3::new(
             Scene::slot_x(pos),
             SLOT_Y,
             Scene::level_z(level) + GRASP_HEIGHT,
-        ]
+        )
     }
 
     /// The person's right shoulder.
     pub fn shoulder() -> Vec3 {
-        [200.0, -120.0, TABLE_Z + 480.0]
+        Vec3::new(200.0, -120.0, TABLE_Z + 480.0)
     }
 
     /// The Optotrak's position (front right, above the workspace).
     pub fn optotrak() -> Vec3 {
-        [1400.0, 1200.0, 1700.0]
+        Vec3::new(1400.0, 1200.0, 1700.0)
     }
 }
 
@@ -181,16 +168,16 @@ impl Path {
             let p1 = way[seg];
             let p2 = way[seg + 1];
             let p0 = if seg == 0 {
-                sub(scale(p1, 2.0), p2)
+                p1 * 2.0 - p2
             } else {
                 way[seg - 1]
             };
             let p3 = if seg + 2 < n {
                 way[seg + 2]
             } else {
-                sub(scale(p2, 2.0), p1)
+                p2 * 2.0 - p1
             };
-            let knot = |a: Vec3, b: Vec3| norm(sub(b, a)).max(1e-6).sqrt();
+            let knot = |a: Vec3, b: Vec3| (b - a).norm().max(1e-6).sqrt();
             let t0 = 0.0;
             let t1 = t0 + knot(p0, p1);
             let t2 = t1 + knot(p1, p2);
@@ -199,10 +186,7 @@ impl Path {
             for k in 0..steps {
                 let t = t1 + (t2 - t1) * k as f64 / steps as f64;
                 let lerp = |a: Vec3, b: Vec3, ta: f64, tb: f64| {
-                    add(
-                        scale(a, (tb - t) / (tb - ta)),
-                        scale(b, (t - ta) / (tb - ta)),
-                    )
+                    a * ((tb - t) / (tb - ta)) + b * ((t - ta) / (tb - ta))
                 };
                 let a1 = lerp(p0, p1, t0, t1);
                 let a2 = lerp(p1, p2, t1, t2);
@@ -217,7 +201,7 @@ impl Path {
         let mut acc = 0.0;
         cum.push(0.0);
         for w in pts.windows(2) {
-            acc += norm(sub(w[1], w[0]));
+            acc += (w[1] - w[0]).norm();
             cum.push(acc);
         }
         Path { points: pts, cum }
@@ -244,7 +228,7 @@ impl Path {
         } else {
             0.0
         };
-        add(scale(self.points[i - 1], 1.0 - w), scale(self.points[i], w))
+        self.points[i - 1] * (1.0 - w) + self.points[i] * w
     }
 }
 
@@ -287,31 +271,16 @@ impl Attitude {
     }
 
     /// Rotation matrix (columns = hand axes forward, left, up in scene coordinates).
-    pub fn matrix(&self) -> [[f64; 3]; 3] {
+    pub fn matrix(&self) -> Matrix3<f64> {
         let (sh, ch) = self.heading.sin_cos();
         let (sp, cp) = self.pitch.sin_cos();
         let (sr, cr) = self.roll.sin_cos();
         // R = Rz(heading) · Ry(−pitch) · Rx(roll)
-        let rz = [[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]];
-        let ry = [[cp, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp]];
-        let rx = [[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]];
-        mat_mul(mat_mul(rz, ry), rx)
+        let rz = Matrix3::new(ch, -sh, 0.0, sh, ch, 0.0, 0.0, 0.0, 1.0);
+        let ry = Matrix3::new(cp, 0.0, -sp, 0.0, 1.0, 0.0, sp, 0.0, cp);
+        let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
+        rz * ry * rx
     }
-}
-
-fn mat_mul(a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    m
-}
-
-/// Applies rotation `r` to hand-frame vector `v`.
-pub fn rotate(r: &[[f64; 3]; 3], v: Vec3) -> Vec3 {
-    [dot(r[0], v), dot(r[1], v), dot(r[2], v)]
 }
 
 /// What the hand does during one stretch of time.
@@ -342,7 +311,7 @@ struct Piece {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GlassState {
     /// Grasp point of the glass (its centre), mm.
-    pub centre: Vec3,
+    pub centre: Point,
     /// Whether it is full (careful trial).
     pub full: bool,
     /// Whether it is the heavy glass (drawn like the light one).
@@ -515,7 +484,7 @@ pub fn median_distance(trials: &[Trial]) -> f64 {
         .iter()
         .map(|t| {
             let (a, b) = trial_endpoints(t);
-            norm(sub(b, a))
+            (b - a).norm()
         })
         .collect();
     d.sort_by(|a, b| a.total_cmp(b));
@@ -530,9 +499,9 @@ pub fn median_distance(trials: &[Trial]) -> f64 {
 fn approach(p: Vec3, up: f64) -> Vec3 {
     if p[1] > SHELF_FRONT_Y - 10.0 {
         // In a slot: come out straight to the front of the shelf.
-        [p[0], SHELF_FRONT_Y - 80.0, p[2] + up]
+        Vec3::new(p[0], SHELF_FRONT_Y - 80.0, p[2] + up)
     } else {
-        [p[0], p[1] - 40.0, p[2] + up]
+        Vec3::new(p[0], p[1] - 40.0, p[2] + up)
     }
 }
 
@@ -564,207 +533,113 @@ impl Timeline {
         rng: &mut R,
     ) -> Timeline {
         let ref_distance = median_distance(trials);
-        let mut pieces = Vec::new();
-        let mut truth = Vec::new();
-        let mut glass = Vec::new();
-        let mut t = start;
-        let rest = Scene::rest();
-        let phase = |rng: &mut R, median: f64| median * lognormal(rng, p.phase_spread);
+        let mut tl = Timeline {
+            pieces: Vec::new(),
+            truth: Vec::new(),
+            glass: Vec::new(),
+            tremor: [(Vec3::zeros(), 0.0, 0.0); 3],
+            wobble: [(0.0, 0.0); 3],
+            wobble_amp: p.orientation_wobble_rad,
+            end: start,
+        };
         for trial in trials {
-            let key_press = t;
-            let (from, to) = trial_endpoints(trial);
-            let careful = trial.careful();
-            let heavy = trial.heavy();
-            // Reaction: at rest.
-            let reach_start = t + phase(rng, p.reaction_s);
-            pieces.push(hold(t, reach_start, rest, Attitude::resting()));
-            // Reach from rest to the glass.
-            let reach_d = phase(rng, p.reach_s);
-            let reach_path = Path::through(&[
-                rest,
-                add(rest, [0.0, 0.0, 30.0]),
-                approach(from, 20.0),
-                from,
-            ]);
-            let reach_end = reach_start + reach_d;
-            pieces.push(Piece {
-                t0: reach_start,
-                t1: reach_end,
-                motion: Motion::Move {
-                    path: reach_path,
-                    profile: Profile::new(p.profile_order, p.profile_order),
-                    from: Attitude::resting(),
-                    to: Attitude::holding(from),
-                },
-                carrying: false,
-            });
-            // Grasp.
-            let transport_start = reach_end + phase(rng, p.grasp_s);
-            pieces.push(hold(
-                reach_end,
-                transport_start,
-                from,
-                Attitude::holding(from),
-            ));
-            // Transport.
-            let peak = if careful {
-                p.careful_peak_at
-            } else {
-                p.not_careful_peak_at
-            };
-            let order = p.profile_order + if careful { p.careful_extra_order } else { 0.0 };
-            let total = 2.0 * order;
-            let ws = traits.weight_sensitivity;
-            let (habit_onset, habit_log_duration) = traits.placement[placement_index(trial)];
-            let out_of_slot = trial.start == Start::Shelf;
-            let mut a = total * peak;
-            let mut b = total - a;
-            // Natural variation of the onset and the subject's habit for this placement, then
-            // the weight's (subject-scaled) slower lift-off.
-            a = (a + p.onset_order_spread * rng.sample::<f64, _>(StandardNormal) + habit_onset)
-                .max(1.5);
-            if out_of_slot {
-                a += p.slot_exit_onset_order;
-            } else {
-                b += p.slot_entry_offset_order;
-            }
-            if heavy {
-                a += p.heavy_onset_order * ws;
-            }
-            let profile = Profile::new(a, b);
-            let (lo, hi) = profile.threshold_bounds(0.05);
-            let distance = norm(sub(to, from));
-            let median = if careful {
-                traits.careful_median_s
-            } else {
-                traits.not_careful_median_s
-            };
-            let mut measured = median
-                * lognormal(rng, p.trial_spread)
-                * (distance / ref_distance).powf(p.distance_exponent);
-            // Split the weight effect evenly so the median over both weights stays put.
-            let half_ratio = p.heavy_duration_ratio.powf(0.5 * ws);
-            measured *= if heavy { half_ratio } else { 1.0 / half_ratio };
-            // Level, direction and the subject's placement habit, each split evenly likewise.
-            let high = trial.shelf_level == ShelfLevel::High;
-            measured *= p
-                .high_shelf_duration_ratio
-                .powf(if high { 0.5 } else { -0.5 });
-            measured *= p
-                .into_slot_duration_ratio
-                .powf(if out_of_slot { -0.5 } else { 0.5 });
-            measured *= habit_log_duration.exp();
-            let full = measured / (hi - lo);
-            let transport_end = transport_start + full;
-            let mut lift = (if careful {
-                p.careful_lift_mm
-            } else {
-                p.lift_mm
-            }) + if heavy { p.heavy_lift_mm * ws } else { 0.0 }
-                + traits.lift_offset_mm;
-            // No one takes the same path twice: the lift height and every via-point vary from
-            // trial to trial (drawn only when asked for, so zero spreads change nothing else).
-            if p.lift_spread_mm > 0.0 {
-                lift += p.lift_spread_mm * rng.sample::<f64, _>(StandardNormal);
-            }
-            let lift = lift.max(MIN_LIFT_MM);
-            let via = |at: Vec3, rng: &mut R| {
-                if p.path_spread_mm > 0.0 {
-                    let d: Vec3 = [
-                        rng.sample(StandardNormal),
-                        rng.sample(StandardNormal),
-                        rng.sample(StandardNormal),
-                    ];
-                    add(at, scale(d, p.path_spread_mm))
-                } else {
-                    at
-                }
-            };
-            let mut way = vec![from, via(add(from, [0.0, 0.0, lift]), rng)];
-            if from[1] > SHELF_FRONT_Y {
-                way.push(via(approach(from, lift), rng));
-            }
-            if to[1] > SHELF_FRONT_Y {
-                way.push(via(approach(to, lift), rng));
-            }
-            way.push(via(add(to, [0.0, 0.0, lift]), rng));
-            way.push(to);
-            pieces.push(Piece {
-                t0: transport_start,
-                t1: transport_end,
-                motion: Motion::Move {
-                    path: Path::through(&way),
-                    profile,
-                    from: Attitude::holding(from),
-                    to: Attitude::holding(to),
-                },
-                carrying: true,
-            });
-            // Release.
-            let return_start = transport_end + phase(rng, p.release_s);
-            pieces.push(hold(transport_end, return_start, to, Attitude::holding(to)));
-            // Return to rest.
-            let return_end = return_start + phase(rng, p.return_s);
-            pieces.push(Piece {
-                t0: return_start,
-                t1: return_end,
-                motion: Motion::Move {
-                    path: Path::through(&[
-                        to,
-                        approach(to, 20.0),
-                        add(rest, [0.0, 0.0, 30.0]),
-                        rest,
-                    ]),
-                    profile: Profile::new(p.profile_order, p.profile_order),
-                    from: Attitude::holding(to),
-                    to: Attitude::resting(),
-                },
-                carrying: false,
-            });
-            let next_key = return_end + phase(rng, p.rest_s);
-            pieces.push(hold(return_end, next_key, rest, Attitude::resting()));
-            glass.push((key_press, next_key, from, to, careful, heavy));
-            truth.push(TrialTruth {
-                key_press,
-                reach_start,
-                reach_end,
-                transport_start,
-                transport_end,
-                transport_start_5pc: transport_start + lo * full,
-                transport_end_5pc: transport_start + hi * full,
-                return_start,
-                return_end,
-                next_key_press: next_key,
-                transport_path_mm: distance,
-            });
-            t = next_key;
+            tl.end = tl.plan_trial(p, traits, trial, ref_distance, tl.end, rng);
         }
-        let mut tremor = [([0.0; 3], 0.0, 0.0); 3];
-        for (k, tr) in tremor.iter_mut().enumerate() {
-            let dir: Vec3 = [
-                rng.sample(StandardNormal),
-                rng.sample(StandardNormal),
-                rng.sample(StandardNormal),
-            ];
-            let n = norm(dir).max(1e-9);
+        for (k, tr) in tl.tremor.iter_mut().enumerate() {
+            let dir = Vec3::from_fn(|_, _| rng.sample(StandardNormal));
+            let n = dir.norm().max(1e-9);
             let amp = traits.tremor_mm * [1.0, 0.6, 0.4][k];
             let f = traits.tremor_hz * [1.0, 0.93, 1.08][k];
-            *tr = (scale(dir, amp / n), f, rng.gen_range(0.0..2.0 * PI));
+            *tr = (dir * (amp / n), f, rng.gen_range(0.0..2.0 * PI));
         }
-        let wobble = [
+        tl.wobble = [
             (rng.gen_range(0.25..0.45), rng.gen_range(0.0..2.0 * PI)),
             (rng.gen_range(0.6..0.9), rng.gen_range(0.0..2.0 * PI)),
             (rng.gen_range(0.15..0.3), rng.gen_range(0.0..2.0 * PI)),
         ];
-        Timeline {
-            pieces,
-            truth,
-            glass,
-            tremor,
-            wobble,
-            wobble_amp: p.orientation_wobble_rad,
-            end: t,
-        }
+        tl
+    }
+
+    /// Plans one trial from its key press at `t`: rest, reach, grasp, transport, release,
+    /// return, rest; returns the next key press.
+    fn plan_trial<R: Rng>(
+        &mut self,
+        p: &SynthParams,
+        traits: &SubjectTraits,
+        trial: &Trial,
+        ref_distance: f64,
+        t: f64,
+        rng: &mut R,
+    ) -> f64 {
+        let phase = |rng: &mut R, median: f64| median * lognormal(rng, p.phase_spread);
+        let rest = Scene::rest();
+        let (from, to) = trial_endpoints(trial);
+        let (grasp, release) = (Attitude::holding(from), Attitude::holding(to));
+        // Reaction: at rest.
+        let reach_start = t + phase(rng, p.reaction_s);
+        self.pieces
+            .push(hold(t, reach_start, rest, Attitude::resting()));
+        // Reach from rest to the glass.
+        let reach_end = reach_start + phase(rng, p.reach_s);
+        let lifted = rest + Vec3::new(0.0, 0.0, 30.0);
+        self.pieces.push(unladen(
+            p,
+            (reach_start, reach_end),
+            &[rest, lifted, approach(from, 20.0), from],
+            (Attitude::resting(), grasp),
+        ));
+        // Grasp.
+        let transport_start = reach_end + phase(rng, p.grasp_s);
+        self.pieces
+            .push(hold(reach_end, transport_start, from, grasp));
+        // Transport.
+        let distance = (to - from).norm();
+        let (profile, lo, hi, full) =
+            transport_timing(p, traits, trial, distance / ref_distance, rng);
+        let transport_end = transport_start + full;
+        let way = transport_way(p, traits, trial, from, to, rng);
+        self.pieces.push(Piece {
+            t0: transport_start,
+            t1: transport_end,
+            motion: Motion::Move {
+                path: Path::through(&way),
+                profile,
+                from: grasp,
+                to: release,
+            },
+            carrying: true,
+        });
+        // Release.
+        let return_start = transport_end + phase(rng, p.release_s);
+        self.pieces
+            .push(hold(transport_end, return_start, to, release));
+        // Return to rest.
+        let return_end = return_start + phase(rng, p.return_s);
+        self.pieces.push(unladen(
+            p,
+            (return_start, return_end),
+            &[to, approach(to, 20.0), lifted, rest],
+            (release, Attitude::resting()),
+        ));
+        let next_key = return_end + phase(rng, p.rest_s);
+        self.pieces
+            .push(hold(return_end, next_key, rest, Attitude::resting()));
+        let (careful, heavy) = (trial.careful(), trial.heavy());
+        self.glass.push((t, next_key, from, to, careful, heavy));
+        self.truth.push(TrialTruth {
+            key_press: t,
+            reach_start,
+            reach_end,
+            transport_start,
+            transport_end,
+            transport_start_5pc: transport_start + lo * full,
+            transport_end_5pc: transport_start + hi * full,
+            return_start,
+            return_end,
+            next_key_press: next_key,
+            transport_path_mm: distance,
+        });
+        next_key
     }
 
     /// Finds the piece covering `t`, starting the search at `hint` (times usually increase).
@@ -782,7 +657,7 @@ impl Timeline {
     }
 
     /// The smooth hand pose at time `t` (grasp point and attitude), tremor included.
-    pub fn hand(&self, t: f64, hint: &mut usize) -> (Vec3, Attitude) {
+    pub fn hand(&self, t: f64, hint: &mut usize) -> (Point, Attitude) {
         let piece = self.piece_at(t, hint);
         // The slow orientation wobble belongs to moving hands: it fades in and out with each
         // movement and is absent while the hand rests or holds the glass still.
@@ -806,14 +681,14 @@ impl Timeline {
         for (dir, f, ph) in &self.tremor {
             // Tremor waxes and wanes slowly (about 0.5 Hz).
             let env = 0.75 + 0.25 * (2.0 * PI * 0.5 * t + ph).sin();
-            pos = add(pos, scale(*dir, env * (2.0 * PI * f * t + ph).sin()));
+            pos += *dir * (env * (2.0 * PI * f * t + ph).sin());
         }
         let w = |k: usize| (2.0 * PI * self.wobble[k].0 * t + self.wobble[k].1).sin();
         let amp = self.wobble_amp * activity;
         att.heading += amp * w(0);
         att.roll += amp * 0.8 * w(1);
         att.pitch += amp * 0.5 * w(2);
-        (pos, att)
+        (pos.into(), att)
     }
 
     /// Where the glass is at time `t` (`None` between trials' glasses, never in practice).
@@ -830,15 +705,132 @@ impl Timeline {
         let centre = if piece.carrying {
             self.hand(t, &mut hint.clone()).0
         } else if t < truth.transport_start {
-            from
+            from.into()
         } else {
-            to
+            to.into()
         };
         Some(GlassState {
             centre,
             full,
             heavy,
         })
+    }
+}
+
+/// The transport's speed profile, its 5 %-of-peak bounds (fractions of the movement) and the
+/// movement's whole duration, s; `relative_distance` is to the protocol's median distance.
+fn transport_timing<R: Rng>(
+    p: &SynthParams,
+    traits: &SubjectTraits,
+    trial: &Trial,
+    relative_distance: f64,
+    rng: &mut R,
+) -> (Profile, f64, f64, f64) {
+    let (careful, heavy) = (trial.careful(), trial.heavy());
+    let peak = if careful {
+        p.careful_peak_at
+    } else {
+        p.not_careful_peak_at
+    };
+    let order = p.profile_order + if careful { p.careful_extra_order } else { 0.0 };
+    let total = 2.0 * order;
+    let ws = traits.weight_sensitivity;
+    let (habit_onset, habit_log_duration) = traits.placement[placement_index(trial)];
+    let out_of_slot = trial.start == Start::Shelf;
+    let mut a = total * peak;
+    let mut b = total - a;
+    // Natural variation of the onset and the subject's habit for this placement, then
+    // the weight's (subject-scaled) slower lift-off.
+    a = (a + p.onset_order_spread * rng.sample::<f64, _>(StandardNormal) + habit_onset).max(1.5);
+    if out_of_slot {
+        a += p.slot_exit_onset_order;
+    } else {
+        b += p.slot_entry_offset_order;
+    }
+    if heavy {
+        a += p.heavy_onset_order * ws;
+    }
+    let profile = Profile::new(a, b);
+    let (lo, hi) = profile.threshold_bounds(0.05);
+    let median = if careful {
+        traits.careful_median_s
+    } else {
+        traits.not_careful_median_s
+    };
+    let mut measured =
+        median * lognormal(rng, p.trial_spread) * relative_distance.powf(p.distance_exponent);
+    // Split the weight effect evenly so the median over both weights stays put.
+    let half_ratio = p.heavy_duration_ratio.powf(0.5 * ws);
+    measured *= if heavy { half_ratio } else { 1.0 / half_ratio };
+    // Level, direction and the subject's placement habit, each split evenly likewise.
+    let high = trial.shelf_level == ShelfLevel::High;
+    measured *= p
+        .high_shelf_duration_ratio
+        .powf(if high { 0.5 } else { -0.5 });
+    measured *= p
+        .into_slot_duration_ratio
+        .powf(if out_of_slot { -0.5 } else { 0.5 });
+    measured *= habit_log_duration.exp();
+    (profile, lo, hi, measured / (hi - lo))
+}
+
+/// The transport's way-points from `from` to `to`: up by the lift height, out of and into
+/// slots in front of the shelves.
+fn transport_way<R: Rng>(
+    p: &SynthParams,
+    traits: &SubjectTraits,
+    trial: &Trial,
+    from: Vec3,
+    to: Vec3,
+    rng: &mut R,
+) -> Vec<Vec3> {
+    let (careful, heavy) = (trial.careful(), trial.heavy());
+    let ws = traits.weight_sensitivity;
+    let mut lift = (if careful {
+        p.careful_lift_mm
+    } else {
+        p.lift_mm
+    }) + if heavy { p.heavy_lift_mm * ws } else { 0.0 }
+        + traits.lift_offset_mm;
+    // No one takes the same path twice: the lift height and every via-point vary from
+    // trial to trial (drawn only when asked for, so zero spreads change nothing else).
+    if p.lift_spread_mm > 0.0 {
+        lift += p.lift_spread_mm * rng.sample::<f64, _>(StandardNormal);
+    }
+    let lift = lift.max(MIN_LIFT_MM);
+    let mut via = |at: Vec3| {
+        if p.path_spread_mm > 0.0 {
+            let d = Vec3::from_fn(|_, _| rng.sample(StandardNormal));
+            at + d * p.path_spread_mm
+        } else {
+            at
+        }
+    };
+    let mut way = vec![from, via(from + Vec3::new(0.0, 0.0, lift))];
+    if from[1] > SHELF_FRONT_Y {
+        way.push(via(approach(from, lift)));
+    }
+    if to[1] > SHELF_FRONT_Y {
+        way.push(via(approach(to, lift)));
+    }
+    way.push(via(to + Vec3::new(0.0, 0.0, lift)));
+    way.push(to);
+    way
+}
+
+/// A movement of the empty hand through `way` from `t.0` to `t.1` on the symmetric profile,
+/// turning from `attitude.0` to `attitude.1` (the reach and the return).
+fn unladen(p: &SynthParams, t: (f64, f64), way: &[Vec3], attitude: (Attitude, Attitude)) -> Piece {
+    Piece {
+        t0: t.0,
+        t1: t.1,
+        motion: Motion::Move {
+            path: Path::through(way),
+            profile: Profile::new(p.profile_order, p.profile_order),
+            from: attitude.0,
+            to: attitude.1,
+        },
+        carrying: false,
     }
 }
 
@@ -856,21 +848,21 @@ fn hold(t0: f64, t1: f64, at: Vec3, attitude: Attitude) -> Piece {
 /// metacarpal, radial styloid on the watch (the paper's hand markers); 5–15: wrist and the
 /// back of the hand and forearm.
 pub const MARKER_LAYOUT: [(Vec3, Vec3); MARKERS] = [
-    ([-30.0, -28.0, 25.0], [0.3, -1.0, 0.3]),
-    ([-40.0, -25.0, -40.0], [0.3, -1.0, -0.2]),
-    ([-60.0, -32.0, -5.0], [0.0, -1.0, 0.0]),
-    ([-110.0, -15.0, 20.0], [0.0, -0.7, 0.7]),
-    ([-115.0, -25.0, -30.0], [0.0, -0.8, -0.5]),
-    ([-125.0, -30.0, 5.0], [0.0, -1.0, 0.0]),
-    ([-100.0, -33.0, -10.0], [0.0, -1.0, 0.0]),
-    ([-25.0, -5.0, 45.0], [0.0, -0.3, 1.0]),
-    ([-5.0, -30.0, 28.0], [0.5, -1.0, 0.0]),
-    ([-55.0, -10.0, -50.0], [0.0, -0.3, -1.0]),
-    ([-160.0, -20.0, 25.0], [0.0, -0.6, 0.8]),
-    ([-165.0, -25.0, -30.0], [0.0, -0.8, -0.6]),
-    ([-210.0, -35.0, 0.0], [0.0, -1.0, 0.0]),
-    ([-215.0, -15.0, 30.0], [0.0, -0.5, 0.9]),
-    ([-220.0, -20.0, -35.0], [0.0, -0.6, -0.8]),
+    (Vec3::new(-30.0, -28.0, 25.0), Vec3::new(0.3, -1.0, 0.3)),
+    (Vec3::new(-40.0, -25.0, -40.0), Vec3::new(0.3, -1.0, -0.2)),
+    (Vec3::new(-60.0, -32.0, -5.0), Vec3::new(0.0, -1.0, 0.0)),
+    (Vec3::new(-110.0, -15.0, 20.0), Vec3::new(0.0, -0.7, 0.7)),
+    (Vec3::new(-115.0, -25.0, -30.0), Vec3::new(0.0, -0.8, -0.5)),
+    (Vec3::new(-125.0, -30.0, 5.0), Vec3::new(0.0, -1.0, 0.0)),
+    (Vec3::new(-100.0, -33.0, -10.0), Vec3::new(0.0, -1.0, 0.0)),
+    (Vec3::new(-25.0, -5.0, 45.0), Vec3::new(0.0, -0.3, 1.0)),
+    (Vec3::new(-5.0, -30.0, 28.0), Vec3::new(0.5, -1.0, 0.0)),
+    (Vec3::new(-55.0, -10.0, -50.0), Vec3::new(0.0, -0.3, -1.0)),
+    (Vec3::new(-160.0, -20.0, 25.0), Vec3::new(0.0, -0.6, 0.8)),
+    (Vec3::new(-165.0, -25.0, -30.0), Vec3::new(0.0, -0.8, -0.6)),
+    (Vec3::new(-210.0, -35.0, 0.0), Vec3::new(0.0, -1.0, 0.0)),
+    (Vec3::new(-215.0, -15.0, 30.0), Vec3::new(0.0, -0.5, 0.9)),
+    (Vec3::new(-220.0, -20.0, -35.0), Vec3::new(0.0, -0.6, -0.8)),
 ];
 
 /// How strongly a point is hidden by the shelves from the Optotrak, 0..1.
@@ -912,7 +904,7 @@ impl MarkerSampler {
     pub fn sample<R: Rng>(
         &mut self,
         p: &SynthParams,
-        pos: Vec3,
+        pos: Point,
         att: &Attitude,
         dt: f64,
         rng: &mut R,
@@ -920,11 +912,12 @@ impl MarkerSampler {
         let r = att.matrix();
         let sensor = Scene::optotrak();
         let mut out = [[0.0; 4]; MARKERS];
+        let pos = Vec3::from(pos);
         for (i, (offset, normal)) in MARKER_LAYOUT.iter().enumerate() {
-            let x = add(pos, rotate(&r, *offset));
-            let n = rotate(&r, *normal);
-            let to_sensor = sub(sensor, x);
-            let facing = dot(n, to_sensor) / (norm(n) * norm(to_sensor)).max(1e-9);
+            let x = pos + r * offset;
+            let n = r * normal;
+            let to_sensor = sensor - x;
+            let facing = n.dot(&to_sensor) / (n.norm() * to_sensor.norm()).max(1e-9);
             let self_hidden = if facing < -0.2 { 0.97 } else { 0.0 };
             let q = shelf_shadow(p, x).max(self_hidden);
             let enter = self.dropout_rate_hz * dt + q * dt / 0.04;
@@ -972,17 +965,17 @@ mod tests {
     #[test]
     fn paths_pass_their_ends_and_are_arc_length() {
         let path = Path::through(&[
-            [0.0, 0.0, 0.0],
-            [0.0, 0.0, 50.0],
-            [300.0, 0.0, 50.0],
-            [300.0, 0.0, 0.0],
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(0.0, 0.0, 50.0),
+            Vec3::new(300.0, 0.0, 50.0),
+            Vec3::new(300.0, 0.0, 0.0),
         ]);
-        assert_eq!(path.at(0.0), [0.0, 0.0, 0.0]);
-        assert_eq!(path.at(1.0), [300.0, 0.0, 0.0]);
+        assert_eq!(path.at(0.0), Vec3::new(0.0, 0.0, 0.0));
+        assert_eq!(path.at(1.0), Vec3::new(300.0, 0.0, 0.0));
         assert!(path.length() > 400.0 && path.length() < 450.0);
         let a = path.at(0.25);
         let b = path.at(0.5);
-        assert!((norm(sub(b, a)) - 0.25 * path.length()).abs() < 0.1 * path.length());
+        assert!(((b - a).norm() - 0.25 * path.length()).abs() < 0.1 * path.length());
     }
 
     #[test]

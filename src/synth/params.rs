@@ -269,6 +269,52 @@ impl SynthParams {
 
     /// Checks that the parameters describe a possible experiment.
     pub fn validate(&self) -> Result<(), String> {
+        self.validate_signs()?;
+        for (name, v) in [
+            ("not_careful_peak_at", self.not_careful_peak_at),
+            ("careful_peak_at", self.careful_peak_at),
+        ] {
+            if !(0.2..=0.8).contains(&v) {
+                return Err(format!("{name} = {v} must be within 0.2..=0.8"));
+            }
+        }
+        for (name, v) in [
+            ("shelf_occlusion", self.shelf_occlusion),
+            ("upper_shelf_occlusion", self.upper_shelf_occlusion),
+            ("mocap.drop_probability", self.mocap.drop_probability),
+            ("camera.drop_probability", self.camera.drop_probability),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} = {v} must be a probability"));
+            }
+        }
+        let frame_s = 1.0 / self.camera.rate_hz;
+        if self.camera_exposure_s >= frame_s {
+            return Err(format!(
+                "camera_exposure_s = {} must be shorter than a frame (1 / camera.rate_hz = {frame_s:.4} s)",
+                self.camera_exposure_s
+            ));
+        }
+        if !(self.tremor_min_hz > 0.0 && self.tremor_max_hz >= self.tremor_min_hz) {
+            return Err("tremor band must satisfy 0 < tremor_min_hz ≤ tremor_max_hz".into());
+        }
+        if !(0.0..=1.0).contains(&self.weight_sensitivity_spread) {
+            return Err(format!(
+                "weight_sensitivity_spread = {} must be within 0..=1",
+                self.weight_sensitivity_spread
+            ));
+        }
+        if self.lift_mm + 2.0 * self.heavy_lift_mm < 0.0
+            || self.careful_lift_mm + 2.0 * self.heavy_lift_mm < 0.0
+        {
+            return Err("heavy_lift_mm makes a lift height negative".into());
+        }
+        Ok(())
+    }
+
+    /// The sizes and durations that must be positive, and the spreads and the rest that must
+    /// not be negative.
+    fn validate_signs(&self) -> Result<(), String> {
         let positive = [
             ("not_careful_median_s", self.not_careful_median_s),
             ("careful_ratio", self.careful_ratio),
@@ -319,45 +365,6 @@ impl SynthParams {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} = {v} must be ≥ 0"));
             }
-        }
-        for (name, v) in [
-            ("not_careful_peak_at", self.not_careful_peak_at),
-            ("careful_peak_at", self.careful_peak_at),
-        ] {
-            if !(0.2..=0.8).contains(&v) {
-                return Err(format!("{name} = {v} must be within 0.2..=0.8"));
-            }
-        }
-        for (name, v) in [
-            ("shelf_occlusion", self.shelf_occlusion),
-            ("upper_shelf_occlusion", self.upper_shelf_occlusion),
-            ("mocap.drop_probability", self.mocap.drop_probability),
-            ("camera.drop_probability", self.camera.drop_probability),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(format!("{name} = {v} must be a probability"));
-            }
-        }
-        let frame_s = 1.0 / self.camera.rate_hz;
-        if self.camera_exposure_s >= frame_s {
-            return Err(format!(
-                "camera_exposure_s = {} must be shorter than a frame (1 / camera.rate_hz = {frame_s:.4} s)",
-                self.camera_exposure_s
-            ));
-        }
-        if !(self.tremor_min_hz > 0.0 && self.tremor_max_hz >= self.tremor_min_hz) {
-            return Err("tremor band must satisfy 0 < tremor_min_hz ≤ tremor_max_hz".into());
-        }
-        if !(0.0..=1.0).contains(&self.weight_sensitivity_spread) {
-            return Err(format!(
-                "weight_sensitivity_spread = {} must be within 0..=1",
-                self.weight_sensitivity_spread
-            ));
-        }
-        if self.lift_mm + 2.0 * self.heavy_lift_mm < 0.0
-            || self.careful_lift_mm + 2.0 * self.heavy_lift_mm < 0.0
-        {
-            return Err("heavy_lift_mm makes a lift height negative".into());
         }
         Ok(())
     }

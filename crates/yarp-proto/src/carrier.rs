@@ -149,7 +149,8 @@ pub enum Carrier {
     TextAck,
     /// The name server's legacy line protocol.
     NameSer,
-    /// A web browser (`GET /`).
+    /// A web browser (`GET /`, `POST /fo`; and `GET /?ac`, which YARP's mjpeg plugin takes):
+    /// answered by the port's HTTP server, not a YARP connection (see [`crate::http`]).
     Http,
     /// Datagrams after a tcp header: the receiver answers with its UDP port, the sender then
     /// sends each message as datagrams (see [`crate::datagram`]); no acks, no replies.
@@ -205,9 +206,15 @@ impl Carrier {
         })
     }
 
-    /// Whether our ports speak this carrier.
+    /// Whether our ports speak this carrier, both ways.
     pub fn is_supported(&self) -> bool {
         Carrier::SUPPORTED.contains(self)
+    }
+
+    /// Whether our input ports accept connections of this carrier: those we speak, and mcast,
+    /// which we receive but do not send.
+    pub fn is_received(&self) -> bool {
+        self.is_supported() || *self == Carrier::Mcast
     }
 
     /// Whether messages are text lines (text, text_ack).
@@ -268,9 +275,9 @@ impl Carrier {
             b"CONNACK " => Some(Carrier::TextAck),
             b"NAME_SER" => Some(Carrier::NameSer),
             b"LOCALITY" => Some(Carrier::Local),
-            m if m.starts_with(b"GET /") && !m.starts_with(b"GET /?ac") => {
-                (!m.starts_with(b"GET /?ws")).then_some(Carrier::Http)
-            }
+            // YARP gives `GET /?ac` (`?action=stream`) to its mjpeg plugin and `GET /?ws` to
+            // its websocket plugin; our http serves the MJPEG stream too (crate::http).
+            m if m.starts_with(b"GET /") => (!m.starts_with(b"GET /?ws")).then_some(Carrier::Http),
             b"POST /fo" => Some(Carrier::Http),
             _ => None,
         }
@@ -891,6 +898,7 @@ mod tests {
         }
         assert_eq!(Carrier::identify(b"YA\xE1\x1E\0\0RP"), Some(Carrier::Udp));
         assert_eq!(Carrier::identify(b"GET / HT"), Some(Carrier::Http));
+        assert_eq!(Carrier::identify(b"GET /?ac"), Some(Carrier::Http));
         assert_eq!(Carrier::identify(b"GET /?ws"), None);
         assert_eq!(Carrier::identify(b"hello wo"), None);
         assert_eq!(Carrier::identify(b"YA\x05\0\0\0RP"), None);

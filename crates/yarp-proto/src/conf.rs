@@ -286,23 +286,19 @@ pub struct ServerListen {
     pub notes: Vec<String>,
 }
 
-/// Decides where a name server listens, as `yarpserver --read` does but without refusing to
-/// start: a flag wins; without one, the conf file of the namespace gives the port, and its host
-/// when `is_local(host)` (an address of this machine, so we can listen on it); otherwise
-/// `127.0.0.1:10000`. Every time the flags and the file disagree a note says which won and
-/// what clients that read the file will do. `found` is what `yarp::conf::locate` returned.
-pub fn choose_server_listen(
+/// The conf file's server when it names a YARP one, else `None` with a note why it is
+/// ignored (none when there is simply no file).
+fn usable_conf<'a>(
     flags: &ServerFlags,
-    found: &Result<LocatedServer, ConfError>,
-    is_local: impl Fn(&str) -> bool,
-) -> ServerListen {
-    let mut notes = Vec::new();
+    found: &'a Result<LocatedServer, ConfError>,
+    notes: &mut Vec<String>,
+) -> Option<&'a LocatedServer> {
     let fix = if flags.write_conf {
         "--write-conf rewrites it"
     } else {
         "pass --write-conf to rewrite it"
     };
-    let conf = match found {
+    match found {
         Ok(l) if l.address.mode == "yarp" || l.address.mode.is_empty() => Some(l),
         Ok(l) => {
             notes.push(format!(
@@ -317,7 +313,21 @@ pub fn choose_server_listen(
             notes.push(format!("ignoring the YARP conf file: {e} ({fix})"));
             None
         }
-    };
+    }
+}
+
+/// Decides where a name server listens, as `yarpserver --read` does but without refusing to
+/// start: a flag wins; without one, the conf file of the namespace gives the port, and its host
+/// when `is_local(host)` (an address of this machine, so we can listen on it); otherwise
+/// `127.0.0.1:10000`. Every time the flags and the file disagree a note says which won and
+/// what clients that read the file will do. `found` is what `yarp::conf::locate` returned.
+pub fn choose_server_listen(
+    flags: &ServerFlags,
+    found: &Result<LocatedServer, ConfError>,
+    is_local: impl Fn(&str) -> bool,
+) -> ServerListen {
+    let mut notes = Vec::new();
+    let conf = usable_conf(flags, found, &mut notes);
     let Some(conf) = conf else {
         return ServerListen {
             ip: flags.ip.clone().unwrap_or_else(|| DEFAULT_SERVER_IP.into()),

@@ -12,6 +12,7 @@
 //! | [`image`] | `yarp::sig::Image` headers and pixels |
 //! | [`command`] | port commands (`d`, `a`, `q`, `/port`, `*`, …) and their envelopes |
 //! | [`carrier`] | connection framing: carrier magics, headers, the tcp index, acks, text lines |
+//! | [`http`] | a browser on a port: the request parsed with limits, its query, responses and MJPEG parts |
 //! | [`datagram`] | the udp carrier's datagrams: CRC-32, numbering, strict reassembly with counted drops |
 //! | [`mcast`] | the mcast carrier's group header; a sender name's qualifiers (`(recv bayer) (method nearest)`) |
 //! | [`admin`] | the admin dialogue every port answers (`[add]`, `[del]`, `[list]`, `[ver]`) |
@@ -56,7 +57,9 @@ pub mod carrier;
 pub mod command;
 pub mod conf;
 pub mod datagram;
+pub mod discovery;
 pub mod floattext;
+pub mod http;
 pub mod image;
 pub mod ini;
 pub mod mcast;

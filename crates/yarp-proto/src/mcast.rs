@@ -222,6 +222,20 @@ impl BayerMethod {
             _ => return None,
         })
     }
+
+    /// The name YARP's bayer carrier gives the method (what [`BayerMethod::parse`] reads).
+    pub fn name(self) -> &'static str {
+        match self {
+            BayerMethod::Ahd => "ahd",
+            BayerMethod::Bilinear => "bilinear",
+            BayerMethod::Downsample => "downsample",
+            BayerMethod::Edgesense => "edgesense",
+            BayerMethod::Hqlinear => "hqlinear",
+            BayerMethod::Nearest => "nearest",
+            BayerMethod::Simple => "simple",
+            BayerMethod::Vng => "vng",
+        }
+    }
 }
 
 /// Where the colours sit in the top-left 2×2 cell of a Bayer mosaic.
@@ -299,6 +313,13 @@ impl Debayer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_method_yarp_names_reads_back_under_its_name() {
+        for word in BAYER_METHODS.trim_start_matches("try: ").split(' ') {
+            assert_eq!(BayerMethod::parse(word).map(BayerMethod::name), Some(word));
+        }
+    }
 
     #[test]
     fn the_group_is_four_address_bytes_then_the_port_big_endian() {

@@ -230,17 +230,9 @@ impl NameDb {
                 self.query_into(&mut reply, bot, false, name);
             }
             Request::List { prefix } => {
-                reply.push(if bot { "ports" } else { "old" });
-                for n in self.names_under(prefix.as_deref()) {
-                    self.query_into(&mut reply, bot, true, &n);
-                }
+                self.list_into(&mut reply, bot, self.names_under(prefix.as_deref()))
             }
-            Request::Runners => {
-                reply.push(if bot { "ports" } else { "old" });
-                for n in self.runner_names() {
-                    self.query_into(&mut reply, bot, true, &n);
-                }
-            }
+            Request::Runners => self.list_into(&mut reply, bot, self.runner_names()),
             Request::Set { name, key, values } => {
                 if !bot {
                     reply.push("old");
@@ -277,6 +269,14 @@ impl NameDb {
             Request::Other(_) => reply.push("old"),
         }
         Ok(Reply(reply))
+    }
+
+    /// The answer to `list` and `runners`: a `query` entry for each of `names`.
+    fn list_into(&self, reply: &mut Bottle, bot: bool, names: Vec<String>) {
+        reply.push(if bot { "ports" } else { "old" });
+        for n in names {
+            self.query_into(reply, bot, true, &n);
+        }
     }
 
     /// The registered names `list PREFIX` shows: all, or those at or below `prefix`.

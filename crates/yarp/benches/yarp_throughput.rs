@@ -462,21 +462,50 @@ async fn udp_read(r: &InputPort, frames: &[Vec<u8>], n: usize) -> UdpRun {
 }
 
 /// The udp section: YARP C++ both ends, ours both ends, and the mixed pairs.
-fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
-    let n = if quick { 300 } else { 2000 };
-    println!("\nudp, 320×240 rgb images one way ({n} written per run; loss = never delivered):");
-    let yarp = match RealYarp::start() {
-        Ok(y) => y,
-        Err(why) => return println!("udp section skipped: real YARP 3.5 not available: {why}"),
-    };
-    let peer = match cpp_peer::udp_peer(&yarp.world.bin) {
-        Ok(p) => p,
-        Err(why) => return println!("udp section skipped: the C++ peer did not build: {why}"),
-    };
-    let names = NameClient::new("127.0.0.1", yarp.world.port);
-    let frames: Vec<Payload> = (0..8).map(|k| Payload::from(&pattern(k))).collect();
-    let bodies: Vec<Vec<u8>> = frames.iter().map(|f| f.blocks().concat()).collect();
-    // `BENCH_UDP_BURST=BYTES` (and `BENCH_UDP_PAUSE_US`) try another pacing of our writer.
+/// Bottle round trips on a current-thread runtime, ours and raw TCP side by side.
+fn current_thread_section(quick: bool) {
+    // The same Bottle round trips on a current-thread runtime: no cross-thread wake-ups, which
+    // on this 2-core VM cost tens of µs per hop and move the multi-thread floor from run to
+    // run (raw TCP itself measured 18–79 µs there). Ours and raw side by side, same runtime.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
+        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
+        let floats = Bottle((0..60).map(|i| Value::Float64(i as f64 * 0.25)).collect());
+        let scale = if quick { 10 } else { 1 };
+        let case = Case {
+            label: "bottle 60×f64",
+            payload: Payload::from(&floats),
+            messages: 2_000 / scale,
+            pings: 2_000 / scale,
+            image: false,
+        };
+        let wire = wire_len(&case.payload);
+        let raw = raw_case(case.label, wire, case.messages, case.pings).await;
+        print_rtt_table(
+            "round trips on a current-thread runtime (Bottle 60×f64):",
+            &raw,
+        );
+        for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
+            let tag = format!("st{j}");
+            let ports = ports_case(&names, &case, carrier, &tag).await;
+            let (p50, p99) = rpc_case(&names, &floats, carrier, case.pings, &tag).await;
+            for (label, a, b) in [
+                ("ports ping-pong", ports.p50, ports.p99),
+                ("rpc inline", p50, p99),
+            ] {
+                print_rtt_row(&format!("{carrier} {label}"), a, b, &raw);
+            }
+        }
+        ns.shutdown().await;
+    });
+}
+
+/// Our writer's udp pacing: the default, or `BENCH_UDP_BURST=BYTES` (and `BENCH_UDP_PAUSE_US`).
+fn pacing_from_env() -> yarp::udp::UdpPacing {
     let mut pacing = yarp::udp::UdpPacing::default();
     if let Some(b) = std::env::var("BENCH_UDP_BURST")
         .ok()
@@ -495,6 +524,34 @@ fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
         pacing.burst,
         pacing.pause.as_micros()
     );
+    pacing
+}
+
+/// The udp section on a two-worker runtime.
+fn udp_on_two_threads(quick: bool) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    udp_section(&rt, quick);
+}
+
+fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
+    let n = if quick { 300 } else { 2000 };
+    println!("\nudp, 320×240 rgb images one way ({n} written per run; loss = never delivered):");
+    let yarp = match RealYarp::start() {
+        Ok(y) => y,
+        Err(why) => return println!("udp section skipped: real YARP 3.5 not available: {why}"),
+    };
+    let peer = match cpp_peer::udp_peer(&yarp.world.bin) {
+        Ok(p) => p,
+        Err(why) => return println!("udp section skipped: the C++ peer did not build: {why}"),
+    };
+    let names = NameClient::new("127.0.0.1", yarp.world.port);
+    let frames: Vec<Payload> = (0..8).map(|k| Payload::from(&pattern(k))).collect();
+    let bodies: Vec<Vec<u8>> = frames.iter().map(|f| f.blocks().concat()).collect();
+    let pacing = pacing_from_env();
     let udp_opts = PortOptions {
         reader_queue: n + 1,
         input_policy: InputPolicy::Fifo { bound: n + 1 },
@@ -623,12 +680,7 @@ fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
 fn main() {
     let quick = std::env::var_os("BENCH_QUICK").is_some();
     if std::env::var("BENCH_UDP").as_deref() == Ok("only") {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
-        return udp_section(&rt, quick);
+        return udp_on_two_threads(quick);
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -765,50 +817,8 @@ fn main() {
         ns.shutdown().await;
     });
 
-    // The same Bottle round trips on a current-thread runtime: no cross-thread wake-ups, which
-    // on this 2-core VM cost tens of µs per hop and move the multi-thread floor from run to
-    // run (raw TCP itself measured 18–79 µs there). Ours and raw side by side, same runtime.
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
-        let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
-        let names = NameClient::new("127.0.0.1", ns.local_addr().port());
-        let floats = Bottle((0..60).map(|i| Value::Float64(i as f64 * 0.25)).collect());
-        let scale = if quick { 10 } else { 1 };
-        let case = Case {
-            label: "bottle 60×f64",
-            payload: Payload::from(&floats),
-            messages: 2_000 / scale,
-            pings: 2_000 / scale,
-            image: false,
-        };
-        let wire = wire_len(&case.payload);
-        let raw = raw_case(case.label, wire, case.messages, case.pings).await;
-        print_rtt_table(
-            "round trips on a current-thread runtime (Bottle 60×f64):",
-            &raw,
-        );
-        for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
-            let tag = format!("st{j}");
-            let ports = ports_case(&names, &case, carrier, &tag).await;
-            let (p50, p99) = rpc_case(&names, &floats, carrier, case.pings, &tag).await;
-            for (label, a, b) in [
-                ("ports ping-pong", ports.p50, ports.p99),
-                ("rpc inline", p50, p99),
-            ] {
-                print_rtt_row(&format!("{carrier} {label}"), a, b, &raw);
-            }
-        }
-        ns.shutdown().await;
-    });
+    current_thread_section(quick);
     if std::env::var("BENCH_UDP").as_deref() != Ok("0") {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
-        udp_section(&rt, quick);
+        udp_on_two_threads(quick);
     }
 }

@@ -19,6 +19,7 @@ use yarp_proto::carrier::{
     TextReader, PROTOCOL_NOT_FOUND, TCP_ACK, TEXT_ACK,
 };
 use yarp_proto::command::{CommandError, PortCommand};
+use yarp_proto::mcast::{McastGroup, MCAST_HEADER_LEN};
 
 /// Read buffer growth per read call while a frame's bytes arrive: at most what is missing, at
 /// most as much again as has already arrived, at least this; buffers grow with data that
@@ -103,6 +104,9 @@ pub enum ConnectionError {
     /// The peer took too long.
     #[error("timed out during {0}")]
     Timeout(&'static str),
+    /// An mcast header naming a group that cannot be joined.
+    #[error("mcast header: {0}")]
+    Mcast(#[from] yarp_proto::mcast::McastError),
 }
 
 impl ConnectionError {
@@ -118,6 +122,7 @@ impl ConnectionError {
             ConnectionError::UnknownCarrier(_) => "unknown carrier",
             ConnectionError::Unsupported(_) => "unsupported carrier",
             ConnectionError::Timeout(_) => "timeout",
+            ConnectionError::Mcast(_) => "bad mcast header",
         }
     }
 
@@ -136,6 +141,20 @@ pub struct Incoming {
     pub command: PortCommand,
     /// The body: binary bytes (text-carrier Bottles are parsed and re-encoded as binary).
     pub body: Bytes,
+}
+
+/// What an accepted connection turned out to be.
+#[derive(Debug)]
+pub enum Accepted {
+    /// A YARP connection, its header answered.
+    Yarp(Box<Connection>),
+    /// A browser: the socket and the bytes received so far (the request's start, from `GET /`).
+    Http {
+        /// The socket.
+        stream: TcpStream,
+        /// What was read from it.
+        head: BytesMut,
+    },
 }
 
 /// A framed YARP connection on one TCP socket.
@@ -157,6 +176,8 @@ pub struct Connection {
     reads: u64,
     /// udp, initiator side: the UDP port the acceptor's header reply named.
     udp_port: Option<u16>,
+    /// mcast, acceptor side: the group the writer's datagrams go to.
+    mcast_group: Option<McastGroup>,
 }
 
 impl Connection {
@@ -170,6 +191,20 @@ impl Connection {
         limits: Limits,
         timeout: Duration,
     ) -> Result<Connection> {
+        match Connection::accept_any(stream, listen_port, limits, timeout).await? {
+            Accepted::Yarp(c) => Ok(*c),
+            Accepted::Http { .. } => Err(ConnectionError::Unsupported(Carrier::Http)),
+        }
+    }
+
+    /// As [`Self::accept`], except that a browser (`GET /…`, the http carrier) is handed back
+    /// with the socket and the bytes read so far, for the port's HTTP server.
+    pub async fn accept_any(
+        stream: TcpStream,
+        listen_port: u16,
+        limits: Limits,
+        timeout: Duration,
+    ) -> Result<Accepted> {
         stream.set_nodelay(true)?;
         let peer_addr = stream.peer_addr().ok();
         let mut c = Connection {
@@ -184,19 +219,41 @@ impl Connection {
             moved: 0,
             reads: 0,
             udp_port: None,
+            mcast_group: None,
         };
-        let header =
-            tokio::time::timeout(timeout, c.read_frame("header", decode_connection_header))
+        let (header, used) =
+            tokio::time::timeout(timeout, c.fill("header", decode_connection_header))
                 .await
                 .map_err(|_| ConnectionError::Timeout("header"))??;
-        match header {
+        if let ConnectionHeader::Known {
+            carrier: Carrier::Http,
+            ..
+        } = header
+        {
+            // The request line starts with the magic: the HTTP server reads it all again.
+            return Ok(Accepted::Http {
+                stream: c.stream,
+                head: c.buf,
+            });
+        }
+        c.buf.advance(used);
+        let c = match header {
             ConnectionHeader::Unknown(magic) => {
                 let _ = c.stream.write_all(PROTOCOL_NOT_FOUND.as_bytes()).await;
                 let _ = c.stream.shutdown().await;
                 Err(ConnectionError::UnknownCarrier(magic))
             }
-            ConnectionHeader::Known { carrier, .. } if !carrier.is_supported() => {
+            ConnectionHeader::Known { carrier, .. } if !carrier.is_received() => {
                 Err(ConnectionError::Unsupported(carrier))
+            }
+            ConnectionHeader::Known {
+                carrier: Carrier::Mcast,
+                sender,
+            } => {
+                c.mcast_group = Some(c.read_mcast_header().await?);
+                c.carrier = Carrier::Mcast;
+                c.peer = sender;
+                Ok(c)
             }
             ConnectionHeader::Known {
                 carrier: Carrier::Udp,
@@ -213,6 +270,25 @@ impl Connection {
                 c.stream.write_all(&reply).await?;
                 Ok(c)
             }
+        };
+        c.map(|c| Accepted::Yarp(Box::new(c)))
+    }
+
+    /// mcast, acceptor side: the 6 bytes after the sender name. No header reply: the writer
+    /// goes on to the group as soon as it has sent them.
+    async fn read_mcast_header(&mut self) -> Result<McastGroup> {
+        let (bytes, _) = self
+            .fill("mcast header", |b| {
+                Ok(match b.get(..MCAST_HEADER_LEN) {
+                    Some(h) => Progress::Done(h.to_vec(), MCAST_HEADER_LEN),
+                    None => Progress::Need(MCAST_HEADER_LEN - b.len()),
+                })
+            })
+            .await?;
+        self.buf.advance(MCAST_HEADER_LEN);
+        match McastGroup::decode(&bytes)? {
+            Progress::Done(group, _) => Ok(group),
+            Progress::Need(_) => Err(ConnectionError::Truncated("mcast header")),
         }
     }
 
@@ -252,6 +328,7 @@ impl Connection {
             moved: 0,
             reads: 0,
             udp_port: None,
+            mcast_group: None,
         };
         let header = encode_connection_header(carrier, sender).expect("supported carrier");
         c.stream.write_all(&header).await?;
@@ -282,6 +359,11 @@ impl Connection {
     /// udp, initiator side: the UDP port the acceptor named in its header reply.
     pub fn udp_port(&self) -> Option<u16> {
         self.udp_port
+    }
+
+    /// mcast, acceptor side: the group the writer sends to.
+    pub fn mcast_group(&self) -> Option<McastGroup> {
+        self.mcast_group
     }
 
     /// The local end of the socket.

@@ -33,6 +33,12 @@ impl InputPort {
         Ok(InputPort { handle, inbox })
     }
 
+    /// Answers browsers' requests with the owner's pages first ([`crate::http::HttpHandler`]);
+    /// what it leaves is the port's index page ([`crate::http`]).
+    pub fn set_http_handler(&self, handler: crate::http::HttpHandler) {
+        self.handle.core.set_http_handler(handler);
+    }
+
     /// The port's name.
     pub fn name(&self) -> &str {
         &self.handle.core.name

@@ -17,6 +17,7 @@
 //! | [`nameserver`] | `NameServer`: an embedded name server |
 //! | [`conf`] | where the name server is: `yarp.conf` and the environment, as YARP finds them |
 //! | [`connection`] | one framed YARP connection on a TCP socket, either side |
+//! | [`http`] | a browser on a port: the index page, the owner's pages, an image port's MJPEG |
 //! | [`udp`] | the udp carrier's datagram sockets, and what they lost (`UdpStats`) |
 //! | [`warnings`] | rate-limited warnings about misbehaving peers |
 //!
@@ -54,6 +55,8 @@
 
 pub mod conf;
 pub mod connection;
+pub mod discovery;
+pub mod http;
 pub mod input;
 pub mod message;
 pub mod nameclient;

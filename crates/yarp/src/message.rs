@@ -105,6 +105,8 @@ pub struct Delivery {
     pub source: String,
     /// The carrier it came over.
     pub carrier: Carrier,
+    /// What the connection's `(recv bayer)` asks of the reader: demosaic mono frames.
+    pub debayer: Option<yarp_proto::mcast::Debayer>,
     /// When it arrived.
     pub arrival: SystemTime,
 }

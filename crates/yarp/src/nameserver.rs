@@ -22,6 +22,7 @@ use crate::warnings::PeerWarnings;
 use bytes::{Bytes, BytesMut};
 use std::io;
 use std::net::{IpAddr, SocketAddr};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
@@ -29,7 +30,7 @@ use tokio::net::{TcpListener, TcpStream, ToSocketAddrs};
 use tokio::sync::{watch, Semaphore};
 use tokio::task::JoinSet;
 use tokio::time::Instant;
-use tracing::{debug, warn};
+use tracing::{debug, info, warn};
 use yarp_proto::bottle::{Bottle, BottleLimits, DecodeError, Vocab};
 use yarp_proto::carrier::{
     decode_message, decode_sender_name, encode_header_reply, sender_port_name, Carrier, FrameError,
@@ -82,6 +83,9 @@ pub struct NameServerConfig {
     pub idle_timeout: Option<Duration>,
     /// How long one reply may take to be written (a peer that never reads is dropped).
     pub write_timeout: Duration,
+    /// Answer `yarp detect`'s multicast queries for the namespace ([`crate::discovery`]), as
+    /// `yarpserver` does; where multicast cannot be joined the server serves without.
+    pub discovery: bool,
 }
 
 impl Default for NameServerConfig {
@@ -98,6 +102,7 @@ impl Default for NameServerConfig {
             bottle_limits: BottleLimits::default(),
             idle_timeout: None,
             write_timeout: Duration::from_secs(30),
+            discovery: true,
         }
     }
 }
@@ -145,7 +150,25 @@ impl NameServer {
             own_host: host,
             own_port,
             warnings: PeerWarnings::default(),
+            loopback_noted: AtomicBool::new(false),
         });
+        if ctx.config.discovery {
+            let iface = match local_addr.ip() {
+                IpAddr::V4(ip) => ip,
+                IpAddr::V6(_) => std::net::Ipv4Addr::UNSPECIFIED,
+            };
+            let (ns, own_db) = (ctx.config.namespace.clone(), db.clone());
+            let own = move || {
+                let db = lock(&own_db);
+                db.lookup(db.namespace())
+            };
+            let stop = stop_rx.clone();
+            tokio::spawn(async move {
+                if let Err(e) = crate::discovery::answer(ns, iface, own, stop).await {
+                    debug!("name server: not answering multicast discovery on {iface}: {e}");
+                }
+            });
+        }
         let task = tokio::spawn(accept_loop(listener, ctx, stop_rx));
         Ok(NameServerHandle {
             local_addr,
@@ -209,6 +232,8 @@ struct Context {
     own_port: u16,
     /// Rate-limited warnings about misbehaving peers.
     warnings: PeerWarnings,
+    /// Whether the log has said that loopback clients are registered as [`Context::own_host`].
+    loopback_noted: AtomicBool,
 }
 
 async fn accept_loop(listener: TcpListener, ctx: Arc<Context>, mut stop: watch::Receiver<bool>) {
@@ -419,6 +444,20 @@ fn peer_host(peer: SocketAddr) -> String {
     }
 }
 
+/// The address to register for a client on this host that came through loopback: the server's
+/// own, when that is one other hosts can reach (a `...` filled with 127.0.0.1 would send them to
+/// themselves). `None`: keep the peer's address.
+fn reachable_host(peer: IpAddr, own_host: &str) -> Option<&str> {
+    let peer_is_loopback = match peer {
+        IpAddr::V6(v6) => v6
+            .to_ipv4_mapped()
+            .map_or(v6.is_loopback(), |v4| v4.is_loopback()),
+        IpAddr::V4(v4) => v4.is_loopback(),
+    };
+    let own: IpAddr = own_host.parse().ok()?;
+    (peer_is_loopback && !own.is_loopback() && !own.is_unspecified()).then_some(own_host)
+}
+
 async fn serve(mut stream: TcpStream, peer: SocketAddr, ctx: &Context) -> Result<()> {
     let _ = stream.set_nodelay(true);
     let limit = ReadLimit {
@@ -435,7 +474,16 @@ async fn serve(mut stream: TcpStream, peer: SocketAddr, ctx: &Context) -> Result
         debug!(%peer, "name server: probe of {n} bytes");
         return Ok(());
     }
-    let host = peer_host(peer);
+    let mut host = peer_host(peer);
+    if let Some(reachable) = reachable_host(peer.ip(), &ctx.own_host) {
+        if !ctx.loopback_noted.swap(true, Ordering::Relaxed) {
+            info!(
+                "name server: clients on this host that reach it through {host} are registered \
+                 as {reachable}, its own address, which other hosts can reach (yarp#142)"
+            );
+        }
+        host = reachable.to_string();
+    }
     match Carrier::identify(&header) {
         Some(Carrier::NameSer) => serve_name_ser(stream, &host, ctx, limit).await,
         Some(Carrier::TextAck) => serve_text(stream, &host, ctx, true, limit).await,
@@ -746,4 +794,33 @@ async fn decode_request(body: Bytes, limits: BottleLimits) -> Result<Bottle> {
     let decoded =
         tokio::task::spawn_blocking(move || Bottle::decode_prefix_with(&body, &limits)).await;
     Ok(rejoin(decoded)?.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reachable_host;
+    use std::net::IpAddr;
+
+    fn ip(s: &str) -> IpAddr {
+        s.parse().unwrap()
+    }
+
+    #[test]
+    fn loopback_clients_are_registered_at_the_servers_reachable_address() {
+        assert_eq!(
+            reachable_host(ip("127.0.0.1"), "10.77.0.1"),
+            Some("10.77.0.1")
+        );
+        assert_eq!(reachable_host(ip("::1"), "10.77.0.1"), Some("10.77.0.1"));
+        assert_eq!(
+            reachable_host(ip("::ffff:127.0.0.1"), "10.77.0.1"),
+            Some("10.77.0.1")
+        );
+        // Other hosts keep their own address; a server on loopback has nothing better.
+        assert_eq!(reachable_host(ip("10.77.0.5"), "10.77.0.1"), None);
+        assert_eq!(reachable_host(ip("127.0.0.1"), "127.0.0.1"), None);
+        assert_eq!(reachable_host(ip("127.0.0.1"), "0.0.0.0"), None);
+        // A host name is not an address this server can vouch for.
+        assert_eq!(reachable_host(ip("127.0.0.1"), "lab-server"), None);
+    }
 }

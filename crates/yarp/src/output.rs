@@ -112,6 +112,10 @@ impl OutputPort {
             payload,
         });
         let st = self.handle.core.state.lock().expect("state lock");
+        // A browser gets the newest message only (its queue holds one): no warning.
+        for h in &st.http_readers {
+            h.queue.push(m.clone());
+        }
         for o in &st.outputs {
             if o.queue.push(m.clone()) {
                 tracing::warn!(
@@ -129,17 +133,34 @@ impl OutputPort {
         self.stamp.lock().expect("stamp lock").clone()
     }
 
-    /// Whether any reader is connected (one lock, no allocation: cheap enough to ask per write,
-    /// so a writer can skip making a message nobody reads).
+    /// Whether any reader is connected, a browser reading the image stream included (one lock,
+    /// no allocation: cheap enough to ask per write, so a writer can skip making a message
+    /// nobody reads).
     pub fn has_readers(&self) -> bool {
-        !self
-            .handle
+        let st = self.handle.core.state.lock().expect("state lock");
+        !st.outputs.is_empty() || !st.http_readers.is_empty()
+    }
+
+    /// Browsers reading the image stream (`GET /?action=stream`) now.
+    pub fn http_readers(&self) -> usize {
+        self.handle
             .core
             .state
             .lock()
             .expect("state lock")
-            .outputs
-            .is_empty()
+            .http_readers
+            .len()
+    }
+
+    /// Lets browsers see the images this port writes: `GET /?action=stream` on the port streams
+    /// each message through `encoder` (payload bytes in, JPEG out) as MJPEG ([`crate::http`]).
+    pub fn set_http_image_encoder(&self, encoder: crate::http::ImageEncoder) {
+        self.handle.core.http.lock().expect("http lock").encoder = Some(encoder);
+    }
+
+    /// Answers browsers' requests with the owner's pages first ([`crate::http::HttpHandler`]).
+    pub fn set_http_handler(&self, handler: crate::http::HttpHandler) {
+        self.handle.core.set_http_handler(handler);
     }
 
     /// The current readers and their counters.

@@ -63,6 +63,12 @@ impl RpcServer {
         })
     }
 
+    /// Answers browsers' requests with the owner's pages first ([`crate::http::HttpHandler`]);
+    /// what it leaves is the port's index page ([`crate::http`]).
+    pub fn set_http_handler(&self, handler: crate::http::HttpHandler) {
+        self.handle.core.set_http_handler(handler);
+    }
+
     /// The port's name.
     pub fn name(&self) -> &str {
         &self.handle.core.name

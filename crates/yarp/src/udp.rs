@@ -1,6 +1,7 @@
 //! The udp carrier's sockets (`docs/yarp-protocol.md` §2.11). The handshake is tcp's, on a
 //! [`Connection`]: the receiver opens a UDP socket and answers with its port, the sender closes
-//! the TCP connection and sends every message as datagrams. The framing and the strict
+//! the TCP connection and sends every message as datagrams. mcast's receiving end is the same
+//! socket joined to the group its writer named in the header ([`UdpInput::join`]). The framing and the strict
 //! reassembly are [`yarp_proto::datagram`]; this file only moves datagrams, and counts.
 //!
 //! Datagrams are lost when the receiver's socket buffer overflows (a burst of large images):
@@ -11,12 +12,13 @@
 
 use crate::connection::{Connection, ConnectionError};
 use bytes::Bytes;
-use std::net::{IpAddr, SocketAddr};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::atomic::{AtomicU64, Ordering};
 use tokio::net::UdpSocket;
 use yarp_proto::carrier::{encode_index, Limits};
 use yarp_proto::command::PortCommand;
 use yarp_proto::datagram::{encode_datagrams, DropReason, Pushed, Reassembler, MAX_DATAGRAM};
+use yarp_proto::mcast::McastGroup;
 
 /// Receive buffer each udp input asks for: 8 MiB, about 36 images of 320×240 rgb in flight.
 pub const RECV_BUFFER: usize = 8 * 1024 * 1024;
@@ -155,17 +157,45 @@ impl UdpInput {
     /// port) that takes datagrams from `writer`'s host.
     pub(crate) fn open(local: IpAddr, writer: IpAddr, limits: Limits) -> std::io::Result<UdpInput> {
         let socket = socket(SocketAddr::new(local, 0), RECV_BUFFER, 0)?;
+        Ok(UdpInput::from_socket(socket, writer, limits))
+    }
+
+    /// Joins `group` on the interface at `iface` (the address the writer's TCP connection
+    /// reached) and takes its datagrams from `writer`'s host. The socket shares the group's
+    /// port with other readers on this host, as YARP's do; closing it leaves the group.
+    pub(crate) fn join(
+        group: McastGroup,
+        iface: Ipv4Addr,
+        writer: IpAddr,
+        limits: Limits,
+    ) -> std::io::Result<UdpInput> {
+        let s = socket2::Socket::new(
+            socket2::Domain::IPV4,
+            socket2::Type::DGRAM,
+            Some(socket2::Protocol::UDP),
+        )?;
+        s.set_reuse_address(true)?;
+        let _ = s.set_recv_buffer_size(RECV_BUFFER);
+        s.set_nonblocking(true)?;
+        // Bound to the group itself, so datagrams of other groups on the same port stay out.
+        s.bind(&SocketAddr::new(group.addr.into(), group.port).into())?;
+        s.join_multicast_v4(&group.addr, &iface)?;
+        let socket = UdpSocket::from_std(s.into())?;
+        Ok(UdpInput::from_socket(socket, writer, limits))
+    }
+
+    fn from_socket(socket: UdpSocket, writer: IpAddr, limits: Limits) -> UdpInput {
         let granted = socket2::SockRef::from(&socket)
             .recv_buffer_size()
             .unwrap_or(0)
             / 2;
-        Ok(UdpInput {
+        UdpInput {
             socket,
             writer,
             reassembler: Reassembler::new(limits),
             buf: vec![0; 65_536],
             granted,
-        })
+        }
     }
 
     /// The UDP port the writer is to send to.

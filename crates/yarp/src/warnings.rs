@@ -6,7 +6,8 @@
 //! [`PeerWarnings`] wraps it for the tokio layer and writes the `tracing` lines.
 
 use std::collections::HashMap;
-use std::net::{IpAddr, Ipv4Addr};
+use std::hash::Hash;
+use std::net::IpAddr;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -41,31 +42,30 @@ struct Slot {
     suppressed: u64,
 }
 
-/// Decides, per peer address and kind of fault, which warnings are logged: the first
-/// `burst` in each `window`, then only counted; the count is reported with the next one
-/// logged. At most `max_keys` pairs are remembered (expired ones are forgotten first), so
-/// many peers cannot grow it without bound.
+/// Decides, per peer and kind of fault, which warnings are logged: the first `burst` in each
+/// `window`, then only counted; the count is reported with the next one logged. At most
+/// `max_keys` pairs are remembered (expired ones are forgotten first; past that the other
+/// peers share one slot), so many peers cannot grow it without bound. A peer is its address
+/// for the ports and the name server; anything hashable (a sender's port name) elsewhere.
 #[derive(Clone, Debug)]
-pub struct WarnLimiter {
+pub struct WarnLimiter<K = IpAddr> {
     window: Duration,
     burst: u32,
     max_keys: usize,
-    slots: HashMap<(IpAddr, &'static str), Slot>,
+    /// `None`: the slot the peers past `max_keys` share.
+    slots: HashMap<(Option<K>, &'static str), Slot>,
 }
 
-impl Default for WarnLimiter {
+impl<K: Eq + Hash> Default for WarnLimiter<K> {
     fn default() -> Self {
         WarnLimiter::new(DEFAULT_WINDOW, DEFAULT_BURST, DEFAULT_MAX_KEYS)
     }
 }
 
-/// The address the peers past [`WarnLimiter`]'s key limit share.
-const OTHERS: IpAddr = IpAddr::V4(Ipv4Addr::UNSPECIFIED);
-
-impl WarnLimiter {
+impl<K: Eq + Hash> WarnLimiter<K> {
     /// A limiter logging `burst` warnings per peer and kind in each `window`, remembering at
     /// most `max_keys` (peer, kind) pairs.
-    pub fn new(window: Duration, burst: u32, max_keys: usize) -> WarnLimiter {
+    pub fn new(window: Duration, burst: u32, max_keys: usize) -> WarnLimiter<K> {
         WarnLimiter {
             window,
             burst: burst.max(1),
@@ -74,15 +74,21 @@ impl WarnLimiter {
         }
     }
 
+    /// A limiter that logs each peer and kind once for its whole life (a window that never
+    /// ends), remembering at most `max_keys` of them.
+    pub fn once_each(max_keys: usize) -> WarnLimiter<K> {
+        WarnLimiter::new(Duration::MAX, 1, max_keys)
+    }
+
     /// Decides about one warning of `kind` from `peer` at `now`.
-    pub fn check(&mut self, peer: IpAddr, kind: &'static str, now: Instant) -> Verdict {
-        let mut key = (peer, kind);
+    pub fn check(&mut self, peer: K, kind: &'static str, now: Instant) -> Verdict {
+        let mut key = (Some(peer), kind);
         if !self.slots.contains_key(&key) && self.slots.len() >= self.max_keys {
             let window = self.window;
             self.slots
                 .retain(|_, s| now.saturating_duration_since(s.window_start) < window);
             if self.slots.len() >= self.max_keys {
-                key = (OTHERS, kind);
+                key = (None, kind);
             }
         }
         let slot = self.slots.entry(key).or_insert(Slot {
@@ -164,7 +170,7 @@ mod tests {
     use super::*;
 
     fn ip(k: u8) -> IpAddr {
-        IpAddr::V4(Ipv4Addr::new(10, 0, 0, k))
+        IpAddr::V4(std::net::Ipv4Addr::new(10, 0, 0, k))
     }
 
     #[test]
@@ -200,6 +206,31 @@ mod tests {
                 last: false
             }
         );
+    }
+
+    #[test]
+    fn once_each_logs_every_sender_once_for_ever_and_stays_bounded() {
+        let mut l = WarnLimiter::<String>::once_each(3);
+        let t0 = Instant::now();
+        let years = t0 + Duration::from_secs(100 * 365 * 86_400);
+        for t in [t0, years] {
+            let logged: Vec<bool> = ["/a", "/b", "/a", "/c", "/d", "/e"]
+                .iter()
+                .map(|s| {
+                    matches!(
+                        l.check(s.to_string(), "undecodable", t),
+                        Verdict::Log { .. }
+                    )
+                })
+                .collect();
+            if t == t0 {
+                // /a, /b, /c each once; /d and /e past the limit share one line.
+                assert_eq!(logged, [true, true, false, true, true, false]);
+            } else {
+                assert_eq!(logged, [false; 6], "the window never ends");
+            }
+        }
+        assert!(l.tracked() <= 4);
     }
 
     #[test]

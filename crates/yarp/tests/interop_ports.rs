@@ -7,25 +7,18 @@
 
 mod common;
 
-use common::real_yarp::{
-    close_stdin, runtime, send_line, wait_registered, world, Lines, YarpWorld,
-};
+use common::image_peer::{fifo, peer, peer_rgb};
+
+use common::real_yarp::{close_stdin, runtime, send_line, wait_registered, world, Lines};
 use std::time::{Duration, Instant};
 use yarp::input::InputPort;
 use yarp::output::OutputPort;
-use yarp::port::{InputPolicy, PortOptions};
+use yarp::port::PortOptions;
 use yarp::rpc::{RpcClient, RpcServer};
 use yarp_proto::bottle::{Bottle, Value, Vocab};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
 use yarp_proto::stamp::Stamp;
-
-fn fifo() -> PortOptions {
-    PortOptions {
-        input_policy: InputPolicy::Fifo { bound: 64 },
-        ..PortOptions::default()
-    }
-}
 
 const CARRIERS: [(&str, Carrier); 4] = [
     ("tcp", Carrier::Tcp),
@@ -141,25 +134,6 @@ fn our_writer_reaches_yarp_read_with_envelopes_over_every_carrier() {
         assert!(out.contains("Removed connection"), "{name}: {out}");
     }
     rt.block_on(writer.close()).unwrap();
-}
-
-/// Pixel (x, y) of rgb image k, as tests/peers/yarp_image_peer.py draws it.
-fn peer_rgb(x: u32, y: u32, k: u32) -> [u8; 3] {
-    [
-        ((x + k) % 256) as u8,
-        (y % 256) as u8,
-        ((x * y + k) % 256) as u8,
-    ]
-}
-
-fn peer(w: &mut YarpWorld, args: &[&str]) -> usize {
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/peers/yarp_image_peer.py"
-    );
-    let mut full = vec![script];
-    full.extend_from_slice(args);
-    w.spawn("python", &full)
 }
 
 #[test]

@@ -8,56 +8,18 @@
 
 mod common;
 
-use common::real_yarp::{runtime, send_line, wait_registered, world, Lines, YarpWorld};
-use std::time::{Duration, Instant};
+use common::image_peer::{eventually, fifo, peer, peer_rgb, WAIT};
+
+use common::real_yarp::{runtime, send_line, wait_registered, world, Lines};
+use std::time::Duration;
 use yarp::input::InputPort;
 use yarp::output::OutputPort;
-use yarp::port::{InputPolicy, PortOptions};
+use yarp::port::PortOptions;
 use yarp::remote::admin_call;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
 use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
 use yarp_proto::stamp::Stamp;
-
-const WAIT: Duration = Duration::from_secs(10);
-
-/// Waits (bounded) until `f` holds; false if it never did.
-fn eventually(mut f: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + WAIT;
-    while Instant::now() < deadline {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    f()
-}
-
-fn fifo() -> PortOptions {
-    PortOptions {
-        input_policy: InputPolicy::Fifo { bound: 64 },
-        ..PortOptions::default()
-    }
-}
-
-/// Pixel (x, y) of rgb image k, as tests/peers/yarp_image_peer.py draws it.
-fn peer_rgb(x: u32, y: u32, k: u32) -> [u8; 3] {
-    [
-        ((x + k) % 256) as u8,
-        (y % 256) as u8,
-        ((x * y + k) % 256) as u8,
-    ]
-}
-
-fn peer(w: &mut YarpWorld, args: &[&str]) -> usize {
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/peers/yarp_image_peer.py"
-    );
-    let mut full = vec![script];
-    full.extend_from_slice(args);
-    w.spawn("python", &full)
-}
 
 #[test]
 fn yarp_write_reaches_our_reader_over_udp() {

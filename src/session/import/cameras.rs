@@ -459,41 +459,52 @@ pub fn parse_participant_log(dir: &Path) -> Result<FrameTimes, ImportError> {
         let file = f.iter().position(|t| has_image_extension(t));
         let is_dumper = *dumper_form.get_or_insert(file.is_some());
         if is_dumper {
-            let Some(k) = file else {
-                return Err(err(
-                    "no image file name (the lines above name one)".to_string()
-                ));
-            };
-            if f[0].parse::<i64>().is_err() {
-                return Err(err(format!("field 1 {:?} is not a sequence number", f[0])));
-            }
-            let t = f
-                .get(1)
-                .filter(|_| k > 1)
-                .and_then(|s| parse_time(s))
-                .ok_or_else(|| {
-                    err(format!(
-                        "field 2 {:?} is not a time",
-                        f.get(1).copied().unwrap_or("")
-                    ))
-                })?;
-            let n = frame_number(f[k])
-                .ok_or_else(|| err(format!("image file {:?} has no frame number", f[k])))?;
+            let (n, t, k) = dumper_line(&f, file).map_err(err)?;
             insert(n, t, line, Some(f[k]))?;
         } else {
-            let t =
-                parse_time(f[0]).ok_or_else(|| err(format!("field 1 {:?} is not a time", f[0])))?;
-            let n = match f.get(1) {
-                Some(s) => s
-                    .parse::<u64>()
-                    .map_err(|_| err(format!("field 2 {s:?} is not a frame number")))?,
-                None => index,
-            };
+            let (n, t) = numbers_line(&f, index).map_err(err)?;
             insert(n, t, line, None)?;
         }
         index += 1;
     }
     Ok(out)
+}
+
+/// A `data.log` line in the dumper's form (`SEQ TIME … 00000583.jpg …`, the image file name
+/// at field `file`): its frame number, time and file field; or what is wrong with it.
+fn dumper_line(f: &[&str], file: Option<usize>) -> Result<(u64, f64, usize), String> {
+    let Some(k) = file else {
+        return Err("no image file name (the lines above name one)".to_string());
+    };
+    if f[0].parse::<i64>().is_err() {
+        return Err(format!("field 1 {:?} is not a sequence number", f[0]));
+    }
+    let t = f
+        .get(1)
+        .filter(|_| k > 1)
+        .and_then(|s| parse_time(s))
+        .ok_or_else(|| {
+            format!(
+                "field 2 {:?} is not a time",
+                f.get(1).copied().unwrap_or("")
+            )
+        })?;
+    let n =
+        frame_number(f[k]).ok_or_else(|| format!("image file {:?} has no frame number", f[k]))?;
+    Ok((n, t, k))
+}
+
+/// A `data.log` line of numbers only (the time, then the frame number or none, when it is the
+/// line's `index`): its frame number and time; or what is wrong with it.
+fn numbers_line(f: &[&str], index: u64) -> Result<(u64, f64), String> {
+    let t = parse_time(f[0]).ok_or_else(|| format!("field 1 {:?} is not a time", f[0]))?;
+    let n = match f.get(1) {
+        Some(s) => s
+            .parse::<u64>()
+            .map_err(|_| format!("field 2 {s:?} is not a frame number"))?,
+        None => index,
+    };
+    Ok((n, t))
 }
 
 /// The number in a frame file's name (`00000583.jpg` → 583).
@@ -576,51 +587,62 @@ pub fn read_trial_folder(
             .map(|(file, s)| TimedFrame { file, time: s.time })
             .collect()
     } else {
-        let log_path = participant.join("data.log");
-        if !log_path.is_file() {
-            return Err(ImportError::Layout {
-                path: dir.to_path_buf(),
-                detail: format!(
-                    "no data.txt here and no {}: the frames cannot be timed",
-                    log_path.display()
-                ),
-            });
-        }
-        if log.is_none() {
-            *log = Some(parse_participant_log(participant)?);
-        }
-        let times = log.as_ref().expect("just filled");
-        let mut out = Vec::with_capacity(frames.len());
-        for file in frames {
-            let n = frame_number(name_of(&file)).ok_or_else(|| ImportError::Layout {
-                path: file.clone(),
-                detail: "no data.txt in its folder and no frame number in its name to look \
-                         up in the participant's data.log"
-                    .into(),
-            })?;
-            let &(time, _) = times.get(&n).ok_or_else(|| ImportError::Layout {
-                path: file.clone(),
-                detail: format!("frame {n} has no stamp in {}", log_path.display()),
-            })?;
-            if let Some(prev) = out.last() {
-                let prev: &TimedFrame = prev;
-                if time < prev.time {
-                    return Err(ImportError::Layout {
-                        path: file.clone(),
-                        detail: format!(
-                            "its stamp {time} in {} goes back from {} of {}",
-                            log_path.display(),
-                            prev.time,
-                            prev.file.display()
-                        ),
-                    });
-                }
-            }
-            out.push(TimedFrame { file, time });
-        }
-        out
+        time_by_participant_log(dir, participant, log, frames)?
     };
     Ok(Some(timed))
+}
+
+/// Times a trial folder's frames by the participant's `data.log` (looked up by the number in
+/// each frame's name; `log` is filled on first use).
+fn time_by_participant_log(
+    dir: &Path,
+    participant: &Path,
+    log: &mut Option<FrameTimes>,
+    frames: Vec<PathBuf>,
+) -> Result<Vec<TimedFrame>, ImportError> {
+    let log_path = participant.join("data.log");
+    if !log_path.is_file() {
+        return Err(ImportError::Layout {
+            path: dir.to_path_buf(),
+            detail: format!(
+                "no data.txt here and no {}: the frames cannot be timed",
+                log_path.display()
+            ),
+        });
+    }
+    if log.is_none() {
+        *log = Some(parse_participant_log(participant)?);
+    }
+    let times = log.as_ref().expect("just filled");
+    let mut out = Vec::with_capacity(frames.len());
+    for file in frames {
+        let n = frame_number(name_of(&file)).ok_or_else(|| ImportError::Layout {
+            path: file.clone(),
+            detail: "no data.txt in its folder and no frame number in its name to look \
+                     up in the participant's data.log"
+                .into(),
+        })?;
+        let &(time, _) = times.get(&n).ok_or_else(|| ImportError::Layout {
+            path: file.clone(),
+            detail: format!("frame {n} has no stamp in {}", log_path.display()),
+        })?;
+        if let Some(prev) = out.last() {
+            let prev: &TimedFrame = prev;
+            if time < prev.time {
+                return Err(ImportError::Layout {
+                    path: file.clone(),
+                    detail: format!(
+                        "its stamp {time} in {} goes back from {} of {}",
+                        log_path.display(),
+                        prev.time,
+                        prev.file.display()
+                    ),
+                });
+            }
+        }
+        out.push(TimedFrame { file, time });
+    }
+    Ok(out)
 }
 
 /// Checks that `file` starts like a JPEG (the SOI marker), without decoding it.
@@ -682,11 +704,26 @@ pub fn write_trial_frames(
             });
         }
     }
-    let Some((_, first_frames)) = parts.first() else {
+    if parts.is_empty() {
         return Ok(None);
-    };
-    // Everything is checked before the folder is written: the frames' order across trials, the
-    // image size and pixel code (from each trial's first frame), each file's JPEG signature.
+    }
+    let ids = (camera, subject);
+    let code = check_trial_frames(&parts, mocap, participant, ids, warnings)?;
+    let count = write_frames(target, &port, &parts, code)?;
+    Ok(Some((count, port)))
+}
+
+/// Checks everything before the folder is written: the frames' order across trials, the image
+/// size (from each trial's first frame), each file's JPEG signature; warns about trials whose
+/// frames do not overlap their MoCap span. The pixel code to write.
+fn check_trial_frames(
+    parts: &[(u32, Vec<TimedFrame>)],
+    mocap: &BTreeMap<u32, (f64, f64)>,
+    participant: &Path,
+    (camera, subject): (u32, u32),
+    warnings: &mut Vec<ImportWarning>,
+) -> Result<PixelCode, ImportError> {
+    let first_frames = &parts[0].1;
     let probe = dumper::load_image_file(&first_frames[0].file)?;
     let size = (probe.width, probe.height);
     let code = if probe.code == PixelCode::MONO {
@@ -695,7 +732,7 @@ pub fn write_trial_frames(
         PixelCode::RGB
     };
     let mut prev: Option<&TimedFrame> = None;
-    for (trial, frames) in &parts {
+    for (trial, frames) in parts {
         let img = dumper::load_image_file(&frames[0].file)?;
         if (img.width, img.height) != size {
             return Err(ImportError::Layout {
@@ -743,6 +780,16 @@ pub fn write_trial_frames(
             });
         }
     }
+    Ok(code)
+}
+
+/// Writes the checked frames into `target` as an `image_jpg` dumper folder; the frame count.
+fn write_frames(
+    target: &Path,
+    port: &str,
+    parts: &[(u32, Vec<TimedFrame>)],
+    code: PixelCode,
+) -> Result<usize, ImportError> {
     let mut w = DumpWriter::create_at(
         target,
         DumpOptions {
@@ -752,20 +799,23 @@ pub fn write_trial_frames(
             overwrite: true,
         },
     )?;
-    let t0 = first_frames[0].time;
-    let t1 = prev.map_or(t0, |p| p.time);
-    w.connection(t0, &port, true)?;
+    let t0 = parts[0].1[0].time;
+    let t1 = parts
+        .last()
+        .and_then(|(_, frames)| frames.last())
+        .map_or(t0, |p| p.time);
+    w.connection(t0, port, true)?;
     let mut count = 0usize;
-    for (_, frames) in &parts {
+    for (_, frames) in parts {
         for f in frames {
             let seq = i32::try_from(count).unwrap_or(i32::MAX);
             w.copy_image_file(Some(Stamp::new(seq, f.time)), f.time, &f.file, code)?;
             count += 1;
         }
     }
-    w.connection(t1, &port, false)?;
+    w.connection(t1, port, false)?;
     w.finish()?;
-    Ok(Some((count, port)))
+    Ok(count)
 }
 
 #[cfg(test)]

@@ -102,9 +102,7 @@ pub use self::mocap_csv::{expected_header, find_mocap_files, parse_mocap_csv, Mo
 pub use super::format::CameraLayout;
 
 use super::dumper::{DumpError, DumpOptions, DumpType, DumpWriter};
-use super::format::{
-    SessionError, SessionFile, Source, StreamEntry, StreamKind, TrialEntry, FORMAT_VERSION,
-};
+use super::format::{SessionError, SessionFile, Source, StreamEntry, StreamKind, FORMAT_VERSION};
 use crate::experiment::markers::MarkerLayout;
 use crate::experiment::ports::{KEYS_PORT, MOCAP_PORT};
 use crate::experiment::protocol::{Protocol, ProtocolError, Trial};
@@ -471,34 +469,7 @@ pub fn import(plan: &ImportPlan) -> Result<ImportSummary, ImportError> {
         )?),
         None => None,
     };
-    let mut rows: BTreeMap<u32, Vec<(Trial, PathBuf)>> = BTreeMap::new();
-    for (&s, files) in &subjects {
-        let mut v = Vec::new();
-        for (&n, path) in files {
-            let Some(t) = protocol.trials.iter().find(|t| t.trial == n) else {
-                return Err(ImportError::Layout {
-                    path: path.clone(),
-                    detail: format!("trial {n} is not in the trial table {trials_name}"),
-                });
-            };
-            v.push((t.clone(), path.clone()));
-        }
-        rows.insert(s, v);
-        let dir = subject_dir(&plan.out, s);
-        if dir.join(super::format::FILE_NAME).exists() {
-            return Err(ImportError::Layout {
-                path: dir,
-                detail: "already holds a session; choose another --out".into(),
-            });
-        }
-        if dir.exists() {
-            return Err(ImportError::Layout {
-                path: dir,
-                detail: "exists but is not a finished session; remove it or choose another --out"
-                    .into(),
-            });
-        }
-    }
+    let rows = subject_rows(plan, &protocol, &trials_name, &subjects)?;
     if let Some(index) = &cameras {
         for (s, folders) in &index.folders {
             if !subjects.contains_key(s) {
@@ -557,6 +528,46 @@ pub fn import(plan: &ImportPlan) -> Result<ImportSummary, ImportError> {
     })
 }
 
+/// Each subject's trials with their rows of the trial table; refused when a trial is not in the
+/// table or the subject's session folder exists already.
+#[allow(clippy::type_complexity)] // subject → (trial row, MoCap file), as import_subject takes
+fn subject_rows(
+    plan: &ImportPlan,
+    protocol: &Protocol,
+    trials_name: &str,
+    subjects: &BTreeMap<u32, BTreeMap<u32, PathBuf>>,
+) -> Result<BTreeMap<u32, Vec<(Trial, PathBuf)>>, ImportError> {
+    let mut rows: BTreeMap<u32, Vec<(Trial, PathBuf)>> = BTreeMap::new();
+    for (&s, files) in subjects {
+        let mut v = Vec::new();
+        for (&n, path) in files {
+            let Some(t) = protocol.trials.iter().find(|t| t.trial == n) else {
+                return Err(ImportError::Layout {
+                    path: path.clone(),
+                    detail: format!("trial {n} is not in the trial table {trials_name}"),
+                });
+            };
+            v.push((t.clone(), path.clone()));
+        }
+        rows.insert(s, v);
+        let dir = subject_dir(&plan.out, s);
+        if dir.join(super::format::FILE_NAME).exists() {
+            return Err(ImportError::Layout {
+                path: dir,
+                detail: "already holds a session; choose another --out".into(),
+            });
+        }
+        if dir.exists() {
+            return Err(ImportError::Layout {
+                path: dir,
+                detail: "exists but is not a finished session; remove it or choose another --out"
+                    .into(),
+            });
+        }
+    }
+    Ok(rows)
+}
+
 fn subject_dir(out: &Path, subject: u32) -> PathBuf {
     out.join(format!("subject_{subject:02}"))
 }
@@ -570,6 +581,55 @@ fn import_subject(
     warnings: &mut Vec<ImportWarning>,
 ) -> Result<ImportReport, ImportError> {
     fs::create_dir_all(dir).map_err(io(dir))?;
+    let (spans, frames, end) = write_mocap(dir, subject, files, warnings)?;
+    write_keys(dir, &spans, end)?;
+    let mut streams = vec![
+        StreamEntry {
+            port: MOCAP_PORT.into(),
+            folder: "mocap".into(),
+            kind: StreamKind::Mocap,
+            layout: Some(MarkerLayout::XyzVisible),
+            rate_hz: Some(crate::experiment::ports::MOCAP_RATE_HZ),
+        },
+        StreamEntry {
+            port: KEYS_PORT.into(),
+            folder: "keys".into(),
+            kind: StreamKind::Keys,
+            layout: None,
+            rate_hz: None,
+        },
+    ];
+    let camera_frames = match cameras {
+        Some(index) => write_cameras(dir, subject, index, &spans, warnings, &mut streams)?,
+        None => BTreeMap::new(),
+    };
+    let file = SessionFile {
+        format: FORMAT_VERSION,
+        subject: Some(subject),
+        labels_known: true,
+        source: source.clone(),
+        streams,
+        trials: files.iter().map(|(t, _)| t.clone()).collect(),
+    };
+    file.write(dir)?;
+    Ok(ImportReport {
+        subject,
+        dir: dir.to_path_buf(),
+        trials: files.len(),
+        mocap_frames: frames,
+        camera_frames,
+    })
+}
+
+/// Writes the subject's MoCap dump from its trial files, trial by trial (so only one file's
+/// rows are in memory at a time); the time span of each trial, the frames written and the end.
+#[allow(clippy::type_complexity)] // a span per trial, a count and a time: named at the call
+fn write_mocap(
+    dir: &Path,
+    subject: u32,
+    files: &[(Trial, PathBuf)],
+    warnings: &mut Vec<ImportWarning>,
+) -> Result<(BTreeMap<u32, (f64, f64)>, usize, f64), ImportError> {
     let opts = DumpOptions {
         kind: DumpType::Bottle,
         tx_time: true,
@@ -624,8 +684,17 @@ fn import_subject(
     }
     mocap.connection(prev_end, MOCAP_PORT, false)?;
     mocap.finish()?;
+    Ok((spans, frames, prev_end))
+}
+
+/// Writes the key presses, reconstructed from the trials' spans: one at each trial's start and
+/// one at the end.
+fn write_keys(
+    dir: &Path,
+    spans: &BTreeMap<u32, (f64, f64)>,
+    prev_end: f64,
+) -> Result<(), ImportError> {
     let first_time = spans.values().next().map_or(prev_end, |s| s.0);
-    // Keys: reconstructed from the trial files.
     let mut keys = DumpWriter::create_at(
         &dir.join("keys"),
         DumpOptions {
@@ -645,101 +714,78 @@ fn import_subject(
     }
     keys.connection(prev_end, KEYS_PORT, false)?;
     keys.finish()?;
-    let mut streams = vec![
-        StreamEntry {
-            port: MOCAP_PORT.into(),
-            folder: "mocap".into(),
-            kind: StreamKind::Mocap,
-            layout: Some(MarkerLayout::XyzVisible),
-            rate_hz: Some(crate::experiment::ports::MOCAP_RATE_HZ),
-        },
-        StreamEntry {
-            port: KEYS_PORT.into(),
-            folder: "keys".into(),
-            kind: StreamKind::Keys,
+    Ok(())
+}
+
+/// Writes the subject's camera streams from the index, adding each to `streams`; the frames
+/// written per camera.
+fn write_cameras(
+    dir: &Path,
+    subject: u32,
+    index: &CameraIndex,
+    spans: &BTreeMap<u32, (f64, f64)>,
+    warnings: &mut Vec<ImportWarning>,
+    streams: &mut Vec<StreamEntry>,
+) -> Result<BTreeMap<u32, usize>, ImportError> {
+    let mut camera_frames = BTreeMap::new();
+    let empty = BTreeMap::new();
+    let mine = index.subjects.get(&subject).unwrap_or(&empty);
+    if index.layout == CameraLayout::SubjectFirst && !index.folders.contains_key(&subject) {
+        warnings.push(ImportWarning {
+            path: index.root.clone(),
+            kind: WarningKind::NoCameraSubject {
+                camera: None,
+                subject,
+            },
+        });
+    }
+    for &k in &index.cameras {
+        let (folder, default_port) = cameras::stream_names(k);
+        let target = dir.join(&folder);
+        let written = match mine.get(&k) {
+            None => {
+                // Subject-first: warned once per subject above (or when its folder was found).
+                let has_folder = index
+                    .folders
+                    .get(&subject)
+                    .is_some_and(|v| v.iter().any(|(c, _)| *c == Some(k)));
+                // (A folder without trial folders was warned about when it was found.)
+                if let Some(cdir) = index.camera_dirs.get(&k).filter(|_| !has_folder) {
+                    warnings.push(ImportWarning {
+                        path: cdir.clone(),
+                        kind: WarningKind::NoCameraSubject {
+                            camera: Some(k),
+                            subject,
+                        },
+                    });
+                }
+                None
+            }
+            Some(CameraSource::Dumps(folders)) => {
+                let (n, port) = cameras::merge_dumps(folders, &target)?;
+                Some((n, port.unwrap_or(default_port)))
+            }
+            Some(CameraSource::Trials { dir: pdir, trials }) => {
+                cameras::write_trial_frames(k, subject, pdir, trials, spans, &target, warnings)?
+            }
+        };
+        let Some((n, port)) = written else {
+            continue;
+        };
+        camera_frames.insert(k, n);
+        streams.push(StreamEntry {
+            port,
+            folder,
+            kind: if k == 0 {
+                StreamKind::Camera
+            } else {
+                StreamKind::Other
+            },
             layout: None,
             rate_hz: None,
-        },
-    ];
-    let mut camera_frames = BTreeMap::new();
-    if let Some(index) = cameras {
-        let empty = BTreeMap::new();
-        let mine = index.subjects.get(&subject).unwrap_or(&empty);
-        if index.layout == CameraLayout::SubjectFirst && !index.folders.contains_key(&subject) {
-            warnings.push(ImportWarning {
-                path: index.root.clone(),
-                kind: WarningKind::NoCameraSubject {
-                    camera: None,
-                    subject,
-                },
-            });
-        }
-        for &k in &index.cameras {
-            let (folder, default_port) = cameras::stream_names(k);
-            let target = dir.join(&folder);
-            let written = match mine.get(&k) {
-                None => {
-                    // Subject-first: warned once per subject above (or when its folder was found).
-                    let has_folder = index
-                        .folders
-                        .get(&subject)
-                        .is_some_and(|v| v.iter().any(|(c, _)| *c == Some(k)));
-                    // (A folder without trial folders was warned about when it was found.)
-                    if let Some(cdir) = index.camera_dirs.get(&k).filter(|_| !has_folder) {
-                        warnings.push(ImportWarning {
-                            path: cdir.clone(),
-                            kind: WarningKind::NoCameraSubject {
-                                camera: Some(k),
-                                subject,
-                            },
-                        });
-                    }
-                    None
-                }
-                Some(CameraSource::Dumps(folders)) => {
-                    let (n, port) = cameras::merge_dumps(folders, &target)?;
-                    Some((n, port.unwrap_or(default_port)))
-                }
-                Some(CameraSource::Trials { dir: pdir, trials }) => cameras::write_trial_frames(
-                    k, subject, pdir, trials, &spans, &target, warnings,
-                )?,
-            };
-            let Some((n, port)) = written else {
-                continue;
-            };
-            camera_frames.insert(k, n);
-            streams.push(StreamEntry {
-                port,
-                folder,
-                kind: if k == 0 {
-                    StreamKind::Camera
-                } else {
-                    StreamKind::Other
-                },
-                layout: None,
-                rate_hz: None,
-            });
-        }
+        });
     }
-    let file = SessionFile {
-        format: FORMAT_VERSION,
-        subject: Some(subject),
-        labels_known: true,
-        source: source.clone(),
-        streams,
-        trials: files
-            .iter()
-            .map(|(t, _)| TrialEntry::from_trial(t, None))
-            .collect(),
-    };
-    file.write(dir)?;
-    Ok(ImportReport {
-        subject,
-        dir: dir.to_path_buf(),
-        trials: files.len(),
-        mocap_frames: frames,
-        camera_frames,
-    })
+    Ok(camera_frames)
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 //! cap, the table of input and output connections, admin requests and the legacy text
 //! commands, and clean close.
 
+use super::http_unit::{HttpReader, HttpSettings};
 use super::input_unit::{serve, InputRecord};
 use super::output_unit::{close_unit, run_output, Link, OutputUnit};
 use super::queue::{Inbox, SendQueue};
@@ -51,6 +52,8 @@ pub(crate) enum HandlerThread {
 pub(crate) struct State {
     pub(crate) inputs: Vec<InputRecord>,
     pub(crate) outputs: Vec<OutputUnit>,
+    /// Browsers reading an output port's images (`GET /?action=stream`).
+    pub(crate) http_readers: Vec<HttpReader>,
 }
 
 pub(crate) struct Core {
@@ -66,6 +69,8 @@ pub(crate) struct Core {
     pub(crate) warnings: PeerWarnings,
     /// What the udp inputs received and lost.
     pub(crate) udp: crate::udp::UdpCounters,
+    /// What the port's owner installed for browsers: its pages, an image encoder.
+    pub(crate) http: Mutex<HttpSettings>,
 }
 
 /// The running machinery of a port: its core and its accept task.
@@ -132,6 +137,7 @@ impl PortHandle {
             shutdown,
             warnings: PeerWarnings::default(),
             udp: Default::default(),
+            http: Mutex::new(HttpSettings::default()),
         });
         let accept = tokio::spawn(accept_loop(core.clone(), listener));
         tracing::debug!(port = name, "active at tcp://{addr}/");
@@ -281,6 +287,11 @@ async fn accept_loop(core: Arc<Core>, listener: TcpListener) {
 }
 
 impl Core {
+    /// Installs the owner's handler for browsers' requests.
+    pub(crate) fn set_http_handler(&self, handler: crate::http::HttpHandler) {
+        self.http.lock().expect("http lock").handler = Some(handler);
+    }
+
     /// Records the sender of connection `id`; an older input from the same rooted source is
     /// dropped, as YARP replaces duplicate inputs.
     pub(crate) fn register_input(&self, id: u64, from: &str, carrier: Carrier) {

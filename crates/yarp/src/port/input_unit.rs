@@ -3,7 +3,7 @@
 //! ack, and the text commands a person types over `telnet`.
 
 use super::core::{Core, HandlerThread, Role, RpcHandler};
-use crate::connection::{Connection, ConnectionError, Incoming};
+use crate::connection::{Accepted, Connection, ConnectionError, Incoming};
 use crate::message::Delivery;
 use crate::remote::RouteError;
 use crate::udp::{drop_warning, Received, UdpInput};
@@ -16,6 +16,7 @@ use yarp_proto::admin;
 use yarp_proto::bottle::Bottle;
 use yarp_proto::carrier::Carrier;
 use yarp_proto::command::PortCommand;
+use yarp_proto::mcast::{Debayer, SenderSpec};
 use yarp_proto::stamp::Stamp;
 
 /// A connection from another port into this one.
@@ -39,7 +40,7 @@ q   close this connection\r\n";
 
 /// Serves one accepted connection until it closes or misbehaves.
 pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, id: u64) {
-    let mut conn = match Connection::accept(
+    let mut conn = match Connection::accept_any(
         stream,
         core.addr.port(),
         core.opts.limits,
@@ -47,7 +48,10 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
     )
     .await
     {
-        Ok(c) => c,
+        Ok(Accepted::Yarp(c)) => *c,
+        Ok(Accepted::Http { stream, head }) => {
+            return super::http_unit::serve_http(core, stream, head, peer, id).await;
+        }
         Err(ConnectionError::Closed) => return, // a probe (`yarp exists`, `yarp clean`)
         Err(e) => {
             core.warnings.warn(
@@ -56,7 +60,7 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
                 e.kind(),
                 &format!(
                     "refusing connection from {peer}: {e}; the port keeps serving the others \
-                     (check that {peer} speaks YARP: tcp, fast_tcp, text or udp carrier)"
+                     (check that {peer} speaks YARP: tcp, fast_tcp, text, udp or mcast carrier, or http)"
                 ),
             );
             return;
@@ -65,8 +69,10 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
     let source = conn.sender_port().to_string();
     let carrier = conn.carrier();
     core.register_input(id, &source, carrier);
-    if carrier == Carrier::Udp {
-        return serve_udp(&core, conn, &source, peer).await;
+    match carrier {
+        Carrier::Udp => return serve_udp(&core, conn, &source, peer).await,
+        Carrier::Mcast => return serve_mcast(&core, conn, &source, peer).await,
+        _ => {}
     }
     if source.starts_with('/') {
         tracing::debug!(port = %core.name, "receiving input from {source} using {carrier}");
@@ -112,26 +118,14 @@ pub(crate) async fn serve(core: Arc<Core>, stream: TcpStream, peer: SocketAddr, 
 }
 
 /// Serves a udp input: opens its UDP socket, answers the header with its port (which closes
-/// the TCP connection), then delivers messages until the input is removed (admin `[del]`, or
-/// `~SOURCE` out of band, as YARP disconnects a connectionless input) or the writer sends `q`.
-/// A lost message is counted and warned about (rate-limited) and the connection carries on.
+/// the TCP connection), then delivers its datagrams ([`serve_datagrams`]).
 async fn serve_udp(core: &Arc<Core>, conn: Connection, source: &str, peer: SocketAddr) {
-    let refuse = |e: &dyn std::fmt::Display| {
-        core.warnings.warn(
-            &core.name,
-            peer.ip(),
-            "udp",
-            &format!(
-                "refusing udp connection from {source} ({peer}): {e}; the port keeps serving \
-                 the others (connect with tcp if udp cannot work here)"
-            ),
-        );
-    };
+    let refuse = |e: &dyn std::fmt::Display| refuse_datagrams(core, Carrier::Udp, source, peer, e);
     let local = match conn.local_addr() {
         Ok(a) => a.ip(),
         Err(e) => return refuse(&e),
     };
-    let mut input = match UdpInput::open(local, peer.ip(), core.opts.limits) {
+    let input = match UdpInput::open(local, peer.ip(), core.opts.limits) {
         Ok(i) => i,
         Err(e) => return refuse(&e),
     };
@@ -142,20 +136,83 @@ async fn serve_udp(core: &Arc<Core>, conn: Connection, source: &str, peer: Socke
     if let Err(e) = answered {
         return refuse(&e);
     }
-    tracing::debug!(port = %core.name, "receiving input from {source} using udp");
+    serve_datagrams(core, input, Carrier::Udp, None, source, peer).await;
+}
+
+/// Serves an mcast input: joins the group the writer named on the interface its TCP
+/// connection reached (as YARP's `DgramTwoWayStream::join`), closes that connection, then
+/// delivers the group's datagrams ([`serve_datagrams`]). A `(recv …)` modifier in the sender
+/// name is read here: `(recv bayer)` travels with each message for the port's owner to apply;
+/// any other is refused, naming it.
+async fn serve_mcast(core: &Arc<Core>, conn: Connection, source: &str, peer: SocketAddr) {
+    let refuse =
+        |e: &dyn std::fmt::Display| refuse_datagrams(core, Carrier::Mcast, source, peer, e);
+    let debayer = match SenderSpec::parse(conn.sender()).and_then(|s| s.recv()) {
+        Ok(d) => d,
+        Err(e) => return refuse(&e),
+    };
+    let (group, local) = match (conn.mcast_group(), conn.local_addr()) {
+        (Some(g), Ok(SocketAddr::V4(local))) => (g, *local.ip()),
+        (None, _) => return refuse(&"no mcast header"),
+        (_, Ok(local)) => return refuse(&format!("mcast needs IPv4, reached at {local}")),
+        (_, Err(e)) => return refuse(&e),
+    };
+    let input = match UdpInput::join(group, local, peer.ip(), core.opts.limits) {
+        Ok(i) => i,
+        Err(e) => return refuse(&format!("cannot join {group} on {local}: {e}")),
+    };
+    conn.shutdown().await;
+    tracing::debug!(port = %core.name, "joined {group} on {local} for {source}");
+    serve_datagrams(core, input, Carrier::Mcast, debayer, source, peer).await;
+}
+
+fn refuse_datagrams(
+    core: &Core,
+    carrier: Carrier,
+    source: &str,
+    peer: SocketAddr,
+    e: &dyn std::fmt::Display,
+) {
+    core.warnings.warn(
+        &core.name,
+        peer.ip(),
+        carrier.name(),
+        &format!(
+            "refusing {carrier} connection from {source} ({peer}): {e}; the port keeps serving \
+             the others (connect with tcp if {carrier} cannot work here)"
+        ),
+    );
+}
+
+/// Delivers a connectionless input's messages until the input is removed (admin `[del]`, or
+/// `~SOURCE` out of band, as YARP disconnects a connectionless input) or the writer sends `q`.
+/// A lost message is counted and warned about (rate-limited) and the connection carries on.
+async fn serve_datagrams(
+    core: &Arc<Core>,
+    mut input: UdpInput,
+    carrier: Carrier,
+    debayer: Option<Debayer>,
+    source: &str,
+    peer: SocketAddr,
+) {
+    tracing::debug!(port = %core.name, "receiving input from {source} using {carrier}");
     loop {
         match input.next(&core.udp).await {
             Ok(Received::Message(m)) => match m.command {
                 PortCommand::Data { envelope, .. } => {
-                    // No replies and no acks on udp: the answer is dropped.
-                    if let Err(e) = data_answer(core, Carrier::Udp, source, envelope, m.body).await
-                    {
-                        tracing::debug!(port = %core.name, "udp message from {source}: {e}");
+                    // No replies and no acks without a connection: the answer is dropped.
+                    let sent = Sent {
+                        carrier,
+                        source,
+                        debayer,
+                    };
+                    if let Err(e) = data_answer(core, sent, envelope, m.body).await {
+                        tracing::debug!(port = %core.name, "{carrier} message from {source}: {e}");
                     }
                 }
                 PortCommand::Quit => break,
                 other => {
-                    tracing::debug!(port = %core.name, "udp input from {source}: ignoring {other:?}")
+                    tracing::debug!(port = %core.name, "{carrier} input from {source}: ignoring {other:?}")
                 }
             },
             Ok(Received::Dropped(reason)) => {
@@ -171,13 +228,13 @@ async fn serve_udp(core: &Arc<Core>, conn: Connection, source: &str, peer: Socke
                     &core.name,
                     peer.ip(),
                     e.kind(),
-                    &format!("dropping udp input from {source} ({peer}): {e}"),
+                    &format!("dropping {carrier} input from {source} ({peer}): {e}"),
                 );
                 break;
             }
         }
     }
-    tracing::debug!(port = %core.name, "removing udp input from {source}");
+    tracing::debug!(port = %core.name, "removing {carrier} input from {source}");
 }
 
 /// Handles one message; `Ok(false)` ends the connection.
@@ -189,7 +246,12 @@ async fn handle(
 ) -> Result<bool, ConnectionError> {
     let (told, keep_open) = match msg.command {
         PortCommand::Data { reply, envelope } => {
-            let answer = data_answer(core, conn.carrier(), source, envelope, msg.body).await?;
+            let sent = Sent {
+                carrier: conn.carrier(),
+                source,
+                debayer: None,
+            };
+            let answer = data_answer(core, sent, envelope, msg.body).await?;
             // Always answer a `d` on a reply-capable carrier, so the sender never waits.
             if reply {
                 conn.write_reply_and_ack(&answer).await?;
@@ -234,10 +296,17 @@ fn outcome(r: Result<String, RouteError>) -> String {
 
 /// What a data message gets: an input port queues it (the reply is empty), an RPC server's
 /// handler answers it, an output port ignores it.
+/// Where a message came from: the carrier, the sender's port, and what its `(recv …)` asked.
+#[derive(Clone, Copy)]
+struct Sent<'a> {
+    carrier: Carrier,
+    source: &'a str,
+    debayer: Option<Debayer>,
+}
+
 async fn data_answer(
     core: &Arc<Core>,
-    carrier: Carrier,
-    source: &str,
+    sent: Sent<'_>,
     envelope: Option<String>,
     body: Bytes,
 ) -> Result<Bottle, ConnectionError> {
@@ -252,8 +321,9 @@ async fn data_answer(
                     body,
                     envelope,
                     stamp,
-                    source: source.to_string(),
-                    carrier,
+                    source: sent.source.to_string(),
+                    carrier: sent.carrier,
+                    debayer: sent.debayer,
                     arrival: SystemTime::now(),
                 })
                 .await;

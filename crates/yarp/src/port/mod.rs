@@ -8,12 +8,15 @@
 //!   message to the port's role (inbox, RPC handler) and its reply or ack;
 //! - `output_unit`: one connection to a reader (`PortCoreOutputUnit`): a task that sends the
 //!   reader's queue in order;
+//! - `http_unit`: a browser on the port (the http carrier): the index page, the owner's pages,
+//!   an output port's images as MJPEG;
 //! - `queue`: the bounded queues between them: a reader's send queue, an input port's inbox.
 //!
 //! Every connection runs in its own task; a connection that breaks the protocol is closed with
 //! one `tracing` line and the port keeps serving the others.
 
 pub(crate) mod core;
+pub(crate) mod http_unit;
 mod input_unit;
 pub(crate) mod output_unit;
 pub(crate) mod queue;

@@ -311,3 +311,20 @@ pub fn wait_registered(rt: &tokio::runtime::Runtime, names: &NameClient, name: &
     }
     panic!("{name} never registered");
 }
+
+/// Our own name server on loopback (any port), a YARP world whose `yarp.conf` names it, and a
+/// client of ours pointed at it.
+pub fn our_server_world(
+    rt: &tokio::runtime::Runtime,
+    bin: PathBuf,
+) -> (yarp::nameserver::NameServerHandle, YarpWorld, NameClient) {
+    let server = rt
+        .block_on(yarp::nameserver::NameServer::bind("127.0.0.1:0"))
+        .unwrap();
+    let port = server.local_addr().port();
+    (
+        server,
+        YarpWorld::new(bin, port),
+        NameClient::new("127.0.0.1", port),
+    )
+}

@@ -32,6 +32,8 @@ pub struct ConfEnv {
     pub xdg_config_home: Option<String>,
     /// `HOME`.
     pub home: Option<String>,
+    /// `YARP_IP`: a prefix of the address ports register (not used to find the server).
+    pub yarp_ip: Option<String>,
 }
 
 fn non_empty(v: &Option<String>) -> Option<&str> {
@@ -45,6 +47,12 @@ impl ConfEnv {
             yarp_config_home: Some(dir.as_ref().display().to_string()),
             ..ConfEnv::default()
         }
+    }
+
+    /// `YARP_IP`, if set and not empty: the prefix of the address ports register
+    /// ([`crate::address::choose_own_address`]).
+    pub fn ip_prefix(&self) -> Option<&str> {
+        non_empty(&self.yarp_ip)
     }
 
     /// YARP's config dir, or `None` if neither `YARP_CONFIG_HOME`, `XDG_CONFIG_HOME` nor `HOME`
@@ -396,6 +404,7 @@ mod tests {
             yarp_config_home: s(ych),
             xdg_config_home: s(xdg),
             home: s(home),
+            yarp_ip: None,
         }
     }
 

@@ -19,6 +19,7 @@
 //! | [`names`] | the name-server dialogue: requests, registrations, replies, both sides' framing |
 //! | [`name_db`] | `NameDb`, a name server's decisions (registrations, numbers, properties) |
 //! | [`conf`] | `yarp.conf` and the namespace, interpreted (the caller reads the files) |
+//! | [`address`] | which of this host's addresses to register (`YARP_IP`, `--ip`, skipping bridges) |
 //! | [`ini`] | `.ini` configuration files as YARP's `ResourceFinder --from` reads them |
 //!
 //! Every decoder takes the bytes received so far and says [`carrier::Progress::Done`] (the value
@@ -51,6 +52,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod address;
 pub mod admin;
 pub mod bottle;
 pub mod carrier;

@@ -6,7 +6,7 @@
 use crate::bottle::Bottle;
 use crate::names::{
     Command, Registration, Reply, Request, DEFAULT_PORT, FALLBACK_GROUP, MAX_PORT_OFFSET,
-    MIN_PORT_OFFSET,
+    MIN_PORT_OFFSET, REGISTER_REFUSED,
 };
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -113,7 +113,27 @@ fn split_query_name(s: &str) -> (String, String) {
     (name.to_string(), String::new())
 }
 
+/// What a probe of a name's holder found: whether its registered address still accepted a
+/// TCP connection (the server's one bounded connect attempt).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct HolderProbe {
+    /// The registration probed.
+    pub holder: Registration,
+    /// Whether something accepted a connection at its host and port.
+    pub alive: bool,
+}
+
+/// Whether a `register` that would put a name at `new_host` may replace `holder`'s
+/// registration: yes when the holder is on that same host (a crashed port coming back, as YARP
+/// re-registers it) or no longer accepts connections; no when a live port on another host holds
+/// it (yarp#2520: YARP lets the newcomer take the name, and every later connection silently goes
+/// to it while the first port runs on, unreachable by name).
+pub fn may_replace(holder: &Registration, new_host: &str, holder_alive: bool) -> bool {
+    holder.host == new_host || !holder_alive
+}
+
 impl NameDb {
+    /// A fresh databaseimpl NameDb {
     /// A fresh database for a server named `namespace` reachable at `host:port`, with `/root`
     /// (the namespace) and `fallback` registered and property `nameserver true` on the former.
     pub fn new(namespace: &str, host: &str, port: u16) -> NameDb {
@@ -193,6 +213,66 @@ impl NameDb {
     pub fn apply(&mut self, cmd: &Bottle, remote_host: Option<&str>) -> Result<Reply, NameDbError> {
         let command = Command::parse(cmd);
         self.execute(&command, remote_host)
+    }
+
+    /// The registration that a `register` request would replace with one on another host: the
+    /// server probes it ([`HolderProbe`]) before it runs the request with
+    /// [`NameDb::execute_probed`]. `None` for every other request, for a name nobody holds, for a
+    /// holder on the host the new registration would get, and for invented names and `mcast`
+    /// or `topic` registrations (their host is not the requester's).
+    pub fn holder_to_probe(
+        &self,
+        command: &Command,
+        remote_host: Option<&str>,
+    ) -> Option<Registration> {
+        let Request::Register {
+            name,
+            carrier,
+            host,
+            ..
+        } = &command.request
+        else {
+            return None;
+        };
+        if name == "..." || name.starts_with('=') {
+            return None;
+        }
+        if matches!(carrier.as_deref(), Some("mcast" | "topic")) {
+            return None;
+        }
+        let new_host = Self::requester_host(host, remote_host);
+        self.lookup(name).filter(|h| h.host != new_host)
+    }
+
+    /// The host a `register` without `mcast`/`topic` records: the one given, else the
+    /// requester's address (`localhost` if unknown).
+    fn requester_host(host: &Option<String>, remote_host: Option<&str>) -> String {
+        match (host, remote_host) {
+            (Some(h), _) => h.clone(),
+            (None, Some(r)) if !r.is_empty() && r != "..." => r.to_string(),
+            _ => "localhost".into(),
+        }
+    }
+
+    /// Runs one parsed request as [`NameDb::execute`] does, except a `register` that `probe`
+    /// found would replace a live port on another host ([`may_replace`]): that one is refused,
+    /// the record left as it was, with a reply line starting [`REGISTER_REFUSED`] that names the
+    /// holder's address (in Bottle mode `port (error -3 "…")`). A probe of a holder that has
+    /// since changed is ignored.
+    pub fn execute_probed(
+        &mut self,
+        command: &Command,
+        remote_host: Option<&str>,
+        probe: Option<&HolderProbe>,
+    ) -> Result<Reply, NameDbError> {
+        if let (Some(p), Request::Register { name, host, .. }) = (probe, &command.request) {
+            let new_host = Self::requester_host(host, remote_host);
+            let current = self.lookup(name);
+            if current.as_ref() == Some(&p.holder) && !may_replace(&p.holder, &new_host, p.alive) {
+                return Ok(refusal(command.bottle_mode, &p.holder, &new_host));
+            }
+        }
+        self.execute(command, remote_host)
     }
 
     /// Runs one parsed request; see [`NameDb::apply`].
@@ -554,6 +634,26 @@ impl NameDb {
     }
 }
 
+/// The reply to a `register` refused because a live port on another host holds the name.
+fn refusal(bot: bool, holder: &Registration, new_host: &str) -> Reply {
+    let why = format!(
+        "{name} is held by a live port at {host}:{port} (another host than {new_host}); close \
+         that port or choose another name (if it is stale, `yarp name unregister {name}` frees it)",
+        name = holder.name,
+        host = holder.host,
+        port = holder.port,
+    );
+    if bot {
+        let err = Bottle::new().with("error").with(-3).with(why.as_str());
+        return Reply(Bottle::new().with("port").with(err));
+    }
+    Reply(
+        Bottle::new()
+            .with("old")
+            .with(format!("{REGISTER_REFUSED} {why}")),
+    )
+}
+
 /// The `route` answer line: yarpserver always names a tcp route.
 fn route_line(from: &str, to: &str) -> Bottle {
     let mut q = Bottle::new();
@@ -775,5 +875,161 @@ mod tests {
             run(&mut db, "check /a offers tcp"),
             "port /a property offers value tcp present true\r\n*** end of message\r\n"
         );
+    }
+
+    /// A port's open as YARP's does it (§1.5): the full register form with its host, then the
+    /// four `set`s; the server answers `get` for each and `query /net=PREFIX/name` picks the
+    /// address in `ips` that starts with PREFIX, as yarpserver's `ParseName` and `query` do.
+    #[test]
+    fn ports_properties_and_network_choice() {
+        let mut db = NameDb::new("/root", "10.0.0.1", 10000);
+        assert_eq!(
+            run(&mut db, "register /cam ... 10.0.0.5 ..."),
+            "registration name /cam ip 10.0.0.5 port 10002 type tcp\r\n*** end of message\r\n"
+        );
+        run(
+            &mut db,
+            "set /cam offers tcp fast_tcp text text_ack udp http",
+        );
+        run(
+            &mut db,
+            "set /cam accepts tcp fast_tcp text text_ack udp http",
+        );
+        assert_eq!(
+            run(&mut db, "set /cam ips 127.0.0.1 10.0.0.5 192.168.9.5 fe80::1"),
+            "port /cam property ips = 10.0.0.5 127.0.0.1 192.168.9.5 fe80::1\r\n*** end of message\r\n"
+        );
+        run(&mut db, "set /cam process 4242");
+        assert_eq!(
+            run(&mut db, "get /cam process"),
+            "port /cam property process = 4242\r\n*** end of message\r\n"
+        );
+        assert_eq!(
+            run(&mut db, "get /cam accepts"),
+            "port /cam property accepts = fast_tcp http tcp text text_ack udp\r\n*** end of message\r\n"
+        );
+        assert_eq!(run(&mut db, "bot get /cam process"), "4242\r\n");
+        let q = |db: &mut NameDb, name: &str| {
+            let text = run(db, &format!("query {name}"));
+            Registration::parse_line(text.lines().next().unwrap()).unwrap()
+        };
+        // The registration line names the port without the qualifier, at the chosen address.
+        let r = q(&mut db, "/net=192.168/cam");
+        assert_eq!(
+            (r.name.as_str(), r.host.as_str(), r.port),
+            ("/cam", "192.168.9.5", 10002)
+        );
+        assert_eq!(q(&mut db, "/NET=127/cam").host, "127.0.0.1");
+        assert_eq!(q(&mut db, "tcp://net=192.168.9./cam").host, "192.168.9.5");
+        // No address matches, or an empty choice: the registered host.
+        assert_eq!(q(&mut db, "/net=172.17/cam").host, "10.0.0.5");
+        assert_eq!(q(&mut db, "/net=/cam").host, "10.0.0.5");
+        assert_eq!(q(&mut db, "/cam").host, "10.0.0.5");
+        // `/net=` without a closing slash is just a name.
+        assert_eq!(run(&mut db, "query /net=10"), "*** end of message\r\n");
+        // A port without `ips` keeps its host whatever the choice.
+        run(&mut db, "register /old");
+        assert_eq!(q(&mut db, "/net=10.0/old").host, "127.0.0.1");
+    }
+
+    fn cmd(line: &str) -> Command {
+        Command::parse_line(line)
+    }
+
+    #[test]
+    fn only_a_register_from_another_host_over_a_held_name_is_probed() {
+        let mut db = NameDb::new("/root", "10.0.0.1", 10000);
+        db.apply(&Bottle::parse_text("register /foo"), Some("10.0.0.2"))
+            .unwrap();
+        let holder = db.lookup("/foo").unwrap();
+        assert_eq!(holder.host, "10.0.0.2");
+        let probe = |c: &str, from: &str| db.holder_to_probe(&cmd(c), Some(from));
+        assert_eq!(probe("register /foo", "10.0.0.3"), Some(holder.clone()));
+        assert_eq!(
+            probe("register /foo ... 10.0.0.3 ...", "10.0.0.2"),
+            Some(holder.clone())
+        );
+        assert_eq!(
+            probe("NAME_SERVER register /foo tcp", "10.0.0.3"),
+            Some(holder)
+        );
+        // The same host coming back, a free name, other requests, invented names, mcast.
+        assert_eq!(probe("register /foo", "10.0.0.2"), None);
+        assert_eq!(probe("register /foo ... 10.0.0.2 10020", "10.0.0.3"), None);
+        assert_eq!(probe("register /bar", "10.0.0.3"), None);
+        assert_eq!(probe("query /foo", "10.0.0.3"), None);
+        assert_eq!(probe("unregister /foo", "10.0.0.3"), None);
+        assert_eq!(probe("register ...", "10.0.0.3"), None);
+        assert_eq!(probe("register /foo mcast", "10.0.0.3"), None);
+    }
+
+    #[test]
+    fn a_live_holder_elsewhere_keeps_its_name_a_dead_one_loses_it() {
+        let mut db = NameDb::new("/root", "10.0.0.1", 10000);
+        db.apply(&Bottle::parse_text("register /foo"), Some("10.0.0.2"))
+            .unwrap();
+        db.apply(&Bottle::parse_text("set /foo process 7"), None)
+            .unwrap();
+        let holder = db.lookup("/foo").unwrap();
+        let alive = HolderProbe {
+            holder: holder.clone(),
+            alive: true,
+        };
+        assert!(!may_replace(&holder, "10.0.0.3", true));
+        assert!(may_replace(&holder, "10.0.0.3", false));
+        assert!(may_replace(&holder, "10.0.0.2", true));
+        let r = db
+            .execute_probed(&cmd("register /foo"), Some("10.0.0.3"), Some(&alive))
+            .unwrap();
+        let text = String::from_utf8(r.render(true)).unwrap();
+        let first = text.lines().next().unwrap();
+        assert!(first.starts_with(REGISTER_REFUSED), "{text}");
+        assert!(first.contains("10.0.0.2:10002"), "{text}");
+        assert!(crate::names::is_final_reply_line(first));
+        assert_eq!(
+            crate::names::register_refusal(&r.classic_lines()).as_deref(),
+            Some(first[REGISTER_REFUSED.len()..].trim())
+        );
+        // Nothing changed: same record, properties kept, no number handed out.
+        assert_eq!(db.lookup("/foo"), Some(holder.clone()));
+        assert_eq!(db.property("/foo", "process"), Some(vec!["7".to_string()]));
+        let bot = db
+            .execute_probed(&cmd("bot register /foo"), Some("10.0.0.3"), Some(&alive))
+            .unwrap();
+        assert!(
+            bot.0.to_text().starts_with("port (error -3 "),
+            "{}",
+            bot.0.to_text()
+        );
+        // The same host re-registering is allowed whatever the probe said.
+        let r = db
+            .execute_probed(&cmd("register /foo"), Some("10.0.0.2"), Some(&alive))
+            .unwrap();
+        assert!(r.classic_lines()[0].starts_with("registration name /foo ip 10.0.0.2"));
+        // A dead holder elsewhere: the newcomer takes the name (and its number).
+        let holder = db.lookup("/foo").unwrap();
+        let dead = HolderProbe {
+            holder,
+            alive: false,
+        };
+        let r = db
+            .execute_probed(&cmd("register /foo"), Some("10.0.0.3"), Some(&dead))
+            .unwrap();
+        assert_eq!(
+            r.classic_lines(),
+            ["registration name /foo ip 10.0.0.3 port 10002 type tcp"]
+        );
+        // A probe of a holder that has changed since is not applied to the new one.
+        let stale = HolderProbe {
+            holder: Registration::parse_line(
+                "registration name /foo ip 10.0.0.9 port 10002 type tcp",
+            )
+            .unwrap(),
+            alive: true,
+        };
+        let r = db
+            .execute_probed(&cmd("register /foo"), Some("10.0.0.4"), Some(&stale))
+            .unwrap();
+        assert!(r.classic_lines()[0].contains("ip 10.0.0.4"));
     }
 }

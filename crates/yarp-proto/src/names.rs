@@ -467,6 +467,19 @@ pub fn is_final_reply_line(line: &str) -> bool {
     line.len() > 1 && (line.starts_with('*') || line.starts_with('['))
 }
 
+/// The start of the line our name server answers a refused `register` with (a live port on
+/// another host holds the name, yarp#2520). It starts with `*`, so it ends a raw client's reply,
+/// and it is no `registration` line, so YARP's clients fail to register, as they should.
+pub const REGISTER_REFUSED: &str = "*** register refused:";
+
+/// The reason given in the reply lines of a refused `register`, if it was refused.
+pub fn register_refusal(lines: &[String]) -> Option<String> {
+    lines
+        .iter()
+        .find_map(|l| l.strip_prefix(REGISTER_REFUSED))
+        .map(|r| r.trim().to_string())
+}
+
 // ---------------------------------------------------------------------------------------------
 // Input framing
 // ---------------------------------------------------------------------------------------------

@@ -2,10 +2,11 @@
 //! files, as `yarp_proto::conf` says to interpret them (`docs/yarp-protocol.md` §1.1).
 
 use std::path::Path;
+use yarp_proto::address::AddressWanted;
 use yarp_proto::conf::{format_conf, parse_conf, ConfEnv, ConfError, LocatedServer, ServerAddress};
 
 /// The conf-discovery values of the process environment (`YARP_NAMESPACE`, `YARP_CONFIG_HOME`,
-/// `XDG_CONFIG_HOME`, `HOME`).
+/// `XDG_CONFIG_HOME`, `HOME`), and `YARP_IP`.
 pub fn process_env() -> ConfEnv {
     let get = |k: &str| std::env::var(k).ok();
     ConfEnv {
@@ -13,7 +14,14 @@ pub fn process_env() -> ConfEnv {
         yarp_config_home: get("YARP_CONFIG_HOME"),
         xdg_config_home: get("XDG_CONFIG_HOME"),
         home: get("HOME"),
+        yarp_ip: get("YARP_IP"),
     }
+}
+
+/// The address the ports of `env` should register: `YARP_IP`'s prefix when it is set, else
+/// none asked for (the name server fills in the address it sees).
+pub fn address_wanted(env: &ConfEnv) -> AddressWanted {
+    AddressWanted::new(None, env.ip_prefix().map(String::from))
 }
 
 /// The active namespace of `env`, reading its namespace file when `YARP_NAMESPACE` does not
@@ -72,6 +80,22 @@ mod tests {
         assert_eq!(namespace(&env), "/from/file");
         env.yarp_namespace = Some("/env/ns /extra".into());
         assert_eq!(namespace(&env), "/env/ns");
+    }
+
+    #[test]
+    fn yarp_ip_is_a_prefix_wish_and_empty_means_none() {
+        let mut env = ConfEnv::default();
+        assert!(address_wanted(&env).is_empty());
+        env.yarp_ip = Some(String::new());
+        assert!(address_wanted(&env).is_empty());
+        env.yarp_ip = Some("10.0".into());
+        assert_eq!(
+            address_wanted(&env),
+            AddressWanted {
+                ip: None,
+                prefix: Some("10.0".into())
+            }
+        );
     }
 
     #[test]

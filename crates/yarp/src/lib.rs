@@ -16,6 +16,7 @@
 //! | [`nameclient`] | `NameClient`: register, query, list, set, get, unregister |
 //! | [`nameserver`] | `NameServer`: an embedded name server |
 //! | [`conf`] | where the name server is: `yarp.conf` and the environment, as YARP finds them |
+//! | [`addr`] | this host's addresses, and the one ports register (`YARP_IP`, skipping bridges) |
 //! | [`connection`] | one framed YARP connection on a TCP socket, either side |
 //! | [`http`] | a browser on a port: the index page, the owner's pages, an image port's MJPEG |
 //! | [`udp`] | the udp carrier's datagram sockets, and what they lost (`UdpStats`) |
@@ -53,6 +54,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod addr;
 pub mod conf;
 pub mod connection;
 pub mod discovery;

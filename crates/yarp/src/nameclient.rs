@@ -7,16 +7,19 @@
 //! Transports (B) (`NAME_SER` carrier) and (C) (`CONNACK` text, or `tcp` binary with a `d`
 //! message) can be chosen with [`NameClient::with_transport`]; the reply is read in full on all.
 
+use crate::addr::OwnAddressError;
 use std::io;
+use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
+use tokio::net::{TcpSocket, TcpStream};
+use yarp_proto::address::AddressWanted;
 use yarp_proto::carrier::TCP_ACK;
 use yarp_proto::conf::{ConfEnv, ConfError};
 use yarp_proto::names::{
-    is_final_reply_line, name_ser_request, property_values, tcp_reply_lines, tcp_request, Command,
-    Registration, RegistrationError, ReplyLines, Request, END_OF_MESSAGE,
+    is_final_reply_line, name_ser_request, property_values, register_refusal, tcp_reply_lines,
+    tcp_request, Command, Registration, RegistrationError, ReplyLines, Request, END_OF_MESSAGE,
 };
 
 /// How long to wait for the TCP connection (YARP's name client uses 10 s).
@@ -88,6 +91,19 @@ pub enum NameClientError {
         /// The parse error.
         cause: RegistrationError,
     },
+    /// The name server refused the registration: a live port on another host holds the name.
+    #[error("name server at {addr} refused to register {name}: {reason}")]
+    Refused {
+        /// `HOST:PORT`.
+        addr: String,
+        /// The name asked for.
+        name: String,
+        /// The server's reason (it names the holder's address).
+        reason: String,
+    },
+    /// The address to register (`YARP_IP`, an explicit address) could not be chosen.
+    #[error("{0}")]
+    OwnAddress(#[from] OwnAddressError),
 }
 
 type Result<T> = std::result::Result<T, NameClientError>;
@@ -102,6 +118,8 @@ pub struct NameClient {
     transport: Transport,
     connect_timeout: Duration,
     reply_timeout: Duration,
+    own_address: AddressWanted,
+    local_ip: Option<IpAddr>,
 }
 
 impl NameClient {
@@ -115,15 +133,19 @@ impl NameClient {
             transport: Transport::Raw,
             connect_timeout: CONNECT_TIMEOUT,
             reply_timeout: CONNECT_TIMEOUT,
+            own_address: AddressWanted::default(),
+            local_ip: None,
         }
     }
 
-    /// A client for the server named by the conf file that `env` leads to.
+    /// A client for the server named by the conf file that `env` leads to; its registrations
+    /// honour `env`'s `YARP_IP` ([`NameClient::with_own_address`]).
     pub fn from_conf(env: &ConfEnv) -> Result<NameClient> {
         let found = crate::conf::locate(env).map_err(NameClientError::Conf)?;
         let mut c = NameClient::new(found.address.host, found.address.port);
         c.origin = format!("from {}", found.path.display());
         c.namespace = found.namespace;
+        c.own_address = crate::conf::address_wanted(env);
         Ok(c)
     }
 
@@ -135,6 +157,28 @@ impl NameClient {
     /// Uses another transport.
     pub fn with_transport(mut self, t: Transport) -> NameClient {
         self.transport = t;
+        self
+    }
+
+    /// Names this host in [`NameClient::register`] as `wanted` asks: an explicit address or a
+    /// `YARP_IP`-style prefix, chosen from this host's interfaces ([`crate::addr::own_address`])
+    /// and sent in the full form `register NAME ... HOST ...`, as YARP's client does when
+    /// `YARP_IP` is set. Default (nothing asked): `register NAME`, and the server fills in the
+    /// address the request came from.
+    pub fn with_own_address(mut self, wanted: AddressWanted) -> NameClient {
+        self.own_address = wanted;
+        self
+    }
+
+    /// What [`NameClient::register`] asks for this host's address.
+    pub fn own_address(&self) -> &AddressWanted {
+        &self.own_address
+    }
+
+    /// Connects to the server from `ip` (a multi-homed host talking through one interface; a
+    /// test on loopback acting as another host from 127.0.0.2). Default: the system chooses.
+    pub fn with_local_ip(mut self, ip: Option<IpAddr>) -> NameClient {
+        self.local_ip = ip;
         self
     }
 
@@ -163,12 +207,7 @@ impl NameClient {
     /// Sends one request and returns the reply lines (without `*** end of message`).
     pub async fn request(&self, cmd: &Command) -> Result<Vec<String>> {
         let addr = self.addr();
-        let mut stream = match tokio::time::timeout(
-            self.connect_timeout,
-            TcpStream::connect((self.host.as_str(), self.port)),
-        )
-        .await
-        {
+        let mut stream = match tokio::time::timeout(self.connect_timeout, self.connect()).await {
             Ok(Ok(s)) => s,
             Ok(Err(cause)) => {
                 return Err(NameClientError::NoServer {
@@ -198,6 +237,35 @@ impl NameClient {
                 after: self.reply_timeout,
             }),
         }
+    }
+
+    /// A TCP connection to the server, from [`NameClient::with_local_ip`]'s address if set.
+    async fn connect(&self) -> io::Result<TcpStream> {
+        let Some(local) = self.local_ip else {
+            return TcpStream::connect((self.host.as_str(), self.port)).await;
+        };
+        let mut last = None;
+        for server in tokio::net::lookup_host((self.host.as_str(), self.port)).await? {
+            if server.is_ipv4() != local.is_ipv4() {
+                continue;
+            }
+            let socket = if local.is_ipv4() {
+                TcpSocket::new_v4()?
+            } else {
+                TcpSocket::new_v6()?
+            };
+            socket.bind(SocketAddr::new(local, 0))?;
+            match socket.connect(server).await {
+                Ok(s) => return Ok(s),
+                Err(e) => last = Some(e),
+            }
+        }
+        Err(last.unwrap_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::AddrNotAvailable,
+                format!("no address of {} in the family of {local}", self.host),
+            )
+        }))
     }
 
     async fn converse(&self, stream: &mut TcpStream, cmd: &Command) -> Result<Vec<String>> {
@@ -300,7 +368,19 @@ impl NameClient {
         })
     }
 
-    fn expect_registration(&self, lines: &[String], what: &str) -> Result<Registration> {
+    fn expect_registration(
+        &self,
+        lines: &[String],
+        name: &str,
+        what: &str,
+    ) -> Result<Registration> {
+        if let Some(reason) = register_refusal(lines) {
+            return Err(NameClientError::Refused {
+                addr: self.addr(),
+                name: name.to_string(),
+                reason,
+            });
+        }
         match lines.iter().find(|l| l.starts_with("registration ")) {
             Some(l) => self.parse_registration(l),
             None => Err(NameClientError::Protocol {
@@ -310,20 +390,71 @@ impl NameClient {
         }
     }
 
-    /// Registers `name`; the server picks host (our IP as it sees it) and port number.
+    /// Registers `name`; the server picks the port number, and the host too unless
+    /// [`NameClient::with_own_address`] asks for one (then the full form
+    /// `register NAME ... HOST ...`, as YARP's client sends it when `YARP_IP` is set).
+    /// A server that refuses (ours, when a live port on another host holds the name) gives
+    /// [`NameClientError::Refused`].
     pub async fn register(&self, name: &str) -> Result<Registration> {
+        let host = if self.own_address.is_empty() {
+            None
+        } else {
+            let own = crate::addr::own_address(&self.own_address)?;
+            Some(own.ip.to_string())
+        };
         let cmd = Command {
             bottle_mode: false,
             request: Request::Register {
                 name: name.into(),
                 carrier: None,
-                host: None,
+                host,
                 port: None,
                 wire_type: None,
             },
         };
         let lines = self.request(&cmd).await?;
-        self.expect_registration(&lines, &format!("register {name}"))
+        let words = cmd.to_words().join(" ");
+        self.expect_registration(&lines, name, &words)
+    }
+
+    /// The four follow-ups of a port's registration, as YARP's client sends them (§1.5), each
+    /// on its own connection: `set NAME offers CARRIERS…`, `set NAME accepts CARRIERS…`,
+    /// `set NAME ips ALL-LOCAL-IPS…`, `set NAME process PID`. Informational (they let
+    /// `query /net=PREFIX/NAME` choose among the port's addresses): a failure is only logged.
+    pub async fn send_port_properties(&self, name: &str, carriers: &[&str]) {
+        let ips = match crate::addr::local_ips() {
+            Ok(ips) => ips,
+            Err(e) => {
+                tracing::debug!(
+                    port = name,
+                    "not sending `ips`: cannot list interfaces: {e}"
+                );
+                Vec::new()
+            }
+        };
+        let ips: Vec<&str> = ips.iter().map(String::as_str).collect();
+        let pid = std::process::id().to_string();
+        let pid = [pid.as_str()];
+        tokio::join!(
+            self.set_logged(name, "offers", carriers),
+            self.set_logged(name, "accepts", carriers),
+            self.set_logged(name, "ips", &ips),
+            self.set_logged(name, "process", &pid),
+        );
+    }
+
+    /// `set NAME KEY VALUES…` whose failure is only logged; nothing is sent for no values.
+    async fn set_logged(&self, name: &str, key: &str, values: &[&str]) {
+        if values.is_empty() {
+            return;
+        }
+        if let Err(e) = self.set(name, key, values).await {
+            tracing::warn!(
+                port = name,
+                "`set {name} {key} …` failed: {e}; the port works without it (it only tells \
+                 `yarp name get` and `/net=` queries about the port)"
+            );
+        }
     }
 
     /// Registers `name` at an explicit host and port (carrier `tcp`).
@@ -339,7 +470,7 @@ impl NameClient {
             },
         };
         let lines = self.request(&cmd).await?;
-        self.expect_registration(&lines, &format!("register {name} tcp {host} {port}"))
+        self.expect_registration(&lines, name, &format!("register {name} tcp {host} {port}"))
     }
 
     /// Removes the registration of `name` (no error if there was none).

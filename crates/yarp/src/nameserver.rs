@@ -31,15 +31,17 @@ use tokio::sync::{watch, Semaphore};
 use tokio::task::JoinSet;
 use tokio::time::Instant;
 use tracing::{debug, info, warn};
+use yarp_proto::address::AddressWanted;
 use yarp_proto::bottle::{Bottle, BottleLimits, DecodeError, Vocab};
 use yarp_proto::carrier::{
     decode_message, decode_sender_name, encode_header_reply, sender_port_name, Carrier, FrameError,
     Limits, Progress, TCP_ACK, TEXT_ACK,
 };
 use yarp_proto::command::{CommandError, PortCommand};
-use yarp_proto::name_db::{NameDb, NameDbError};
+use yarp_proto::name_db::{HolderProbe, NameDb, NameDbError};
 use yarp_proto::names::{
-    FramingError, LineReader, NameSerFilter, Registration, Reply, DEFAULT_NAMESPACE,
+    Command, FramingError, LineReader, NameSerFilter, Registration, Reply, Request,
+    DEFAULT_NAMESPACE,
 };
 
 /// Largest read-buffer growth per read call on the tcp carriers.
@@ -60,9 +62,20 @@ pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
 pub struct NameServerConfig {
     /// The server's own port name (`/root` unless a namespace says otherwise).
     pub namespace: String,
-    /// The IP put in the server's own registration; default: the bound IP (127.0.0.1 if the
-    /// socket is bound to all interfaces).
+    /// The IP put in the server's own registration; default: the bound IP, or for a socket
+    /// bound to all interfaces the address [`crate::addr::own_address`] chooses (with
+    /// [`NameServerConfig::ip_prefix`]): the first of an interface that is neither loopback
+    /// nor a container's or bridge's (yarp#2457), else 127.0.0.1.
     pub registered_host: Option<String>,
+    /// A `YARP_IP`-style prefix for the address the server chooses for itself (see
+    /// [`NameServerConfig::registered_host`]); one that matches no address makes binding fail.
+    pub ip_prefix: Option<String>,
+    /// Before a `register` from one host replaces a name held by a port on another, the server
+    /// makes one connect attempt to the holder's address, bounded by this; if the holder
+    /// accepts, the registration is refused and the log names the holder (yarp#2520). A holder
+    /// that does not answer, or one on the requester's own host, is replaced as YARP does.
+    /// `None`: never probe, always replace (yarpserver's behaviour). Default 300 ms.
+    pub holder_probe: Option<Duration>,
     /// Base P of the number range P+2…P+9999; default: the bound port.
     pub allocation_base: Option<u16>,
     /// The port number put in the server's own registration; default: the bound port (set it
@@ -93,6 +106,8 @@ impl Default for NameServerConfig {
         NameServerConfig {
             namespace: DEFAULT_NAMESPACE.to_string(),
             registered_host: None,
+            ip_prefix: None,
+            holder_probe: Some(Duration::from_millis(300)),
             allocation_base: None,
             registered_port: None,
             max_line: 64 * 1024,
@@ -125,13 +140,7 @@ impl NameServer {
         let local_addr = listener.local_addr()?;
         let host = match &config.registered_host {
             Some(h) => h.clone(),
-            None if local_addr.ip().is_unspecified() => {
-                warn!(
-                    "name server bound to {local_addr}; registering itself as 127.0.0.1, which \
-                     other machines cannot reach (give --ip the address they should use)"
-                );
-                "127.0.0.1".to_string()
-            }
+            None if local_addr.ip().is_unspecified() => own_host(local_addr, &config)?,
             None => local_addr.ip().to_string(),
         };
         let base = config.allocation_base.unwrap_or(local_addr.port());
@@ -176,6 +185,35 @@ impl NameServer {
             task,
             db,
         })
+    }
+}
+
+/// The address a server bound to all interfaces registers itself at: this host's, chosen as a
+/// port's is ([`crate::addr::own_address`]: no loopback, no docker or other bridge unless the
+/// prefix names it).
+fn own_host(local_addr: SocketAddr, config: &NameServerConfig) -> io::Result<String> {
+    let wanted = AddressWanted::new(None, config.ip_prefix.clone());
+    match crate::addr::own_address(&wanted) {
+        Ok(own) => {
+            match own.warning() {
+                Some(w) => warn!("name server bound to {local_addr}: {w} (give --ip the address other hosts should use)"),
+                None => info!(
+                    "name server bound to {local_addr}: registering itself at {} ({}), which \
+                     other hosts can reach",
+                    own.ip, own.interface
+                ),
+            }
+            Ok(own.ip.to_string())
+        }
+        Err(crate::addr::OwnAddressError::Interfaces(e)) => {
+            warn!(
+                "name server bound to {local_addr}: cannot list this host's interfaces ({e}); \
+                 registering itself as 127.0.0.1, which other machines cannot reach (give --ip \
+                 the address they should use)"
+            );
+            Ok("127.0.0.1".to_string())
+        }
+        Err(e) => Err(io::Error::new(io::ErrorKind::InvalidInput, e.to_string())),
     }
 }
 
@@ -506,7 +544,48 @@ async fn refuse(mut stream: TcpStream, header: [u8; 8]) -> Result<()> {
 async fn run_request(ctx: &Context, text: String, host: &str) -> Result<Reply> {
     debug!(request = text, "name server");
     let cmd = parse_text_bottle(text, ctx.config.bottle_limits).await?;
-    Ok(lock(&ctx.db).apply(&cmd, Some(host))?)
+    answer(ctx, &cmd, host).await
+}
+
+/// Runs one request from a client at `host`. A `register` that would move a name to `host`
+/// from a port on another host first probes that port (one connect attempt, bounded by
+/// [`NameServerConfig::holder_probe`]); [`NameDb::execute_probed`] then decides.
+async fn answer(ctx: &Context, cmd: &Bottle, host: &str) -> Result<Reply> {
+    let command = Command::parse(cmd);
+    let holder = match ctx.config.holder_probe {
+        Some(_) => lock(&ctx.db).holder_to_probe(&command, Some(host)),
+        None => None,
+    };
+    let Some(holder) = holder else {
+        return Ok(lock(&ctx.db).execute(&command, Some(host))?);
+    };
+    let wait = ctx.config.holder_probe.unwrap_or_default();
+    let alive = accepts_connections(&holder, wait).await;
+    let probe = HolderProbe { holder, alive };
+    let mut db = lock(&ctx.db);
+    let reply = db.execute_probed(&command, Some(host), Some(&probe))?;
+    let h = &probe.holder;
+    if db.lookup(&h.name).as_ref() == Some(h) && matches!(command.request, Request::Register { .. })
+    {
+        warn!(
+            "name server: refused `register {}` from {host}: the name is held by a live port at \
+             {}:{} on another host (yarp#2520); the client is told so",
+            h.name, h.host, h.port
+        );
+    } else if !probe.alive {
+        info!(
+            "name server: {} moves from {}:{} (nothing accepts connections there) to {host}",
+            h.name, h.host, h.port
+        );
+    }
+    Ok(reply)
+}
+
+/// Whether something accepts a TCP connection at `reg`'s address within `wait` (the connection
+/// is closed at once; ports take it as a probe, as `yarp exists` makes).
+async fn accepts_connections(reg: &Registration, wait: Duration) -> bool {
+    let connect = TcpStream::connect((reg.host.as_str(), reg.port));
+    matches!(tokio::time::timeout(wait, connect).await, Ok(Ok(_)))
 }
 
 /// Transports (A)/(B): filtered lines, one classic reply per line, until the client closes.
@@ -759,7 +838,7 @@ async fn serve_tcp(
             PortCommand::Data { reply, .. } => {
                 let cmd = decode_request(body, limits.bottle).await?;
                 debug!(request = %cmd, "name server");
-                let answer = lock(&ctx.db).apply(&cmd, Some(host))?;
+                let answer = answer(ctx, &cmd, host).await?;
                 if reply {
                     out.extend(answer.render(false));
                 }

@@ -23,6 +23,10 @@ use yarp_proto::admin::{self, AdminRequest, Direction, Route};
 use yarp_proto::bottle::Bottle;
 use yarp_proto::carrier::Carrier;
 
+/// The carriers a port says it offers and accepts (`set NAME offers …`): those it speaks, and
+/// a browser's.
+const OFFERED_CARRIERS: [&str; 6] = ["tcp", "fast_tcp", "text", "text_ack", "udp", "http"];
+
 /// A handler for RPC requests: request Bottle in, reply Bottle out.
 pub type RpcHandler = Arc<dyn Fn(Bottle) -> Bottle + Send + Sync>;
 
@@ -122,6 +126,9 @@ impl PortHandle {
         if addr.ip().is_unspecified() {
             addr.set_ip(IpAddr::V4(Ipv4Addr::LOCALHOST));
         }
+        // What YARP's client tells the server after registering (§1.5): carriers, addresses
+        // (for `/net=` queries), process; each on its own connection, failures only logged.
+        names.send_port_properties(name, &OFFERED_CARRIERS).await;
         if let Err(e) = names.announce(name).await {
             tracing::debug!(port = name, "announce failed: {e}");
         }

@@ -1,0 +1,66 @@
+//! This host's network addresses, listed by the system (`if-addrs`), and the one a port or the
+//! embedded name server registers, chosen by the pure [`yarp_proto::address`] rules
+//! (`YARP_IP`, `--ip`, bridges and loopback skipped).
+
+use std::io;
+use yarp_proto::address::{
+    all_ips, choose_own_address, AddressError, AddressWanted, Interface, OwnAddress,
+};
+
+/// Why this host's address could not be chosen.
+#[derive(Debug, thiserror::Error)]
+pub enum OwnAddressError {
+    /// The system would not list the interfaces.
+    #[error("cannot list this host's network interfaces: {0}")]
+    Interfaces(io::Error),
+    /// No address fits what was asked.
+    #[error("{0}")]
+    Choice(#[from] AddressError),
+}
+
+/// Every address of every interface of this host, in the order the system lists them.
+pub fn interfaces() -> io::Result<Vec<Interface>> {
+    Ok(if_addrs::get_if_addrs()?
+        .into_iter()
+        .map(|i| {
+            let ip = i.ip();
+            Interface::new(i.name, ip)
+        })
+        .collect())
+}
+
+/// The address to register, chosen from this host's interfaces as `wanted` asks
+/// ([`choose_own_address`]).
+pub fn own_address(wanted: &AddressWanted) -> Result<OwnAddress, OwnAddressError> {
+    let seen = interfaces().map_err(OwnAddressError::Interfaces)?;
+    Ok(choose_own_address(&seen, wanted)?)
+}
+
+/// Every address of this host as text, each once: a port's `ips` property.
+pub fn local_ips() -> io::Result<Vec<String>> {
+    Ok(all_ips(&interfaces()?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn this_host_lists_loopback_and_chooses_one_of_its_own_addresses() {
+        let seen = interfaces().unwrap();
+        assert!(
+            seen.iter().any(|i| i.ip.is_loopback()),
+            "no loopback address in {seen:?}"
+        );
+        let chosen = own_address(&AddressWanted::default()).unwrap();
+        assert!(
+            seen.iter().any(|i| i.ip == chosen.ip),
+            "{chosen:?} not in {seen:?}"
+        );
+        let lo = own_address(&AddressWanted::new(None, Some("127.".into()))).unwrap();
+        assert!(lo.ip.is_loopback());
+        assert!(local_ips().unwrap().contains(&"127.0.0.1".to_string()));
+        let e = own_address(&AddressWanted::new(None, Some("300.".into()))).unwrap_err();
+        assert!(e.to_string().contains("YARP_IP=300."), "{e}");
+    }
+}

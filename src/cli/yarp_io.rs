@@ -34,7 +34,8 @@ impl NameServerArg {
                 let port: u16 = port
                     .parse()
                     .with_context(|| format!("--server {s:?}: port {port:?} is not a number"))?;
-                Ok(NameClient::new(host, port))
+                let env = yarp::conf::process_env();
+                Ok(NameClient::new(host, port).with_own_address(yarp::conf::address_wanted(&env)))
             }
             None => Ok(NameClient::locate()?),
         }

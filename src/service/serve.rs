@@ -690,6 +690,9 @@ async fn check_names(names: &NameClient, prefix: &str, take_over: bool) -> Resul
                 h.name,
                 h.addr
             );
+            // Our name server refuses a register over a live port on another host (yarp#2520):
+            // free the name first, as `yarp name unregister` would.
+            let _ = names.unregister(&h.name).await;
         }
         return Ok(());
     }

@@ -268,20 +268,6 @@ pub fn choose_own_address(
     })
 }
 
-/// Every address of the listed interfaces as text, each once, in list order: what a port
-/// sends as its `ips` property (`set /name ips …`, §1.5), which `query /net=PREFIX/name` then
-/// chooses from.
-pub fn all_ips(interfaces: &[Interface]) -> Vec<String> {
-    let mut out: Vec<String> = Vec::new();
-    for i in interfaces {
-        let s = i.ip.to_string();
-        if !out.contains(&s) {
-            out.push(s);
-        }
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -434,24 +420,5 @@ mod tests {
         let w = AddressWanted::new(Some(" ".into()), Some(String::new()));
         assert!(w.is_empty());
         assert!(!want(None, Some("10")).is_empty());
-    }
-
-    #[test]
-    fn all_ips_lists_each_address_once_in_order() {
-        let mut pc = robot_pc();
-        pc.push(i("enp3s0:1", "10.0.0.5"));
-        assert_eq!(
-            all_ips(&pc),
-            [
-                "127.0.0.1",
-                "172.17.0.1",
-                "172.18.0.1",
-                "169.254.10.1",
-                "10.0.0.5",
-                "10.8.0.2",
-                "fe80::1",
-                "::1"
-            ]
-        );
     }
 }

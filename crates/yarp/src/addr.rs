@@ -3,9 +3,8 @@
 //! (`YARP_IP`, `--ip`, bridges and loopback skipped).
 
 use std::io;
-use yarp_proto::address::{
-    all_ips, choose_own_address, AddressError, AddressWanted, Interface, OwnAddress,
-};
+use std::net::IpAddr;
+use yarp_proto::address::{choose_own_address, AddressError, AddressWanted, Interface, OwnAddress};
 
 /// Why this host's address could not be chosen.
 #[derive(Debug, thiserror::Error)]
@@ -36,9 +35,22 @@ pub fn own_address(wanted: &AddressWanted) -> Result<OwnAddress, OwnAddressError
     Ok(choose_own_address(&seen, wanted)?)
 }
 
-/// Every address of this host as text, each once: a port's `ips` property.
+/// Every address of this host as text, each once, in the order the system lists them: a
+/// port's `ips` property (`set NAME ips …`), which `query /net=PREFIX/NAME` chooses from. As
+/// YARP writes them: IPv6 link-local addresses with their `%` scope (`fe80::fc:ff:fe00:1%4`,
+/// `proto/vectors/bottles-tcp.txt` connection 3).
 pub fn local_ips() -> io::Result<Vec<String>> {
-    Ok(all_ips(&interfaces()?))
+    let mut out: Vec<String> = Vec::new();
+    for i in if_addrs::get_if_addrs()? {
+        let text = match (i.ip(), i.index) {
+            (IpAddr::V6(v6), Some(scope)) if v6.is_unicast_link_local() => format!("{v6}%{scope}"),
+            (ip, _) => ip.to_string(),
+        };
+        if !out.contains(&text) {
+            out.push(text);
+        }
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

@@ -418,7 +418,7 @@ impl NameClient {
     }
 
     /// The four follow-ups of a port's registration, as YARP's client sends them (§1.5), each
-    /// on its own connection: `set NAME offers CARRIERS…`, `set NAME accepts CARRIERS…`,
+    /// on its own connection, in this order: `set NAME offers CARRIERS…`, `set NAME accepts CARRIERS…`,
     /// `set NAME ips ALL-LOCAL-IPS…`, `set NAME process PID`. Informational (they let
     /// `query /net=PREFIX/NAME` choose among the port's addresses): a failure is only logged.
     pub async fn send_port_properties(&self, name: &str, carriers: &[&str]) {
@@ -435,12 +435,12 @@ impl NameClient {
         let ips: Vec<&str> = ips.iter().map(String::as_str).collect();
         let pid = std::process::id().to_string();
         let pid = [pid.as_str()];
-        tokio::join!(
-            self.set_logged(name, "offers", carriers),
-            self.set_logged(name, "accepts", carriers),
-            self.set_logged(name, "ips", &ips),
-            self.set_logged(name, "process", &pid),
-        );
+        // One after the other, as YARP sends them: real yarpserver 3.5 was seen to refuse
+        // connections (ECONNREFUSED) now and then when the four came at once.
+        self.set_logged(name, "offers", carriers).await;
+        self.set_logged(name, "accepts", carriers).await;
+        self.set_logged(name, "ips", &ips).await;
+        self.set_logged(name, "process", &pid).await;
     }
 
     /// `set NAME KEY VALUES…` whose failure is only logged; nothing is sent for no values.

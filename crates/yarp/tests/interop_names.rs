@@ -60,3 +60,62 @@ fn our_name_client_works_against_real_yarpserver() {
     let after = world.yarp(&["name", "list"]);
     assert!(!after.contains("/itest/ours"), "{after}");
 }
+
+/// Our port opened on the real `yarpserver` tells it what YARP's ports tell it (§1.5): `yarp
+/// name get` shows our carriers, addresses and pid; the real server's `/net=` choice picks from
+/// the `ips` we sent, as ours does (`tests/addresses.rs`); and YARP's full register form with
+/// the host `YARP_IP` chooses is taken as is.
+#[test]
+fn our_ports_registration_is_what_real_yarpserver_expects() {
+    let Some(bin) = require_yarp("our_ports_registration_is_what_real_yarpserver_expects") else {
+        return;
+    };
+    let rt = runtime();
+    let port = free_port_block();
+    let mut world = YarpWorld::new(bin, port);
+    world.start_real_server();
+    let client = NameClient::new("127.0.0.1", port);
+    let out = rt
+        .block_on(yarp::output::OutputPort::open(
+            "/itest/props",
+            &client,
+            yarp::port::PortOptions::default(),
+        ))
+        .unwrap();
+    let get = |key: &str| world.yarp(&["name", "get", "/itest/props", key]);
+    let pid = get("process");
+    assert!(
+        pid.contains(&format!("= {}", std::process::id())),
+        "yarp name get process printed: {pid}"
+    );
+    let accepts = get("accepts");
+    for c in ["tcp", "fast_tcp", "text", "text_ack", "udp"] {
+        assert!(
+            accepts.split_whitespace().any(|w| w == c),
+            "{c} missing: {accepts}"
+        );
+    }
+    let ips = get("ips");
+    assert!(
+        ips.contains("127.0.0.1"),
+        "yarp name get ips printed: {ips}"
+    );
+    let chosen = rt
+        .block_on(client.query("/net=127.0.0./itest/props"))
+        .unwrap()
+        .expect("registered");
+    assert_eq!(
+        (chosen.name.as_str(), chosen.host.as_str()),
+        ("/itest/props", "127.0.0.1")
+    );
+    rt.block_on(out.close()).unwrap();
+
+    let with_prefix = NameClient::new("127.0.0.1", port).with_own_address(
+        yarp_proto::address::AddressWanted::new(None, Some("127.".into())),
+    );
+    let reg = rt
+        .block_on(with_prefix.register("/itest/prefixed"))
+        .unwrap();
+    assert_eq!(reg.host, "127.0.0.1");
+    assert!(reg.port >= port + 2, "allocated by the server: {reg:?}");
+}

@@ -44,9 +44,14 @@ pub fn require_yarp(test: &str) -> Option<PathBuf> {
 /// below Linux's ephemeral range (32768 and up): there, other tests' outgoing connections and
 /// `bind(0)` listeners would take the numbers yarpserver hands out, and a real port would fail
 /// with "address conflict". The block is spread by process id, as nextest runs tests in
-/// parallel processes.
+/// parallel processes, and by call, as cargo runs a binary's tests on parallel threads: two
+/// tests of one process that took the same block both started a yarpserver there, the second
+/// could not bind, and the first test's end killed the server the other was using (seen as
+/// "Connection refused" in `examples.rs`).
 pub fn free_port_block() -> u16 {
-    let seed = std::process::id() as u64;
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let seed = std::process::id() as u64 + call * 1009;
     for attempt in 0..400u64 {
         let p = 20000 + ((seed * 7919 + attempt * 263) % 12000) as u16;
         let all_free = (p..p + 40).all(|q| std::net::TcpListener::bind(("127.0.0.1", q)).is_ok());

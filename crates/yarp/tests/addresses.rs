@@ -42,8 +42,32 @@ async fn dead_port(host: &str) -> u16 {
     l.local_addr().unwrap().port()
 }
 
+/// Everything logged on this thread while the guard lives (a `#[tokio::test]` runs the server's
+/// tasks on the test's own thread).
+fn capture_log() -> (Arc<Mutex<Vec<u8>>>, tracing::subscriber::DefaultGuard) {
+    #[derive(Clone)]
+    struct Sink(Arc<Mutex<Vec<u8>>>);
+    impl std::io::Write for Sink {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let buf: Arc<Mutex<Vec<u8>>> = Arc::default();
+    let sink = Sink(buf.clone());
+    let subscriber = tracing_subscriber::fmt()
+        .with_ansi(false)
+        .with_writer(move || sink.clone())
+        .finish();
+    (buf, tracing::subscriber::set_default(subscriber))
+}
+
 #[tokio::test]
 async fn a_live_port_on_another_host_keeps_its_name() {
+    let (log, _guard) = capture_log();
     let ns = server(NameServerConfig::default()).await;
     let host_a = client_from(&ns, "127.0.0.2");
     let holder = OutputPort::open("/lab/cam:o", &host_a, PortOptions::default())
@@ -68,6 +92,16 @@ async fn a_live_port_on_another_host_keeps_its_name() {
     assert!(
         err.to_string().contains("refused to register /lab/cam:o"),
         "{err}"
+    );
+    // The server's log names the request's host and the holder's address.
+    let logged = String::from_utf8(log.lock().unwrap().clone()).unwrap();
+    let line = logged
+        .lines()
+        .find(|l| l.contains("refused `register /lab/cam:o`"))
+        .unwrap_or_else(|| panic!("no refusal in the log:\n{logged}"));
+    assert!(
+        line.contains("from 127.0.0.3") && line.contains(&at),
+        "{line}"
     );
     // A port opened there fails the same way, and the holder keeps its registration.
     let port_err = InputPort::open("/lab/cam:o", &host_b, PortOptions::default())
@@ -265,13 +299,22 @@ async fn a_yarp_ip_that_matches_nothing_is_a_clear_error() {
     ns.shutdown().await;
 }
 
+/// Without multicast discovery: these servers listen on every interface, and need not answer
+/// `yarp detect` on the machine's real networks.
+fn quiet(config: NameServerConfig) -> NameServerConfig {
+    NameServerConfig {
+        discovery: false,
+        ..config
+    }
+}
+
 /// Bound to every interface and told no address, the server registers itself at the one a
 /// port would choose (never a docker bridge); a prefix picks another; one that matches
 /// nothing stops it binding.
 #[tokio::test]
 async fn a_server_on_every_interface_registers_an_address_of_its_own() {
     let want = yarp::addr::own_address(&AddressWanted::default()).unwrap();
-    let ns = NameServer::bind_with("0.0.0.0:0", NameServerConfig::default())
+    let ns = NameServer::bind_with("0.0.0.0:0", quiet(NameServerConfig::default()))
         .await
         .unwrap();
     let own = ns.lookup("/root").unwrap();
@@ -281,10 +324,10 @@ async fn a_server_on_every_interface_registers_an_address_of_its_own() {
 
     let ns = NameServer::bind_with(
         "0.0.0.0:0",
-        NameServerConfig {
+        quiet(NameServerConfig {
             ip_prefix: Some("127.".into()),
             ..NameServerConfig::default()
-        },
+        }),
     )
     .await
     .unwrap();
@@ -293,10 +336,10 @@ async fn a_server_on_every_interface_registers_an_address_of_its_own() {
 
     let err = NameServer::bind_with(
         "0.0.0.0:0",
-        NameServerConfig {
+        quiet(NameServerConfig {
             ip_prefix: Some("203.0.113.".into()),
             ..NameServerConfig::default()
-        },
+        }),
     )
     .await
     .err()
@@ -324,5 +367,33 @@ async fn a_register_over_a_holder_that_never_answers_the_connect_goes_through() 
         .await
         .unwrap();
     assert_eq!(r.host, "127.0.0.3");
+    ns.shutdown().await;
+}
+
+/// `YARP_IP` in the environment reaches the client that `yarp.conf` leads to, and from it the
+/// full register form (here `127.`, the one prefix every host has).
+#[tokio::test]
+async fn yarp_ip_in_the_environment_shapes_the_registration() {
+    let ns = server_with_default().await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = yarp_proto::conf::ConfEnv::with_config_home(dir.path());
+    let addr = yarp_proto::conf::ServerAddress {
+        host: "127.0.0.1".into(),
+        port: ns.local_addr().port(),
+        mode: "yarp".into(),
+    };
+    yarp::conf::write_conf(&env.conf_path("/root"), &addr).unwrap();
+    assert!(NameClient::from_conf(&env)
+        .unwrap()
+        .own_address()
+        .is_empty());
+    env.yarp_ip = Some("127.".into());
+    let names = NameClient::from_conf(&env).unwrap();
+    assert_eq!(names.own_address().prefix.as_deref(), Some("127."));
+    // From 127.0.0.2, the server would fill in 127.0.0.2; the full form names 127.0.0.1.
+    let names = names.with_local_ip(Some(ip("127.0.0.2")));
+    assert_eq!(names.register("/env/p").await.unwrap().host, "127.0.0.1");
+    let plain = client_from(&ns, "127.0.0.2");
+    assert_eq!(plain.register("/env/q").await.unwrap().host, "127.0.0.2");
     ns.shutdown().await;
 }

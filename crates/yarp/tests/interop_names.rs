@@ -119,3 +119,48 @@ fn our_ports_registration_is_what_real_yarpserver_expects() {
     assert_eq!(reg.host, "127.0.0.1");
     assert!(reg.port >= port + 2, "allocated by the server: {reg:?}");
 }
+
+/// Real YARP against our name server when a live port on another host holds the name
+/// (yarp#2520): `yarp read` cannot register it, says so and exits, and the holder keeps it;
+/// once the holder is gone, the same `yarp read` opens. On loopback our port registers from
+/// 127.0.0.2 (another "host"), real YARP comes from 127.0.0.1.
+#[test]
+fn real_yarp_is_refused_a_name_a_live_port_elsewhere_holds() {
+    let Some(bin) = require_yarp("real_yarp_is_refused_a_name_a_live_port_elsewhere_holds") else {
+        return;
+    };
+    let rt = runtime();
+    let (server, mut world, names) = common::real_yarp::our_server_world(&rt, bin);
+    let elsewhere = names.with_local_ip(Some("127.0.0.2".parse().unwrap()));
+    let holder = rt
+        .block_on(yarp::output::OutputPort::open(
+            "/itest/held",
+            &elsewhere,
+            yarp::port::PortOptions::default(),
+        ))
+        .unwrap();
+    let held = server.lookup("/itest/held").unwrap();
+    assert_eq!(held.host, "127.0.0.2");
+    let out = world.yarp_output(&["read", "/itest/held"]);
+    assert_eq!(
+        server.lookup("/itest/held"),
+        Some(held),
+        "yarp read said: {out}"
+    );
+    // YARP 3.5 gives up on the port and exits (with status 0): "Port /itest/held failed to
+    // activate (invalid address)", as for any registration that returns no address.
+    assert!(
+        out.stderr.contains("failed to activate"),
+        "yarp read said: {out}"
+    );
+    rt.block_on(holder.close()).unwrap();
+    let r = world.spawn("yarp", &["read", "/itest/held"]);
+    common::real_yarp::wait_registered(
+        &rt,
+        &NameClient::new("127.0.0.1", server.local_addr().port()),
+        "/itest/held",
+    );
+    assert_eq!(server.lookup("/itest/held").unwrap().host, "127.0.0.1");
+    common::real_yarp::kill_group(world.child(r));
+    rt.block_on(server.shutdown());
+}

@@ -62,6 +62,23 @@ pub fn free_port_block() -> u16 {
     panic!("no free block of 40 loopback ports found between 20000 and 32040");
 }
 
+/// What a YARP tool run to completion gave.
+#[derive(Debug)]
+pub struct YarpOutput {
+    /// Whether it exited with status 0.
+    pub success: bool,
+    /// Its standard output.
+    pub stdout: String,
+    /// Its standard error.
+    pub stderr: String,
+}
+
+impl std::fmt::Display for YarpOutput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "(ok: {}) {}{}", self.success, self.stdout, self.stderr)
+    }
+}
+
 /// An isolated YARP world: its own `YARP_CONFIG_HOME` pointing at a name server on loopback.
 pub struct YarpWorld {
     /// The YARP binaries.
@@ -154,6 +171,40 @@ impl YarpWorld {
             .read_to_string(&mut out)
             .unwrap();
         out
+    }
+
+    /// Runs `yarp ARGS…` to completion (with a timeout): whether it exited with success, and
+    /// its stdout and stderr.
+    pub fn yarp_output(&self, args: &[&str]) -> YarpOutput {
+        let child = self
+            .command("yarp")
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn yarp");
+        let id = child.id();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(child.wait_with_output());
+        });
+        match rx.recv_timeout(Duration::from_secs(20)) {
+            Ok(out) => {
+                let out = out.expect("yarp's output");
+                YarpOutput {
+                    success: out.status.success(),
+                    stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+                    stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+                }
+            }
+            Err(_) => {
+                let _ = Command::new("kill")
+                    .args(["-TERM", "--", &format!("-{id}")])
+                    .status();
+                panic!("yarp {args:?} did not finish in 20 s");
+            }
+        }
     }
 
     /// Starts a long-running YARP process (e.g. `yarp read /r`) that is killed on drop; returns

@@ -186,9 +186,11 @@ fn is_loopback(ip: &IpAddr) -> bool {
 ///    ([`is_virtual_interface`]), nor link-local (169.254/16) (then a link-local one);
 /// 4. else 127.0.0.1 ([`Reason::LoopbackOnly`], with the virtual addresses passed over).
 ///
-/// YARP itself takes the first non-loopback IPv4 address in (1)–(3) whatever its interface,
-/// and with a `YARP_IP` that matches nothing registers the prefix itself as the host; here that
-/// is an error that names the prefix and the interfaces seen.
+/// YARP differs in two ways. Where it picks an address itself (`NameConfig::getHostName`, what
+/// `yarpserver` registers) it takes a non-loopback IPv4 address whatever its interface, the
+/// shortest in text among them; here interface order decides and bridges lose. With a
+/// `YARP_IP` that matches nothing it registers the prefix text itself as the host; here that is
+/// an error that names the prefix and the interfaces seen.
 pub fn choose_own_address(
     interfaces: &[Interface],
     wanted: &AddressWanted,

@@ -161,6 +161,13 @@ fn real_yarp_is_refused_a_name_a_live_port_elsewhere_holds() {
         "/itest/held",
     );
     assert_eq!(server.lookup("/itest/held").unwrap().host, "127.0.0.1");
+    // Stopped while the server still runs, YARP closes its port and unregisters (the entry
+    // point exits first; the real binary goes on until it has, and would hang on a server that
+    // is gone).
     common::real_yarp::kill_group(world.child(r));
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while server.lookup("/itest/held").is_some() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
     rt.block_on(server.shutdown());
 }

@@ -133,7 +133,6 @@ pub fn may_replace(holder: &Registration, new_host: &str, holder_alive: bool) ->
 }
 
 impl NameDb {
-    /// A fresh databaseimpl NameDb {
     /// A fresh database for a server named `namespace` reachable at `host:port`, with `/root`
     /// (the namespace) and `fallback` registered and property `nameserver true` on the former.
     pub fn new(namespace: &str, host: &str, port: u16) -> NameDb {

@@ -929,8 +929,8 @@ mod engine {
     use careful::infer::Task;
     use careful::pipeline::Source;
     use careful::service::answers::{InferRequest, Purpose};
+    use careful::service::engine::Engine;
     use careful::service::engine::ModelEngine;
-    use careful::service::serve::Engine;
 
     fn card_of(path: &Path) -> ModelCard {
         ModelCard::from_json(&std::fs::read(path).unwrap()).unwrap()

@@ -304,6 +304,38 @@ fn no_file_imports_one_that_imports_it_back() {
     );
 }
 
+/// The service's tokio shell, which every other service file stays below: they hold what it
+/// wires together (the engine, the wire forms, the RPC hook and its commands) and never import it.
+const SHELL: &[&str] = &["service", "serve"];
+
+#[test]
+fn no_service_file_imports_the_shell() {
+    let g = build();
+    let shell: Vec<String> = SHELL.iter().map(|s| s.to_string()).collect();
+    assert!(
+        g.modules.contains_key(&shell),
+        "{} (tests/layering.rs SHELL) is no module",
+        name(&shell)
+    );
+    let mut broken = Vec::new();
+    for (from, targets) in &g.edges {
+        if from.first().map(String::as_str) != Some(SHELL[0]) || *from == shell {
+            continue;
+        }
+        for (to, line) in targets {
+            if to.starts_with(&shell) {
+                broken.push(format!(
+                    "{}:{line}: {} imports the shell {} (move what it needs out of it)",
+                    g.modules[from].display(),
+                    name(from),
+                    name(to)
+                ));
+            }
+        }
+    }
+    assert!(broken.is_empty(), "\n{}", broken.join("\n"));
+}
+
 #[test]
 fn print_the_module_graph() {
     let g = build();

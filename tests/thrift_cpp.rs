@@ -12,7 +12,8 @@ mod common;
 use careful::pipeline::SkipReason;
 use careful::service::answers::{Answer, AnswerSource, SkipCause, Stage, Task};
 use careful::service::rpc;
-use careful::service::serve::{Control, Status};
+use careful::service::rpc::Control;
+use careful::service::serve::Status;
 use careful::service::wire::{self, Prediction};
 use common::real_yarp::{
     close_stdin, free_port_block, require_yarp, send_line, wait_for_port, Lines, YarpWorld,

@@ -1,5 +1,6 @@
-//! The service's [`Engine`] on the loaded ONNX models ([`crate::infer`]): which model answers
-//! what, from the cards.
+//! What runs the service's models, the [`Engine`] its answer thread owns, and [`ModelEngine`],
+//! the one on the loaded ONNX models ([`crate::infer`]): which model answers what, from the
+//! cards.
 //!
 //! Per task and source, when its cards are format 2 (`docs/models.md` "Roles"):
 //! - **partial** answers come from the card with `role.partials` (a variable-length `lstm`),
@@ -18,12 +19,26 @@
 //! fused early rule.
 
 use super::answers::{InferRequest, InferResult, ModelPlan, Purpose, Task};
-use super::serve::Engine;
 use crate::flow::FlowMethod;
 use crate::infer::{EarlyRule, InferError, Kind, Model, Models};
 use crate::pipeline::Source;
 use std::path::Path;
 use std::time::Instant;
+
+/// What runs the models: the service's inference thread owns one.
+pub trait Engine: Send + 'static {
+    /// Which models there are (what the answer stage asks for).
+    fn plan(&self) -> ModelPlan;
+    /// Runs one request.
+    fn infer(&mut self, request: &InferRequest) -> InferResult;
+    /// One line per loaded model (name, task, source, kind, scores), for the `models` call.
+    fn describe(&self) -> Vec<String>;
+    /// The camera the flow models were trained at (their cards' `input.camera`); `None`: the
+    /// camera path takes images as they arrive.
+    fn camera(&self) -> Option<crate::flow::CameraFormat> {
+        None
+    }
+}
 
 /// Runs the requests of the answer stage on [`Models`].
 #[derive(Debug)]

@@ -17,13 +17,38 @@
 //! Words are matched as the generated server does: the leading words joined with `_` until a
 //! call matches, so `get_status`, `get status` and `[get] "status"` are the same call.
 
-use super::serve::{Control, RpcHook};
 use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
 use std::sync::{Arc, Mutex};
+use tokio::sync::mpsc;
 use yarp::http::{Request, Response};
+use yarp::nameclient::NameClient;
 use yarp::port::PortOptions;
+use yarp::remote::PortError;
 use yarp::rpc::RpcServer;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
+
+/// Commands that reach the service from its RPC port or the process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    /// Start over as if just started (a new run): the aligners, the trial counts, the paths,
+    /// the answers and the run's counters; the ports and their connections stay.
+    Reset,
+    /// Close the ports and stop.
+    Quit,
+}
+
+/// The RPC port: given its name, the name client, the shared status and the control sender, it
+/// opens the port ([`hook`] is the one that answers with [`answer`]).
+pub type RpcHook = Box<
+    dyn FnOnce(
+            String,
+            NameClient,
+            Arc<Mutex<Status>>,
+            mpsc::UnboundedSender<Control>,
+        ) -> std::pin::Pin<
+            Box<dyn std::future::Future<Output = Result<yarp::rpc::RpcServer, PortError>> + Send>,
+        > + Send,
+>;
 
 /// A call the port answers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -52,11 +52,14 @@
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 
-use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
+use super::answers::{Answer, Answers, InferRequest, InferResult, Purpose};
 use super::clocks::{ClockParams, Clocks};
 use super::cpus::{list_text, pin_current_thread, CpuPlan};
+use super::engine::Engine;
+use super::rpc::{Control, RpcHook};
 use super::runs::{Runs, CAMERA, KEYS, MOCAP};
 pub use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
+use super::wire::Encoder;
 use crate::align::runs::{RunState, Verdict};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
@@ -76,23 +79,7 @@ use yarp::output::OutputPort;
 use yarp::port::{InputPolicy, PortOptions};
 use yarp::remote::PortError;
 use yarp::warnings::{Verdict as WarnVerdict, WarnLimiter};
-use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
-
-/// What runs the models: the service's inference thread owns one.
-pub trait Engine: Send + 'static {
-    /// Which models there are (what the answer stage asks for).
-    fn plan(&self) -> ModelPlan;
-    /// Runs one request.
-    fn infer(&mut self, request: &InferRequest) -> InferResult;
-    /// One line per loaded model (name, task, source, kind, scores), for the `models` call.
-    fn describe(&self) -> Vec<String>;
-    /// The camera the flow models were trained at (their cards' `input.camera`); `None`: the
-    /// camera path takes images as they arrive.
-    fn camera(&self) -> Option<crate::flow::CameraFormat> {
-        None
-    }
-}
 
 /// How the service runs.
 #[derive(Debug, Clone)]
@@ -178,20 +165,6 @@ pub enum ServeError {
         prefix: String,
     },
 }
-
-/// Commands that reach the service from its RPC port or the process.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Control {
-    /// Start over as if just started (a new run): the aligners, the trial counts, the paths,
-    /// the answers and the run's counters; the ports and their connections stay.
-    Reset,
-    /// Close the ports and stop.
-    Quit,
-}
-
-/// Turns an answer, its protocol trial number and its processing latency (ms) into the Bottle
-/// published on `prediction:o` ([`super::wire::encoder`] makes the `Prediction` one).
-pub type Encoder = Arc<dyn Fn(&Answer, Option<u32>, f64) -> Bottle + Send + Sync>;
 
 /// A running service.
 pub struct Service {
@@ -850,19 +823,6 @@ async fn mocap_loop(
         let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
     }
 }
-
-/// The RPC port: given its name, the name client, the shared status and the control sender, it
-/// opens the port (the caller decides what the calls do: [`super::rpc`]).
-pub type RpcHook = Box<
-    dyn FnOnce(
-            String,
-            NameClient,
-            Arc<Mutex<Status>>,
-            mpsc::UnboundedSender<Control>,
-        ) -> std::pin::Pin<
-            Box<dyn std::future::Future<Output = Result<yarp::rpc::RpcServer, PortError>> + Send>,
-        > + Send,
->;
 
 fn decode_frame(d: &Delivery) -> Result<MarkerFrame, &'static str> {
     let b = d.bottle().map_err(|_| "a Bottle")?;

@@ -13,9 +13,12 @@
 //! real value is >= 0 and -1 reads back the same from every YARP reader.
 
 use super::answers::{Answer, AnswerSource, Stage, Task};
-use super::serve::Encoder;
 use std::sync::Arc;
 use yarp_proto::bottle::{Bottle, Value, Vocab};
+
+/// Turns an answer, its protocol trial number and its processing latency (ms) into the Bottle
+/// published on `prediction:o` ([`encoder`] makes the `Prediction` one).
+pub type Encoder = Arc<dyn Fn(&Answer, Option<u32>, f64) -> Bottle + Send + Sync>;
 
 /// What `/careful/prediction:o` publishes: the thrift `Prediction`, field for field.
 #[derive(Debug, Clone, PartialEq)]

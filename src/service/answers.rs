@@ -39,7 +39,7 @@
 use crate::features::{InputLayout, ModelInput};
 use crate::infer::EarlyRule;
 use crate::pipeline::{Event, FeatureFrame, PathEvent, SkipReason, Source, TrialOutcome};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::fmt;
 
 /// The two classification tasks (the models' own; [`Task::ALL`] is the order of
@@ -145,6 +145,29 @@ impl InferResult {
             superseded: true,
         }
     }
+}
+
+/// Drops from `queue` every partial request that a newer partial of the same run, trial and
+/// source follows (only the newest partial matters; finals all do), keeping the order of the
+/// rest; returns the ids of the dropped ones, in queue order, so the answer stage can be told
+/// ([`InferResult::superseded`]).
+pub fn coalesce(queue: &mut VecDeque<InferRequest>) -> Vec<u64> {
+    let mut newest: BTreeMap<(u64, u32, u8), u64> = BTreeMap::new();
+    for r in queue.iter() {
+        if r.purpose == Purpose::Partial {
+            newest.insert((r.run, r.trial, r.source as u8), r.id);
+        }
+    }
+    let mut superseded = Vec::new();
+    queue.retain(|r| {
+        let keep = r.purpose == Purpose::Final
+            || newest.get(&(r.run, r.trial, r.source as u8)) == Some(&r.id);
+        if !keep {
+            superseded.push(r.id);
+        }
+        keep
+    });
+    superseded
 }
 
 /// Why a trial got no final for a source.
@@ -1128,5 +1151,59 @@ mod tests {
         assert_eq!(out[0].stage, Stage::Final);
         assert_eq!(a.stale(), 1);
         assert_eq!(a.in_flight(), 0);
+    }
+
+    fn request(id: u64, run: u64, trial: u32, source: Source, purpose: Purpose) -> InferRequest {
+        InferRequest {
+            id,
+            run,
+            trial,
+            source,
+            purpose,
+            inputs: [None, None],
+        }
+    }
+
+    fn ids(queue: &VecDeque<InferRequest>) -> Vec<u64> {
+        queue.iter().map(|r| r.id).collect()
+    }
+
+    #[test]
+    fn coalescing_keeps_the_newest_partial_of_a_trial_and_source() {
+        use Purpose::{Final, Partial};
+        use Source::{Flow, Mocap};
+        let mut queue: VecDeque<InferRequest> = [
+            request(1, 0, 0, Mocap, Partial),
+            request(2, 0, 0, Flow, Partial),
+            request(3, 0, 0, Mocap, Partial),
+            request(4, 0, 0, Mocap, Final),
+            request(5, 0, 0, Mocap, Partial),
+            request(6, 0, 1, Mocap, Partial),
+            request(7, 1, 0, Mocap, Partial),
+            request(8, 0, 0, Flow, Partial),
+        ]
+        .into();
+        // 1 and 3: a newer MoCap partial of run 0 trial 0 (5) follows; 2: a newer flow one (8).
+        assert_eq!(coalesce(&mut queue), [1, 2, 3]);
+        // The final, the other trial and the other run stay, in their order.
+        assert_eq!(ids(&queue), [4, 5, 6, 7, 8]);
+        // Nothing left to supersede.
+        assert!(coalesce(&mut queue).is_empty());
+        assert_eq!(ids(&queue), [4, 5, 6, 7, 8]);
+    }
+
+    #[test]
+    fn coalescing_never_drops_a_final() {
+        use Purpose::{Final, Partial};
+        let mut queue: VecDeque<InferRequest> = [
+            request(1, 0, 0, Source::Mocap, Final),
+            request(2, 0, 0, Source::Mocap, Final),
+            request(3, 0, 0, Source::Mocap, Partial),
+            request(4, 0, 0, Source::Mocap, Final),
+        ]
+        .into();
+        assert!(coalesce(&mut queue).is_empty());
+        assert_eq!(ids(&queue), [1, 2, 3, 4]);
+        assert!(coalesce(&mut VecDeque::new()).is_empty());
     }
 }

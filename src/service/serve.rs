@@ -52,7 +52,7 @@
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 
-use super::answers::{Answer, Answers, InferRequest, InferResult, Purpose};
+use super::answers::{coalesce, Answer, Answers, InferRequest, InferResult};
 use super::clocks::{ClockParams, Clocks};
 use super::cpus::{list_text, pin_current_thread, CpuPlan};
 use super::engine::Engine;
@@ -67,7 +67,7 @@ use crate::pipeline::camera_match::Mismatch;
 use crate::pipeline::{
     AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath, PathEvent, Source,
 };
-use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::collections::{HashSet, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
@@ -1140,29 +1140,14 @@ fn answer_loop(
             publisher.publish(&mut published, answers.stale());
         }
         // Only the newest partial of a trial and source matters; finals all do.
-        let mut newest: BTreeMap<(u64, u32, u8), u64> = BTreeMap::new();
-        for r in &queue {
-            if r.purpose == Purpose::Partial {
-                newest.insert((r.run, r.trial, r.source as u8), r.id);
-            }
-        }
-        let before = queue.len();
-        let mut superseded = Vec::new();
-        queue.retain(|r| {
-            let keep = r.purpose == Purpose::Final
-                || newest.get(&(r.run, r.trial, r.source as u8)) == Some(&r.id);
-            if !keep {
-                superseded.push(r.id);
-            }
-            keep
-        });
+        let superseded = coalesce(&mut queue);
         // Told, so the answer stage forgets them.
+        let coalesced = superseded.len() as u64;
         for id in superseded {
             answers.on_result(InferResult::superseded(id), &mut published);
         }
-        let coalesced = before - queue.len();
         if coalesced > 0 {
-            status.lock().unwrap_or_else(|e| e.into_inner()).coalesced += coalesced as u64;
+            status.lock().unwrap_or_else(|e| e.into_inner()).coalesced += coalesced;
         }
         if let Some(r) = queue.pop_front() {
             let result = engine.infer(&r);

@@ -11,6 +11,7 @@
 
 use crate::experiment::protocol::{Trial, TrialTruth};
 use crate::mocap::MarkerFrame;
+use crate::pipeline::aligned::Path as LivePath;
 use crate::pipeline::offline::{flow_offline, mocap_offline, OfflineRule, OfflineSegmentation};
 use crate::pipeline::{
     CameraParams, CameraPath, Event, FeatureFrame, MocapParams, MocapPath, Recording, SetupError,
@@ -369,36 +370,26 @@ fn span(keys: &[f64], only: Option<usize>) -> Span {
     }
 }
 
-fn run_mocap(
-    data: &SubjectData,
-    params: &EvalParams,
-    span: Span,
-    detail_for: Option<u32>,
+/// The driver both sources share, on one path: each input in time order, the key presses at or
+/// before its time first, then the input (`feed` gives it to the path and says whether it was
+/// skipped, counted for its trial), then the presses after the last input and the end of input;
+/// the path's events go to `c` after each step.
+fn drive<P: LivePath, T>(
+    mut path: P,
+    mut c: Collector<'_>,
+    keys: &[f64],
+    inputs: impl IntoIterator<Item = (f64, T)>,
+    mut feed: impl FnMut(&mut P, f64, T, &mut Vec<Event>) -> bool,
 ) -> Result<Vec<SourceRun>, EvalError> {
-    let mut path = MocapPath::new(MocapParams {
-        record: true,
-        ..params.mocap
-    })?;
-    let mut c = Collector::new(Source::Mocap, params, detail_for);
     let mut ev = Vec::new();
-    let keys = &data.keys[span.first_key..span.end_key];
     let mut k = 0;
-    for &(t, ref frame) in data
-        .mocap
-        .iter()
-        .filter(|(t, _)| *t >= span.from && *t <= span.to)
-    {
+    for (t, input) in inputs {
         while k < keys.len() && keys[k] <= t {
             path.key_press(keys[k], &mut ev)?;
             k += 1;
         }
-        match frame {
-            Some(f) => {
-                if path.frame(t, f, &mut ev).is_err() {
-                    c.skipped += 1;
-                }
-            }
-            None => c.skipped += 1,
+        if feed(&mut path, t, input, &mut ev) {
+            c.skipped += 1;
         }
         c.take(&mut ev);
     }
@@ -410,6 +401,31 @@ fn run_mocap(
     Ok(c.done)
 }
 
+fn run_mocap(
+    data: &SubjectData,
+    params: &EvalParams,
+    span: Span,
+    detail_for: Option<u32>,
+) -> Result<Vec<SourceRun>, EvalError> {
+    let path = MocapPath::new(MocapParams {
+        record: true,
+        ..params.mocap
+    })?;
+    let frames = data
+        .mocap
+        .iter()
+        .filter(|(t, _)| *t >= span.from && *t <= span.to)
+        .map(|(t, frame)| (*t, frame.as_ref()));
+    drive(
+        path,
+        Collector::new(Source::Mocap, params, detail_for),
+        &data.keys[span.first_key..span.end_key],
+        frames,
+        // A frame that did not decode, or that the path refuses, is skipped.
+        |path, t, frame, ev| frame.is_none_or(|f| path.frame(t, f, ev).is_err()),
+    )
+}
+
 fn run_camera(
     data: &SubjectData,
     cam: &DumpFolder,
@@ -417,28 +433,25 @@ fn run_camera(
     span: Span,
     detail_for: Option<u32>,
 ) -> Result<Vec<SourceRun>, EvalError> {
-    let mut path = CameraPath::new(CameraParams {
+    let path = CameraPath::new(CameraParams {
         record: true,
         ..params.camera
     })?;
-    let mut c = Collector::new(Source::Flow, params, detail_for);
-    let mut ev = Vec::new();
-    let keys = &data.keys[span.first_key..span.end_key];
-    let mut k = 0;
-    let mut logged = false;
-    for e in cam
+    let images = cam
         .entries
         .iter()
         .filter(|e| e.time >= span.from && e.time <= span.to)
-    {
-        while k < keys.len() && keys[k] <= e.time {
-            path.key_press(keys[k], &mut ev)?;
-            k += 1;
-        }
-        match cam.load_image(e) {
-            Ok(img) => {
-                if let Err(why) = path.image(e.time, &img, &mut ev) {
-                    c.skipped += 1;
+        .map(|e| (e.time, e));
+    let mut logged = false;
+    drive(
+        path,
+        Collector::new(Source::Flow, params, detail_for),
+        &data.keys[span.first_key..span.end_key],
+        images,
+        |path, t, e, ev| match cam.load_image(e) {
+            Ok(img) => match path.image(t, &img, ev) {
+                Ok(()) => false,
+                Err(why) => {
                     if !logged {
                         tracing::warn!(
                             "{} line {}: {why}; image skipped (counted per trial; the trial is \
@@ -448,10 +461,10 @@ fn run_camera(
                         );
                         logged = true;
                     }
+                    true
                 }
-            }
+            },
             Err(why) => {
-                c.skipped += 1;
                 if !logged {
                     tracing::warn!(
                         "{why}; image skipped (counted per trial; the trial is evaluated on the \
@@ -459,16 +472,10 @@ fn run_camera(
                     );
                     logged = true;
                 }
+                true
             }
-        }
-        c.take(&mut ev);
-    }
-    for &key in &keys[k..] {
-        path.key_press(key, &mut ev)?;
-    }
-    path.finish(&mut ev);
-    c.take(&mut ev);
-    Ok(c.done)
+        },
+    )
 }
 
 /// Runs one subject folder; `fallback_subject` numbers it when `session.toml` does not.

@@ -65,7 +65,8 @@ use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
 use crate::pipeline::camera_match::Mismatch;
 use crate::pipeline::{
-    AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath, PathEvent, Source,
+    aligned::Path, AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath,
+    PathEvent, Source,
 };
 use std::collections::{HashSet, VecDeque};
 use std::net::SocketAddr;
@@ -731,6 +732,42 @@ async fn open_rpc(
         .map_err(|source| ServeError::Port { name, source })
 }
 
+/// What both paths do with a key press: follow the run watch's state, then take the press as
+/// it judged it; returns the envelope time its events carry.
+fn key_in<P: Path>(path: &mut AlignedPath<P>, k: &KeyIn, out: &mut Vec<PathEvent>) -> f64
+where
+    P::Sample: Clone,
+{
+    path.sync(&k.state, k.arrival, out);
+    path.key_as(k.verdict, k.arrival, out);
+    k.envelope.unwrap_or(k.arrival)
+}
+
+/// What both paths do when nothing arrived in time: the run watch's and the path's timers.
+fn tick<P: Path>(path: &mut AlignedPath<P>, runs: &Runs, out: &mut Vec<PathEvent>)
+where
+    P::Sample: Clone,
+{
+    let t = now();
+    path.sync(&runs.poll(t), t, out);
+    path.poll(t, out);
+}
+
+/// What both paths do at the end of their input: finish, and hand the last events on.
+fn finish<P: Path>(
+    path: &mut AlignedPath<P>,
+    source: Source,
+    out: &mut Vec<PathEvent>,
+    events: &std::sync::mpsc::Sender<AnswerInput>,
+) where
+    P::Sample: Clone,
+{
+    path.finish(now(), out);
+    for ev in out.drain(..) {
+        let _ = events.send(AnswerInput::Event(source, ev, f64::NAN));
+    }
+}
+
 /// Starts the MoCap path's task.
 fn spawn_mocap(
     config: &ServeConfig,
@@ -770,11 +807,7 @@ async fn mocap_loop(
         let mut frame: Option<(f64, bool)> = None;
         tokio::select! {
             k = keys.recv(), if keys_open => match k {
-                Some(k) => {
-                    envelope_time = k.envelope.unwrap_or(k.arrival);
-                    path.sync(&k.state, k.arrival, &mut out);
-                    path.key_as(k.verdict, k.arrival, &mut out);
-                }
+                Some(k) => envelope_time = key_in(&mut path, &k, &mut out),
                 None => keys_open = false,
             },
             m = mocap_in.read() => {
@@ -800,9 +833,7 @@ async fn mocap_loop(
                 Err(_) => changes_open = false,
             },
             _ = tokio::time::sleep(wait) => {
-                let t = now();
-                path.sync(&runs.poll(t), t, &mut out);
-                path.poll(t, &mut out);
+                tick(&mut path, &runs, &mut out);
             }
         }
         {
@@ -818,10 +849,7 @@ async fn mocap_loop(
             let _ = events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
         }
     }
-    path.finish(now(), &mut out);
-    for ev in out.drain(..) {
-        let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
-    }
+    finish(&mut path, Source::Mocap, &mut out, &events);
 }
 
 fn decode_frame(d: &Delivery) -> Result<MarkerFrame, &'static str> {
@@ -987,9 +1015,7 @@ fn camera_loop(
         let mut shown: Option<(yarp_proto::image::Image, Option<String>)> = None;
         match next {
             In::Key(k) => {
-                envelope_time = k.envelope.unwrap_or(k.arrival);
-                path.sync(&k.state, k.arrival, &mut out);
-                path.key_as(k.verdict, k.arrival, &mut out);
+                envelope_time = key_in(&mut path, &k, &mut out);
             }
             In::Image(d) => {
                 let arrival = secs(d.arrival);
@@ -1023,9 +1049,7 @@ fn camera_loop(
                 if changed.has_changed().is_err() {
                     changes_open = false;
                 }
-                let t = now();
-                path.sync(&runs.poll(t), t, &mut out);
-                path.poll(t, &mut out);
+                tick(&mut path, &runs, &mut out);
             }
             In::Closed => break,
         }
@@ -1072,10 +1096,7 @@ fn camera_loop(
             }
         }
     }
-    path.finish(now(), &mut out);
-    for ev in out.drain(..) {
-        let _ = events.send(AnswerInput::Event(Source::Flow, ev, f64::NAN));
-    }
+    finish(&mut path, Source::Flow, &mut out, &events);
 }
 
 /// What the answer thread takes in, in arrival order.

@@ -52,19 +52,23 @@
 //! - Answers carry the envelope of the newest input they used (its stamp time; the count is the
 //!   output's own), as YARP modules copy their input's envelope.
 
-use super::answers::{Answer, Answers, InferRequest, InferResult, ModelPlan, Purpose};
+use super::answers::{coalesce, Answer, Answers, InferRequest, InferResult};
 use super::clocks::{ClockParams, Clocks};
 use super::cpus::{list_text, pin_current_thread, CpuPlan};
+use super::engine::Engine;
+use super::rpc::{Control, RpcHook};
 use super::runs::{Runs, CAMERA, KEYS, MOCAP};
 pub use super::status::{KeyStatus, RunStatus, Status, StreamStatus};
+use super::wire::Encoder;
 use crate::align::runs::{RunState, Verdict};
 use crate::experiment::ports::ServicePort;
 use crate::mocap::MarkerFrame;
 use crate::pipeline::camera_match::Mismatch;
 use crate::pipeline::{
-    AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath, PathEvent, Source,
+    aligned::Path, AlignParams, AlignedPath, CameraParams, CameraPath, MocapParams, MocapPath,
+    PathEvent, Source,
 };
-use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::collections::{HashSet, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
@@ -76,23 +80,7 @@ use yarp::output::OutputPort;
 use yarp::port::{InputPolicy, PortOptions};
 use yarp::remote::PortError;
 use yarp::warnings::{Verdict as WarnVerdict, WarnLimiter};
-use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
-
-/// What runs the models: the service's inference thread owns one.
-pub trait Engine: Send + 'static {
-    /// Which models there are (what the answer stage asks for).
-    fn plan(&self) -> ModelPlan;
-    /// Runs one request.
-    fn infer(&mut self, request: &InferRequest) -> InferResult;
-    /// One line per loaded model (name, task, source, kind, scores), for the `models` call.
-    fn describe(&self) -> Vec<String>;
-    /// The camera the flow models were trained at (their cards' `input.camera`); `None`: the
-    /// camera path takes images as they arrive.
-    fn camera(&self) -> Option<crate::flow::CameraFormat> {
-        None
-    }
-}
 
 /// How the service runs.
 #[derive(Debug, Clone)]
@@ -178,20 +166,6 @@ pub enum ServeError {
         prefix: String,
     },
 }
-
-/// Commands that reach the service from its RPC port or the process.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Control {
-    /// Start over as if just started (a new run): the aligners, the trial counts, the paths,
-    /// the answers and the run's counters; the ports and their connections stay.
-    Reset,
-    /// Close the ports and stop.
-    Quit,
-}
-
-/// Turns an answer, its protocol trial number and its processing latency (ms) into the Bottle
-/// published on `prediction:o` ([`super::wire::encoder`] makes the `Prediction` one).
-pub type Encoder = Arc<dyn Fn(&Answer, Option<u32>, f64) -> Bottle + Send + Sync>;
 
 /// A running service.
 pub struct Service {
@@ -761,6 +735,42 @@ async fn open_rpc(
         .map_err(|source| ServeError::Port { name, source })
 }
 
+/// What both paths do with a key press: follow the run watch's state, then take the press as
+/// it judged it; returns the envelope time its events carry.
+fn key_in<P: Path>(path: &mut AlignedPath<P>, k: &KeyIn, out: &mut Vec<PathEvent>) -> f64
+where
+    P::Sample: Clone,
+{
+    path.sync(&k.state, k.arrival, out);
+    path.key_as(k.verdict, k.arrival, out);
+    k.envelope.unwrap_or(k.arrival)
+}
+
+/// What both paths do when nothing arrived in time: the run watch's and the path's timers.
+fn tick<P: Path>(path: &mut AlignedPath<P>, runs: &Runs, out: &mut Vec<PathEvent>)
+where
+    P::Sample: Clone,
+{
+    let t = now();
+    path.sync(&runs.poll(t), t, out);
+    path.poll(t, out);
+}
+
+/// What both paths do at the end of their input: finish, and hand the last events on.
+fn finish<P: Path>(
+    path: &mut AlignedPath<P>,
+    source: Source,
+    out: &mut Vec<PathEvent>,
+    events: &std::sync::mpsc::Sender<AnswerInput>,
+) where
+    P::Sample: Clone,
+{
+    path.finish(now(), out);
+    for ev in out.drain(..) {
+        let _ = events.send(AnswerInput::Event(source, ev, f64::NAN));
+    }
+}
+
 /// Starts the MoCap path's task.
 fn spawn_mocap(
     config: &ServeConfig,
@@ -800,11 +810,7 @@ async fn mocap_loop(
         let mut frame: Option<(f64, bool)> = None;
         tokio::select! {
             k = keys.recv(), if keys_open => match k {
-                Some(k) => {
-                    envelope_time = k.envelope.unwrap_or(k.arrival);
-                    path.sync(&k.state, k.arrival, &mut out);
-                    path.key_as(k.verdict, k.arrival, &mut out);
-                }
+                Some(k) => envelope_time = key_in(&mut path, &k, &mut out),
                 None => keys_open = false,
             },
             m = mocap_in.read() => {
@@ -830,9 +836,7 @@ async fn mocap_loop(
                 Err(_) => changes_open = false,
             },
             _ = tokio::time::sleep(wait) => {
-                let t = now();
-                path.sync(&runs.poll(t), t, &mut out);
-                path.poll(t, &mut out);
+                tick(&mut path, &runs, &mut out);
             }
         }
         {
@@ -848,24 +852,8 @@ async fn mocap_loop(
             let _ = events.send(AnswerInput::Event(Source::Mocap, ev, envelope_time));
         }
     }
-    path.finish(now(), &mut out);
-    for ev in out.drain(..) {
-        let _ = events.send(AnswerInput::Event(Source::Mocap, ev, f64::NAN));
-    }
+    finish(&mut path, Source::Mocap, &mut out, &events);
 }
-
-/// The RPC port: given its name, the name client, the shared status and the control sender, it
-/// opens the port (the caller decides what the calls do: [`super::rpc`]).
-pub type RpcHook = Box<
-    dyn FnOnce(
-            String,
-            NameClient,
-            Arc<Mutex<Status>>,
-            mpsc::UnboundedSender<Control>,
-        ) -> std::pin::Pin<
-            Box<dyn std::future::Future<Output = Result<yarp::rpc::RpcServer, PortError>> + Send>,
-        > + Send,
->;
 
 fn decode_frame(d: &Delivery) -> Result<MarkerFrame, &'static str> {
     let b = d.bottle().map_err(|_| "a Bottle")?;
@@ -1030,9 +1018,7 @@ fn camera_loop(
         let mut shown: Option<(yarp_proto::image::Image, Option<String>)> = None;
         match next {
             In::Key(k) => {
-                envelope_time = k.envelope.unwrap_or(k.arrival);
-                path.sync(&k.state, k.arrival, &mut out);
-                path.key_as(k.verdict, k.arrival, &mut out);
+                envelope_time = key_in(&mut path, &k, &mut out);
             }
             In::Image(d) => {
                 let arrival = secs(d.arrival);
@@ -1066,9 +1052,7 @@ fn camera_loop(
                 if changed.has_changed().is_err() {
                     changes_open = false;
                 }
-                let t = now();
-                path.sync(&runs.poll(t), t, &mut out);
-                path.poll(t, &mut out);
+                tick(&mut path, &runs, &mut out);
             }
             In::Closed => break,
         }
@@ -1115,10 +1099,7 @@ fn camera_loop(
             }
         }
     }
-    path.finish(now(), &mut out);
-    for ev in out.drain(..) {
-        let _ = events.send(AnswerInput::Event(Source::Flow, ev, f64::NAN));
-    }
+    finish(&mut path, Source::Flow, &mut out, &events);
 }
 
 /// What the answer thread takes in, in arrival order.
@@ -1183,29 +1164,14 @@ fn answer_loop(
             publisher.publish(&mut published, answers.stale());
         }
         // Only the newest partial of a trial and source matters; finals all do.
-        let mut newest: BTreeMap<(u64, u32, u8), u64> = BTreeMap::new();
-        for r in &queue {
-            if r.purpose == Purpose::Partial {
-                newest.insert((r.run, r.trial, r.source as u8), r.id);
-            }
-        }
-        let before = queue.len();
-        let mut superseded = Vec::new();
-        queue.retain(|r| {
-            let keep = r.purpose == Purpose::Final
-                || newest.get(&(r.run, r.trial, r.source as u8)) == Some(&r.id);
-            if !keep {
-                superseded.push(r.id);
-            }
-            keep
-        });
+        let superseded = coalesce(&mut queue);
         // Told, so the answer stage forgets them.
+        let coalesced = superseded.len() as u64;
         for id in superseded {
             answers.on_result(InferResult::superseded(id), &mut published);
         }
-        let coalesced = before - queue.len();
         if coalesced > 0 {
-            status.lock().unwrap_or_else(|e| e.into_inner()).coalesced += coalesced as u64;
+            status.lock().unwrap_or_else(|e| e.into_inner()).coalesced += coalesced;
         }
         if let Some(r) = queue.pop_front() {
             let result = engine.infer(&r);

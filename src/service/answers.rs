@@ -147,6 +147,35 @@ impl InferResult {
     }
 }
 
+#[cfg(test)]
+impl Answer {
+    /// A test's answer of run 1: the trial, source, stage and probabilities given, one frame,
+    /// the key press at 0.5 s and the transport from 1.0 s, still open.
+    pub(crate) fn sample(
+        trial: u32,
+        source: AnswerSource,
+        stage: Stage,
+        p: [Option<f64>; 2],
+    ) -> Answer {
+        Answer {
+            run: 1,
+            trial,
+            source,
+            stage,
+            task: None,
+            p,
+            key_press: 0.5,
+            transport_start: 1.0,
+            transport_end: f64::NAN,
+            last_sample: 1.0,
+            frames: 1,
+            arrival: 0.0,
+            inference_ms: 0.0,
+            skip: None,
+        }
+    }
+}
+
 /// Drops from `queue` every partial request that a newer partial of the same run, trial and
 /// source follows (only the newest partial matters; finals all do), keeping the order of the
 /// rest; returns the ids of the dropped ones, in queue order, so the answer stage can be told

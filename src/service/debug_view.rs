@@ -498,22 +498,7 @@ mod tests {
     use crate::service::answers::Task;
 
     fn answer(trial: u32, source: AnswerSource, stage: Stage, p: [Option<f64>; 2]) -> Answer {
-        Answer {
-            run: 1,
-            trial,
-            source,
-            stage,
-            task: None,
-            p,
-            key_press: 0.5,
-            transport_start: 1.0,
-            transport_end: f64::NAN,
-            last_sample: 1.0,
-            frames: 1,
-            arrival: 0.0,
-            inference_ms: 0.0,
-            skip: None,
-        }
+        Answer::sample(trial, source, stage, p)
     }
 
     /// A grey gradient, so every pixel differs from its neighbours' colour and from the tint.

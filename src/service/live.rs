@@ -193,20 +193,12 @@ mod tests {
 
     fn answer(trial: u32, source: AnswerSource, stage: Stage, p: [Option<f64>; 2]) -> Answer {
         Answer {
-            run: 1,
-            trial,
-            source,
-            stage,
             task: (stage == Stage::Early).then_some(Task::Careful),
-            p,
             key_press: 0.0,
             transport_start: 0.0,
-            transport_end: f64::NAN,
             last_sample: 0.0,
             frames: 3,
-            arrival: 0.0,
-            inference_ms: 0.0,
-            skip: None,
+            ..Answer::sample(trial, source, stage, p)
         }
     }
 

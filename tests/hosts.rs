@@ -1251,8 +1251,19 @@ fn the_camera_killed_and_restarted_under_the_same_name() {
     };
     check_every_trial_answered_once(&o);
     check_no_mocap_lost(&o);
-    // The 2 s without the camera is an absence besides the one before the start and the end.
-    assert!(camera_count(&o, "absences") >= 3, "{:#?}", o.status);
+    // The camera away for 2 s and its restart (3 s or more) is an absence on the 1 s silence
+    // timeout, besides the one before the start (the sources start 5 s after the service). The
+    // one after the end races the status request, so it is not counted on (CI once saw 2, the
+    // camera still present when the status was asked).
+    assert!(camera_count(&o, "absences") >= 2, "{:#?}", o.status);
+    // The camera restarted under the same name is read again: the flow answers the trial
+    // after the restart from its images.
+    let after = o
+        .answers
+        .iter()
+        .filter(|a| a.trial == 2 && a.source == FLOW && a.stage == PARTIAL)
+        .count();
+    assert!(after > 0, "no flow partial in trial 2: {:#?}", o.status);
 }
 
 #[test]

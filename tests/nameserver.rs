@@ -696,6 +696,73 @@ impl Drop for GroupChild {
     }
 }
 
+/// `careful yarp server` told nothing (no flag, no conf file) takes this host's own address, as
+/// `yarpserver` 3.5 does (checked: `192.0.2.2 10457 yarp` on this machine's eth0), and listens
+/// on every interface; a `YARP_IP` that matches no address stops it, saying what to do. Only the
+/// announce line is read: no traffic goes to the address.
+#[test]
+fn cli_server_without_ip_or_conf_takes_this_hosts_address() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let exe = env!("CARGO_BIN_EXE_careful");
+    let dir = tempfile::tempdir().unwrap();
+    let reachable: Vec<String> = yarp::addr::interfaces()
+        .unwrap()
+        .into_iter()
+        .filter(|i| i.ip.is_ipv4() && !i.ip.is_loopback())
+        .map(|i| i.ip.to_string())
+        .collect();
+    let mut child = Command::new(exe)
+        .args(["yarp", "server", "--socket", "0"])
+        .env("YARP_CONFIG_HOME", dir.path())
+        .env_remove("YARP_NAMESPACE")
+        .env_remove("YARP_IP")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn careful yarp server");
+    let stderr = child.stderr.take().unwrap();
+    let line = BufReader::new(stderr)
+        .lines()
+        .map_while(Result::ok)
+        .find(|l| l.starts_with("name server"));
+    let _ = child.kill();
+    let _ = child.wait();
+    let line = line.expect("the server says where it is");
+    let host = line
+        .split("tcp://")
+        .nth(1)
+        .and_then(|r| r.split('/').next())
+        .and_then(|r| r.rsplit_once(':'))
+        .map(|(h, _)| h.to_string())
+        .unwrap_or_default();
+    if reachable.is_empty() {
+        assert_eq!(host, "127.0.0.1", "{line}");
+    } else {
+        assert!(
+            reachable.contains(&host),
+            "{line} (this host: {reachable:?})"
+        );
+        assert!(line.contains("listening on 0.0.0.0:"), "{line}");
+    }
+
+    let out = Command::new(exe)
+        .args(["yarp", "server", "--socket", "0"])
+        .env("YARP_CONFIG_HOME", dir.path())
+        .env_remove("YARP_NAMESPACE")
+        .env("YARP_IP", "10.99.99")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("YARP_IP=10.99.99") && err.contains("--ip"),
+        "{err}"
+    );
+}
+
 /// `careful yarp server --write-conf` and `careful yarp name …` as a person would run them,
 /// finding each other through the conf file in an isolated `YARP_CONFIG_HOME`.
 #[test]
@@ -728,7 +795,10 @@ fn cli_server_and_name_commands_find_each_other() {
         Command::new(exe)
             .args(["yarp", "server", "--socket", "0", "--write-conf"])
             .env("YARP_CONFIG_HOME", dir.path())
-            .env_remove("YARP_NAMESPACE"),
+            .env_remove("YARP_NAMESPACE")
+            // The prefix picks loopback, so the test's traffic stays there (the default, this
+            // host's own address, is `cli_server_without_ip_or_conf_takes_this_hosts_address`).
+            .env("YARP_IP", "127"),
     );
     let conf_file = dir.path().join("yarp.conf");
     let mut text = String::new();

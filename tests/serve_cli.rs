@@ -331,3 +331,67 @@ fn a_log_level_that_is_not_one_is_refused_saying_what_to_give() {
     assert!(err.contains("--log \"careful=loud\""), "{err}");
     assert!(err.contains("error, warn, info, debug or trace"), "{err}");
 }
+
+/// `--ip` names the address the ports register at (a host with several interfaces, yarp#143);
+/// one that is not this host's is refused before anything opens, naming the interfaces.
+#[test]
+fn serve_registers_its_ports_at_the_address_ip_names_and_refuses_a_foreign_one() {
+    let home = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_careful"))
+        .args(["serve", "--ip", "192.0.2.254", "--models"])
+        .arg(models_dir())
+        .env("YARP_CONFIG_HOME", home.path())
+        .env_remove("YARP_NAMESPACE")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--ip 192.0.2.254") && err.contains("127.0.0.1"),
+        "names the flag and this host's addresses: {err}"
+    );
+
+    // A server on loopback fills `...` with 127.0.0.1: what the ports register at is --ip's.
+    let Some(ip) = yarp::addr::interfaces()
+        .unwrap()
+        .into_iter()
+        .find(|i| i.ip.is_ipv4() && !i.ip.is_loopback())
+        .map(|i| i.ip.to_string())
+    else {
+        println!("SKIPPED the --ip registration: this host has no IPv4 address but loopback");
+        return;
+    };
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let server = rt.block_on(NameServer::bind("127.0.0.1:0")).unwrap();
+    let port = server.local_addr().port();
+    std::fs::write(
+        home.path().join("yarp.conf"),
+        format!("127.0.0.1 {port} yarp\n"),
+    )
+    .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_careful"))
+        .args(["serve", "--name", "/ipt", "--ip", &ip, "--models"])
+        .arg(models_dir())
+        .env("YARP_CONFIG_HOME", home.path())
+        .env_remove("YARP_NAMESPACE")
+        .env_remove("YARP_IP")
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start careful serve");
+    let names = NameClient::new("127.0.0.1", port);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut hosts = Vec::new();
+    while Instant::now() < deadline && hosts.len() < ServicePort::ALL.len() {
+        hosts.clear();
+        for p in ServicePort::ALL {
+            if let Ok(Some(r)) = rt.block_on(names.query(&p.name("/ipt"))) {
+                hosts.push(r.host);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(hosts.len(), ServicePort::ALL.len(), "registered: {hosts:?}");
+    assert!(hosts.iter().all(|h| *h == ip), "{hosts:?}, wanted {ip}");
+}

@@ -30,6 +30,12 @@ pub struct ServeArgs {
     /// NAME/prediction:o and NAME/rpc.
     #[arg(long, default_value = ports::DEFAULT_PREFIX, value_name = "NAME")]
     pub name: String,
+    /// The address of this host the ports register at, for a host with several interfaces
+    /// (yarp#143): one of this host's addresses. Default: `YARP_IP` (a prefix) when set, else
+    /// the address the name server sees the registration come from, as with YARP's ports. Each
+    /// port listens on the address it is registered at, as YARP's do.
+    #[arg(long, value_name = "ADDRESS")]
+    pub ip: Option<String>,
     /// Folder of ONNX models with their cards (docs/models.md); the service picks them by card.
     /// A relative folder not found here is looked for beside the installed binary
     /// (PREFIX/share/careful/, scripts/install.sh) and in the source tree it was built from.
@@ -333,6 +339,7 @@ fn own_argv() -> Vec<OsString> {
 pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     let args = resolve(args, &own_argv())?;
     let config = args.config()?;
+    let own = args.ip.as_deref().map(own_address).transpose()?;
     let models = crate::install::models_dir(&args.models);
     let engine = crate::service::engine::ModelEngine::load_for(&models, args.flow)
         .with_context(|| format!("loading the models in {}", models.display()))?;
@@ -355,6 +362,10 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
             "finding the YARP name server (start one with `yarpserver` or `careful yarp server`, \
              or say where it is with `careful yarp name conf HOST PORT`)",
         )?;
+        let names = match own {
+            Some(wanted) => names.with_own_address(wanted),
+            None => names,
+        };
         let service = Service::start(
             config.clone(),
             names.clone(),
@@ -402,6 +413,15 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
         tracing::info!("stopped");
         Ok(ExitCode::SUCCESS)
     })
+}
+
+/// What `--ip ADDRESS` asks the ports to register at, checked to be an address of this host
+/// now rather than at the first registration.
+fn own_address(ip: &str) -> anyhow::Result<yarp_proto::address::AddressWanted> {
+    let wanted = yarp_proto::address::AddressWanted::new(Some(ip.to_string()), None);
+    let own = yarp::addr::own_address(&wanted)?;
+    tracing::info!("the ports register at {} ({}, --ip)", own.ip, own.interface);
+    Ok(wanted)
 }
 
 /// Connects each source to its input once the source exists (checked every 2 s).

@@ -40,7 +40,9 @@ pub struct ServerArgs {
     #[arg(long)]
     pub socket: Option<u16>,
     /// IP address to listen on and to register; other machines need a non-loopback address.
-    /// Default: the conf file's host if it is an address of this machine, else 127.0.0.1.
+    /// Default: the conf file's host if it is an address of this machine, else this host's own
+    /// address as a port registers it (`YARP_IP` prefix honoured; loopback, docker, veth and VPN
+    /// interfaces skipped), else 127.0.0.1. Naming any address of this host, a bridge's too, wins.
     #[arg(long)]
     pub ip: Option<String>,
     /// Write `IP SOCKET yarp` to the YARP conf file of the namespace so clients find the server.
@@ -169,7 +171,13 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
         socket: args.socket,
         write_conf: args.write_conf,
     };
-    let listen = conf::choose_server_listen(&flags, &yarp::conf::locate(&env), is_local_host);
+    let own_ip = match &flags.ip {
+        // Not needed, and a YARP_IP that matches nothing must not stop an explicit --ip.
+        Some(_) => conf::DEFAULT_SERVER_IP.to_string(),
+        None => own_ip(&env)?,
+    };
+    let listen =
+        conf::choose_server_listen(&flags, &yarp::conf::locate(&env), is_local_host, &own_ip);
     for note in &listen.notes {
         eprintln!("{note}");
     }
@@ -224,6 +232,30 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
     handle.shutdown().await;
     eprintln!("name server stopped");
     Ok(ExitCode::SUCCESS)
+}
+
+/// This host's address for a server that is not told where to listen: as a port's
+/// (`YARP_IP` honoured; no loopback, no docker, veth or VPN interface unless the prefix names
+/// one), loopback when there is no other. Says so when other hosts cannot reach it.
+fn own_ip(env: &yarp_proto::conf::ConfEnv) -> anyhow::Result<String> {
+    use yarp::addr::OwnAddressError;
+    match yarp::addr::own_address(&yarp::conf::address_wanted(env)) {
+        Ok(own) => {
+            if let Some(w) = own.warning() {
+                eprintln!("{w} (pass --ip with the address other hosts should use)");
+            }
+            Ok(own.ip.to_string())
+        }
+        Err(OwnAddressError::Interfaces(e)) => {
+            eprintln!(
+                "cannot list this host's interfaces ({e}): listening on {}, which other hosts \
+                 cannot reach (pass --ip with the address they should use)",
+                conf::DEFAULT_SERVER_IP
+            );
+            Ok(conf::DEFAULT_SERVER_IP.to_string())
+        }
+        Err(e) => Err(anyhow::anyhow!("{e} (or pass --ip)")),
+    }
 }
 
 /// Whether `host` names an address of this machine: one a socket can be bound to (what

@@ -151,9 +151,11 @@ fn port_in(line: &str) -> u16 {
     hostport.rsplit_once(':').unwrap().1.parse().unwrap()
 }
 
-/// `careful yarp server` on a free loopback port; returns it and its port.
+/// `careful yarp server` on a free loopback port; returns it and its port. On loopback by
+/// `--ip`: without it the server takes this host's own address, and the tests' traffic stays on
+/// loopback.
 pub fn name_server(extra: &[&str]) -> (Victim, u16) {
-    let mut args = vec!["yarp", "server", "--socket", "0"];
+    let mut args = vec!["yarp", "server", "--socket", "0", "--ip", "127.0.0.1"];
     args.extend_from_slice(extra);
     let v = Victim::spawn(&args);
     let line = v

@@ -269,7 +269,8 @@ pub struct LocatedServer {
     pub address: ServerAddress,
 }
 
-/// The address a name server listens on when the command line does not say: loopback.
+/// The address a name server listens on when neither the command line nor the conf file says
+/// and this host has no address other hosts reach: loopback.
 pub const DEFAULT_SERVER_IP: &str = "127.0.0.1";
 
 /// What the command line of a name server (`careful yarp server`) asks for.
@@ -327,18 +328,21 @@ fn usable_conf<'a>(
 /// Decides where a name server listens, as `yarpserver --read` does but without refusing to
 /// start: a flag wins; without one, the conf file of the namespace gives the port, and its host
 /// when `is_local(host)` (an address of this machine, so we can listen on it); otherwise
-/// `127.0.0.1:10000`. Every time the flags and the file disagree a note says which won and
-/// what clients that read the file will do. `found` is what `yarp::conf::locate` returned.
+/// `own_ip`, this host's own address as a port would register it (`yarpserver` 3.5 without a
+/// conf file takes a non-loopback address too), and port 10000. Every time the flags and the
+/// file disagree a note says which won and what clients that read the file will do. `found` is
+/// what `yarp::conf::locate` returned.
 pub fn choose_server_listen(
     flags: &ServerFlags,
     found: &Result<LocatedServer, ConfError>,
     is_local: impl Fn(&str) -> bool,
+    own_ip: &str,
 ) -> ServerListen {
     let mut notes = Vec::new();
     let conf = usable_conf(flags, found, &mut notes);
     let Some(conf) = conf else {
         return ServerListen {
-            ip: flags.ip.clone().unwrap_or_else(|| DEFAULT_SERVER_IP.into()),
+            ip: flags.ip.clone().unwrap_or_else(|| own_ip.into()),
             port: flags.socket.unwrap_or(super::names::DEFAULT_PORT),
             notes,
         };
@@ -381,10 +385,10 @@ pub fn choose_server_listen(
         None => {
             notes.push(format!(
                 "{path} names host {}, which is not an address of this machine: listening on \
-                 {DEFAULT_SERVER_IP} instead; pass --ip, or --write-conf to rewrite the file",
+                 {own_ip} instead; pass --ip, or --write-conf to rewrite the file",
                 file.host
             ));
-            DEFAULT_SERVER_IP.into()
+            own_ip.into()
         }
     };
     if !taken.is_empty() {
@@ -507,15 +511,18 @@ mod tests {
         }
     }
 
+    /// This host's own address in the tests: what `yarp::addr::own_address` would choose.
+    const OWN: &str = "10.2.2.2";
+
     #[test]
     fn server_takes_the_conf_file_unless_a_flag_says_otherwise() {
         let local = |h: &str| h == "127.0.0.1" || h == "10.1.1.1";
         let conf = located("127.0.0.1 10350 yarp\n");
-        let l = choose_server_listen(&flags(None, None), &conf, local);
+        let l = choose_server_listen(&flags(None, None), &conf, local, OWN);
         assert_eq!((l.ip.as_str(), l.port), ("127.0.0.1", 10350));
         assert_eq!(l.notes, ["address 127.0.0.1, port 10350 from /c/yarp.conf"]);
 
-        let l = choose_server_listen(&flags(None, Some(10360)), &conf, local);
+        let l = choose_server_listen(&flags(None, Some(10360)), &conf, local, OWN);
         assert_eq!((l.ip.as_str(), l.port), ("127.0.0.1", 10360));
         assert!(
             l.notes.iter().any(|n| n.contains("--socket 10360 differs")
@@ -524,18 +531,18 @@ mod tests {
             "{l:?}"
         );
         // The flag equal to the file: nothing to say about it.
-        let l = choose_server_listen(&flags(Some("127.0.0.1"), Some(10350)), &conf, local);
+        let l = choose_server_listen(&flags(Some("127.0.0.1"), Some(10350)), &conf, local, OWN);
         assert_eq!(l.port, 10350);
         assert!(l.notes.is_empty(), "{l:?}");
 
-        let l = choose_server_listen(&flags(Some("10.1.1.1"), None), &conf, local);
+        let l = choose_server_listen(&flags(Some("10.1.1.1"), None), &conf, local, OWN);
         assert_eq!((l.ip.as_str(), l.port), ("10.1.1.1", 10350));
         assert!(l.notes.iter().any(|n| n.contains("--ip 10.1.1.1 differs")));
 
-        // A host that is not ours: listen on loopback, and say so.
+        // A host that is not ours: listen on our own address, and say so.
         let far = located("192.0.2.77 10400 yarp\n");
-        let l = choose_server_listen(&flags(None, None), &far, local);
-        assert_eq!((l.ip.as_str(), l.port), ("127.0.0.1", 10400));
+        let l = choose_server_listen(&flags(None, None), &far, local, OWN);
+        assert_eq!((l.ip.as_str(), l.port), (OWN, 10400));
         assert!(l
             .notes
             .iter()
@@ -546,14 +553,14 @@ mod tests {
             path: "/c/yarp.conf".into(),
             cause: std::io::ErrorKind::NotFound.into(),
         });
-        let l = choose_server_listen(&flags(None, None), &none, local);
-        assert_eq!(
-            (l.ip.as_str(), l.port, l.notes.len()),
-            ("127.0.0.1", 10000, 0)
-        );
+        let l = choose_server_listen(&flags(None, None), &none, local, OWN);
+        assert_eq!((l.ip.as_str(), l.port, l.notes.len()), (OWN, 10000, 0));
+        // Only loopback of its own: loopback.
+        let l = choose_server_listen(&flags(None, None), &none, local, DEFAULT_SERVER_IP);
+        assert_eq!((l.ip.as_str(), l.port), ("127.0.0.1", 10000));
         for bad in [located("hostonly"), located("127.0.0.1 11311 ros")] {
-            let l = choose_server_listen(&flags(None, None), &bad, local);
-            assert_eq!(l.port, 10000);
+            let l = choose_server_listen(&flags(None, None), &bad, local, OWN);
+            assert_eq!((l.ip.as_str(), l.port), (OWN, 10000));
             assert!(
                 l.notes.len() == 1 && l.notes[0].contains("--write-conf"),
                 "{l:?}"

@@ -13,7 +13,7 @@ pub enum OwnAddressError {
     #[error("cannot list this host's network interfaces: {0}")]
     Interfaces(io::Error),
     /// No address fits what was asked.
-    #[error("{0}")]
+    #[error(transparent)]
     Choice(#[from] AddressError),
 }
 

@@ -302,10 +302,14 @@ fn the_debug_image_is_the_input_annotated_with_its_envelope_and_only_while_read(
             shown.len() <= sent.len(),
             "more debug images than camera images"
         );
-        assert_eq!(
-            w.debug_images(),
-            shown.len() as u64,
-            "the count is what came"
+        // The debug port keeps 4 images per reader (a viewer wants the newest): a reader
+        // starved on a loaded machine loses some, so what came is at most the count and most
+        // of it.
+        let drawn = w.debug_images();
+        assert!(
+            shown.len() as u64 <= drawn && shown.len() as u64 * 4 >= drawn * 3,
+            "{} debug images came of {drawn} drawn",
+            shown.len()
         );
         let time = |d: &Delivery| d.stamp.expect("a Stamp").time;
         let key = |t: f64| (t * 1e6).round() as i64;
@@ -463,7 +467,13 @@ fn yarps_python_image_reader_reads_the_debug_image_over_tcp_and_udp() {
                 )
             })
             .collect();
+        // An image's count says which it is: one our reader lost (the debug port keeps 4 per
+        // reader) cannot be compared; any other must be the same bytes.
+        let count_of = |l: &str| l.split_whitespace().next().map(str::to_string);
+        let ours_counts: std::collections::BTreeSet<String> =
+            ours_printed.iter().filter_map(|l| count_of(l)).collect();
         for (carrier, mut child, lines) in readers {
+            let mut compared = 0;
             for k in 0..N {
                 let line = lines
                     // YARP's own log lines ("[INFO] …") go to stdout too.
@@ -471,15 +481,23 @@ fn yarps_python_image_reader_reads_the_debug_image_over_tcp_and_udp() {
                         !l.is_empty() && !l.starts_with('[')
                     })
                     .unwrap_or_else(|| panic!("{carrier:?}: the Python reader printed {k} of {N}"));
+                if count_of(&line).is_some_and(|c| !ours_counts.contains(&c)) {
+                    continue;
+                }
                 assert!(
                     ours_printed.contains(&line),
                     "{carrier:?}: {line} is no image our reader got (e.g. {})",
                     ours_printed[0]
                 );
+                compared += 1;
                 if k == 0 {
                     eprintln!("Python over {carrier:?}: {line}");
                 }
             }
+            assert!(
+                compared > 0,
+                "{carrier:?}: none of the Python reader's images compared"
+            );
             real_yarp::kill_group(&mut child);
         }
         sink.close(Duration::from_secs(5)).await.unwrap();

@@ -287,9 +287,10 @@ fn a_second_serve_under_the_same_name_is_refused_and_the_first_still_answers() {
         .args(["-TERM", &third.id().to_string()])
         .status()
         .unwrap();
-    assert!(wait_exit(&mut third, 30, "the --take-over one").success());
+    let third_status = wait_exit(&mut third, 30, "the --take-over one");
     let mut third_err = String::new();
     let _ = third.stderr.take().unwrap().read_to_string(&mut third_err);
+    assert!(third_status.success(), "{third_status}:\n{third_err}");
     assert!(
         third_err.contains("--take-over: registering"),
         "{third_err}"

@@ -130,7 +130,7 @@ pub fn main() -> ExitCode {
         _ => LogTo::Stderr,
     };
     if let Err(e) = init_tracing(&to, cli.log.as_deref()) {
-        eprintln!("careful: {e:#}");
+        eprintln!("careful: {}", error_text(&e));
         return ExitCode::from(2);
     }
     let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
@@ -148,7 +148,45 @@ pub fn main() -> ExitCode {
         Command::Eval(cmd) => ("eval", done(eval::run(cmd))),
     };
     result.unwrap_or_else(|e| {
-        eprintln!("careful {what}: {e:#}");
+        eprintln!("careful {what}: {}", error_text(&e));
         ExitCode::FAILURE
     })
+}
+
+/// An error and its causes in one line, as anyhow's `{:#}` writes them, but without a cause
+/// whose text the message before it already holds (many of our errors name their cause in their
+/// own message, and also return it as the source).
+fn error_text(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let part = cause.to_string();
+        if text.is_empty() {
+            text = part;
+        } else if !text.contains(&part) {
+            text.push_str(": ");
+            text.push_str(&part);
+        }
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_text;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("port /p: {source}")]
+    struct Named {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn a_cause_the_message_already_names_is_said_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::ConnectionRefused, "refused");
+        let e = anyhow::Error::new(Named { source: io() }).context("opening");
+        assert_eq!(error_text(&e), "opening: port /p: refused");
+        // A cause not in the message is added, as `{:#}` does.
+        let e = anyhow::Error::new(io()).context("dialling 127.0.0.1:1");
+        assert_eq!(error_text(&e), "dialling 127.0.0.1:1: refused");
+    }
 }

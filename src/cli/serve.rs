@@ -358,6 +358,13 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async move {
+        // Watched from the start: a SIGTERM while the ports open (a lab script that gives up
+        // early) must close and unregister them too, not kill the process by default.
+        use tokio::signal::unix::{signal, SignalKind};
+        let signals = (
+            signal(SignalKind::terminate()),
+            signal(SignalKind::interrupt()),
+        );
         let names = NameClient::locate().context(
             "finding the YARP name server (start one with `yarpserver` or `careful yarp server`, \
              or say where it is with `careful yarp name conf HOST PORT`)",
@@ -390,11 +397,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
             tokio::spawn(connect_sources(names.clone(), pairs.to_vec()))
         });
         tokio::spawn(async move {
-            use tokio::signal::unix::{signal, SignalKind};
-            let (Ok(mut term), Ok(mut int)) = (
-                signal(SignalKind::terminate()),
-                signal(SignalKind::interrupt()),
-            ) else {
+            let (Ok(mut term), Ok(mut int)) = signals else {
                 tracing::warn!(
                     "cannot watch SIGINT/SIGTERM; stop the service with `quit` on its rpc port"
                 );

@@ -461,7 +461,6 @@ async fn udp_read(r: &InputPort, frames: &[Vec<u8>], n: usize) -> UdpRun {
     }
 }
 
-/// The udp section: YARP C++ both ends, ours both ends, and the mixed pairs.
 /// Bottle round trips on a current-thread runtime, ours and raw TCP side by side.
 fn current_thread_section(quick: bool) {
     // The same Bottle round trips on a current-thread runtime: no cross-thread wake-ups, which
@@ -537,6 +536,7 @@ fn udp_on_two_threads(quick: bool) {
     udp_section(&rt, quick);
 }
 
+/// The udp section: YARP C++ both ends, ours both ends, and the mixed pairs.
 fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
     let n = if quick { 300 } else { 2000 };
     println!("\nudp, 320×240 rgb images one way ({n} written per run; loss = never delivered):");
@@ -548,106 +548,34 @@ fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
         Ok(p) => p,
         Err(why) => return println!("udp section skipped: the C++ peer did not build: {why}"),
     };
-    let names = NameClient::new("127.0.0.1", yarp.world.port);
     let frames: Vec<Payload> = (0..8).map(|k| Payload::from(&pattern(k))).collect();
-    let bodies: Vec<Vec<u8>> = frames.iter().map(|f| f.blocks().concat()).collect();
     let pacing = pacing_from_env();
-    let udp_opts = PortOptions {
-        reader_queue: n + 1,
-        input_policy: InputPolicy::Fifo { bound: n + 1 },
-        udp_pacing: pacing,
-        ..PortOptions::default()
+    let bench = UdpBench {
+        rt,
+        names: NameClient::new("127.0.0.1", yarp.world.port),
+        world: &yarp.world,
+        peer,
+        bodies: frames.iter().map(|f| f.blocks().concat()).collect(),
+        frames,
+        opts: PortOptions {
+            reader_queue: n + 1,
+            input_policy: InputPolicy::Fifo { bound: n + 1 },
+            udp_pacing: pacing,
+            ..PortOptions::default()
+        },
+        n,
     };
-    let count = n.to_string();
-    let cpp = |args: &[&str]| {
-        let mut c = yarp.world.command(peer.to_str().unwrap());
-        c.args(args).env("YARP_QUIET", "1").stderr(Stdio::null());
-        c
-    };
-    // A C++ reader ("ready", then its summary line) while `write` runs.
-    let cpp_reader = |tag: &str, write: &mut dyn FnMut(&str)| -> Option<UdpRun> {
-        let name = format!("/ub/{tag}/yr");
-        let mut child = cpp(&["recv", "--name", &name, "--n", &count])
-            .stdout(Stdio::piped())
-            .spawn()
-            .ok()?;
-        let mut out = std::io::BufReader::new(child.stdout.take()?);
-        let mut line = String::new();
-        use std::io::BufRead;
-        out.read_line(&mut line).ok()?;
-        write(&name);
-        line.clear();
-        out.read_line(&mut line).ok()?;
-        real_yarp::kill_group(&mut child);
-        cpp_peer::Received::parse(&line).map(UdpRun::from_cpp)
-    };
-    let cpp_write = |tag: &str, to: &str, carrier: &str| {
-        let name = format!("/ub/{tag}/yw");
-        let _ = cpp(&[
-            "send",
-            "--name",
-            &name,
-            "--to",
-            to,
-            "--carrier",
-            carrier,
-            "--n",
-            &count,
-        ])
-        .stdout(Stdio::null())
-        .status();
-    };
-    let ours_write = |tag: &str, to: &str, rate: Option<f64>| {
-        rt.block_on(async {
-            let w = OutputPort::open(&format!("/ub/{tag}/w"), &names, udp_opts.clone())
-                .await
-                .unwrap();
-            w.connect(to, Carrier::Udp).await.unwrap();
-            udp_write(&w, &frames, n, rate).await;
-            tokio::time::sleep(Duration::from_millis(300)).await;
-            w.close().await.unwrap();
-        })
-    };
-    let yarp_tcp = cpp_reader("yt", &mut |to| cpp_write("yt", to, "tcp"));
-    let yarp_udp = cpp_reader("yu", &mut |to| cpp_write("yu", to, "udp"));
+    let yarp_tcp = bench.cpp_reader("yt", &mut |to| bench.cpp_write("yt", to, "tcp"));
+    let yarp_udp = bench.cpp_reader("yu", &mut |to| bench.cpp_write("yu", to, "udp"));
     let Some(yarp_udp) = yarp_udp else {
         return println!("udp section skipped: the C++ peer gave no result");
     };
-    let ours = |tag: &str, rate: Option<f64>| {
-        rt.block_on(async {
-            let r = InputPort::open(&format!("/ub/{tag}/r"), &names, udp_opts.clone())
-                .await
-                .unwrap();
-            let w = OutputPort::open(&format!("/ub/{tag}/w"), &names, udp_opts.clone())
-                .await
-                .unwrap();
-            w.connect(r.name(), Carrier::Udp).await.unwrap();
-            let (run, ()) = tokio::join!(udp_read(&r, &bodies, n), udp_write(&w, &frames, n, rate));
-            w.close().await.unwrap();
-            r.close().await.unwrap();
-            run
-        })
-    };
-    let ours_max = ours("om", None);
-    let ours_at_yarp = ours("oy", Some(yarp_udp.per_sec));
-    let to_cpp_max = cpp_reader("cm", &mut |to| ours_write("cm", to, None));
-    let to_cpp_at_yarp = cpp_reader("cy", &mut |to| ours_write("cy", to, Some(yarp_udp.per_sec)));
-    let from_cpp = {
-        let r = rt
-            .block_on(InputPort::open("/ub/fc/r", &names, udp_opts.clone()))
-            .unwrap();
-        let reading = rt.spawn({
-            let bodies = bodies.clone();
-            async move {
-                let run = udp_read(&r, &bodies, n).await;
-                (run, r)
-            }
-        });
-        cpp_write("fc", "/ub/fc/r", "udp");
-        let (run, r) = rt.block_on(reading).unwrap();
-        rt.block_on(r.close()).unwrap();
-        run
-    };
+    let at_yarp = Some(yarp_udp.per_sec);
+    let ours_max = bench.ours_to_ours("om", None);
+    let ours_at_yarp = bench.ours_to_ours("oy", at_yarp);
+    let to_cpp_max = bench.cpp_reader("cm", &mut |to| bench.ours_write("cm", to, None));
+    let to_cpp_at_yarp = bench.cpp_reader("cy", &mut |to| bench.ours_write("cy", to, at_yarp));
+    let from_cpp = bench.cpp_to_ours("fc");
     println!(
         "{:<44} {:>10} {:>9} {:>8}",
         "writer → reader", "images/s", "vs YARP", "lost"
@@ -677,6 +605,264 @@ fn udp_section(rt: &tokio::runtime::Runtime, quick: bool) {
     row("YARP C++ → ours, udp", Some(from_cpp));
 }
 
+/// What every udp run shares: the real YARP world and its C++ peer, our ports' options, and the
+/// `n` pattern images written per run (as payloads and as the bytes a reader should get).
+struct UdpBench<'a> {
+    rt: &'a tokio::runtime::Runtime,
+    names: NameClient,
+    world: &'a real_yarp::YarpWorld,
+    peer: std::path::PathBuf,
+    frames: Vec<Payload>,
+    bodies: Vec<Vec<u8>>,
+    opts: PortOptions,
+    n: usize,
+}
+
+impl UdpBench<'_> {
+    /// The C++ peer with `args`, quiet.
+    fn cpp(&self, args: &[&str]) -> Command {
+        let mut c = self.world.command(self.peer.to_str().unwrap());
+        c.args(args).env("YARP_QUIET", "1").stderr(Stdio::null());
+        c
+    }
+
+    /// A C++ reader ("ready", then its summary line) while `write` runs.
+    fn cpp_reader(&self, tag: &str, write: &mut dyn FnMut(&str)) -> Option<UdpRun> {
+        let name = format!("/ub/{tag}/yr");
+        let count = self.n.to_string();
+        let mut child = self
+            .cpp(&["recv", "--name", &name, "--n", &count])
+            .stdout(Stdio::piped())
+            .spawn()
+            .ok()?;
+        let mut out = std::io::BufReader::new(child.stdout.take()?);
+        let mut line = String::new();
+        use std::io::BufRead;
+        out.read_line(&mut line).ok()?;
+        write(&name);
+        line.clear();
+        out.read_line(&mut line).ok()?;
+        real_yarp::kill_group(&mut child);
+        cpp_peer::Received::parse(&line).map(UdpRun::from_cpp)
+    }
+
+    /// A C++ writer of `n` images to `to` over `carrier`, until it is done.
+    fn cpp_write(&self, tag: &str, to: &str, carrier: &str) {
+        let name = format!("/ub/{tag}/yw");
+        let count = self.n.to_string();
+        let args = [
+            "send",
+            "--name",
+            &name,
+            "--to",
+            to,
+            "--carrier",
+            carrier,
+            "--n",
+            &count,
+        ];
+        let _ = self.cpp(&args).stdout(Stdio::null()).status();
+    }
+
+    /// Our writer of `n` images to `to` over udp (at `rate` per second, or full speed).
+    fn ours_write(&self, tag: &str, to: &str, rate: Option<f64>) {
+        self.rt.block_on(async {
+            let w = OutputPort::open(&format!("/ub/{tag}/w"), &self.names, self.opts.clone())
+                .await
+                .unwrap();
+            w.connect(to, Carrier::Udp).await.unwrap();
+            udp_write(&w, &self.frames, self.n, rate).await;
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            w.close().await.unwrap();
+        })
+    }
+
+    /// Our writer to our reader over udp (at `rate` per second, or full speed).
+    fn ours_to_ours(&self, tag: &str, rate: Option<f64>) -> UdpRun {
+        let (names, opts, n) = (&self.names, &self.opts, self.n);
+        self.rt.block_on(async {
+            let r = InputPort::open(&format!("/ub/{tag}/r"), names, opts.clone())
+                .await
+                .unwrap();
+            let w = OutputPort::open(&format!("/ub/{tag}/w"), names, opts.clone())
+                .await
+                .unwrap();
+            w.connect(r.name(), Carrier::Udp).await.unwrap();
+            let (run, ()) = tokio::join!(
+                udp_read(&r, &self.bodies, n),
+                udp_write(&w, &self.frames, n, rate)
+            );
+            w.close().await.unwrap();
+            r.close().await.unwrap();
+            run
+        })
+    }
+
+    /// The C++ writer to our reader over udp (ours reads on the runtime while the peer runs).
+    fn cpp_to_ours(&self, tag: &str) -> UdpRun {
+        let reader = format!("/ub/{tag}/r");
+        let r = self
+            .rt
+            .block_on(InputPort::open(&reader, &self.names, self.opts.clone()))
+            .unwrap();
+        let reading = self.rt.spawn({
+            let (bodies, n) = (self.bodies.clone(), self.n);
+            async move {
+                let run = udp_read(&r, &bodies, n).await;
+                (run, r)
+            }
+        });
+        self.cpp_write(tag, &reader, "udp");
+        let (run, r) = self.rt.block_on(reading).unwrap();
+        self.rt.block_on(r.close()).unwrap();
+        run
+    }
+}
+
+/// The 60-float64 Bottle of the first case (and its RPC request).
+fn sixty_floats() -> Bottle {
+    Bottle((0..60).map(|i| Value::Float64(i as f64 * 0.25)).collect())
+}
+
+/// The two cases, a 60-float64 Bottle and a 320×240 rgb Image (a tenth of the messages when
+/// `quick`).
+fn cases(quick: bool) -> [Case; 2] {
+    let packed: Vec<u8> = (0..320 * 240 * 3).map(|i| (i % 253) as u8).collect();
+    let img = Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap();
+    let scale = if quick { 10 } else { 1 };
+    [
+        Case {
+            label: "bottle 60×f64",
+            payload: Payload::from(&sixty_floats()),
+            messages: 20_000 / scale,
+            pings: 2_000 / scale,
+            image: false,
+        },
+        Case {
+            label: "image 320×240 rgb",
+            payload: Payload::from(&img),
+            messages: 1_000 / scale,
+            pings: 300 / scale,
+            image: true,
+        },
+    ]
+}
+
+/// The main table: per case, the raw TCP floor, then per carrier our ports, our RPC and (when
+/// installed) real YARP 3.5.
+async fn tcp_table(names: &NameClient, cases: &[Case], yarp: Option<&RealYarp>) {
+    println!(
+        "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8}",
+        "case", "msg/s", "vs raw", "vs YARP", "rtt p50 µs", "rtt p99 µs", "vs raw"
+    );
+    // An image-sized RPC request, as the YARP script sends it (its bindings cannot build blobs).
+    let blob = Bottle::new().with("a".repeat(320 * 240 * 3));
+    for (k, case) in cases.iter().enumerate() {
+        // The same bytes a tcp message of this payload puts on the wire, for the floor.
+        let wire = wire_len(&case.payload);
+        let raw = raw_case(case.label, wire, case.messages, case.pings).await;
+        println!(
+            "{:<30} {:>10.0} {:>8} {:>8} {:>11} {:>11} {:>8}",
+            raw.label,
+            raw.per_sec,
+            "1.00",
+            "",
+            us(raw.p50),
+            us(raw.p99),
+            "1.00"
+        );
+        let rpc_request = if k == 0 { sixty_floats() } else { blob.clone() };
+        let kind = if k == 0 { "bottle" } else { "image" };
+        for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
+            let tag = format!("c{k}{j}");
+            let real =
+                yarp.and_then(|y| y.measure(kind, carrier.name(), case.messages, case.pings, &tag));
+            let ours = ports_case(names, case, carrier, &tag).await;
+            let rpc = rpc_case(names, &rpc_request, carrier, case.pings, &tag).await;
+            print_carrier_rows(case, carrier, &raw, &ours, rpc, real);
+        }
+    }
+}
+
+/// The rows of one case over one carrier, against the raw floor: our ports, our RPC round trip
+/// (p50, p99) and real YARP's (msg/s, p50 and p99 in µs) when measured.
+fn print_carrier_rows(
+    case: &Case,
+    carrier: Carrier,
+    raw: &Row,
+    ours: &Row,
+    (rpc50, rpc99): (Duration, Duration),
+    real: Option<(f64, f64, f64)>,
+) {
+    let vs_yarp = real
+        .map(|(per_s, _, _)| format!("{:.1}×", ours.per_sec / per_s))
+        .unwrap_or_default();
+    println!(
+        "{:<30} {:>10.0} {:>8.2} {:>8} {:>11} {:>11} {:>8.2}",
+        format!("{} ports", ours.label),
+        ours.per_sec,
+        ours.per_sec / raw.per_sec,
+        vs_yarp,
+        us(ours.p50),
+        us(ours.p99),
+        ours.p50.as_secs_f64() / raw.p50.as_secs_f64()
+    );
+    println!(
+        "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8.2}",
+        format!("{} {carrier} rpc inline", case.label),
+        "",
+        "",
+        "",
+        us(rpc50),
+        us(rpc99),
+        rpc50.as_secs_f64() / raw.p50.as_secs_f64()
+    );
+    if let Some((per_s, p50, p99)) = real {
+        println!(
+            "{:<30} {:>10.0} {:>8.2} {:>8} {:>11.1} {:>11.1} {:>8.2}",
+            format!("{} {carrier} YARP 3.5", case.label),
+            per_s,
+            per_s / raw.per_sec,
+            "1.0×",
+            p50,
+            p99,
+            p50 * 1e-6 / raw.p50.as_secs_f64()
+        );
+    }
+}
+
+/// The same Bottle round trips run from a spawned task instead of `block_on`'s thread: the
+/// port's own tasks (the writer of each output, the reader of each connection) are then woken
+/// from a worker, into its LIFO slot, rather than from a thread outside the runtime, which costs
+/// a cross-thread unpark (futex) per hop.
+async fn spawned_task_section(names: &NameClient, case: &Case) {
+    let case = case.clone();
+    let wire = wire_len(&case.payload);
+    let (label, messages, pings) = (case.label, case.messages, case.pings);
+    let raw = tokio::spawn(async move { raw_case(label, wire, messages, pings).await })
+        .await
+        .unwrap();
+    print_rtt_table(
+        "round trips from a spawned task, multi-thread runtime (Bottle 60×f64):",
+        &raw,
+    );
+    for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
+        let (names, case) = (names.clone(), case.clone());
+        let row =
+            tokio::spawn(
+                async move { ports_case(&names, &case, carrier, &format!("sp{j}")).await },
+            )
+            .await
+            .unwrap();
+        print_rtt_row(
+            &format!("{carrier} ports ping-pong"),
+            row.p50,
+            row.p99,
+            &raw,
+        );
+    }
+}
+
 fn main() {
     let quick = std::env::var_os("BENCH_QUICK").is_some();
     if std::env::var("BENCH_UDP").as_deref() == Ok("only") {
@@ -690,26 +876,7 @@ fn main() {
     rt.block_on(async {
         let ns = NameServer::bind("127.0.0.1:0").await.unwrap();
         let names = NameClient::new("127.0.0.1", ns.local_addr().port());
-        let floats = Bottle((0..60).map(|i| Value::Float64(i as f64 * 0.25)).collect());
-        let packed: Vec<u8> = (0..320 * 240 * 3).map(|i| (i % 253) as u8).collect();
-        let img = Image::from_packed(PixelCode::RGB, 320, 240, &packed).unwrap();
-        let scale = if quick { 10 } else { 1 };
-        let cases = [
-            Case {
-                label: "bottle 60×f64",
-                payload: Payload::from(&floats),
-                messages: 20_000 / scale,
-                pings: 2_000 / scale,
-                image: false,
-            },
-            Case {
-                label: "image 320×240 rgb",
-                payload: Payload::from(&img),
-                messages: 1_000 / scale,
-                pings: 300 / scale,
-                image: true,
-            },
-        ];
+        let cases = cases(quick);
         let yarp = match RealYarp::start() {
             Ok(y) => Some(y),
             Err(why) => {
@@ -717,103 +884,8 @@ fn main() {
                 None
             }
         };
-        println!(
-            "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8}",
-            "case", "msg/s", "vs raw", "vs YARP", "rtt p50 µs", "rtt p99 µs", "vs raw"
-        );
-        // An image-sized RPC request, as the YARP script sends it (its bindings cannot build blobs).
-        let blob = Bottle::new().with("a".repeat(320 * 240 * 3));
-        for (k, case) in cases.iter().enumerate() {
-            // The same bytes a tcp message of this payload puts on the wire, for the floor.
-            let wire = wire_len(&case.payload);
-            let raw = raw_case(case.label, wire, case.messages, case.pings).await;
-            println!(
-                "{:<30} {:>10.0} {:>8} {:>8} {:>11} {:>11} {:>8}",
-                raw.label,
-                raw.per_sec,
-                "1.00",
-                "",
-                us(raw.p50),
-                us(raw.p99),
-                "1.00"
-            );
-            let rpc_request = if k == 0 { floats.clone() } else { blob.clone() };
-            for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
-                let tag = format!("c{k}{j}");
-                let kind = if k == 0 { "bottle" } else { "image" };
-                let real = yarp
-                    .as_ref()
-                    .and_then(|y| y.measure(kind, carrier.name(), case.messages, case.pings, &tag));
-                let ours = ports_case(&names, case, carrier, &tag).await;
-                let (rpc50, rpc99) =
-                    rpc_case(&names, &rpc_request, carrier, case.pings, &tag).await;
-                let vs_yarp = real
-                    .map(|(per_s, _, _)| format!("{:.1}×", ours.per_sec / per_s))
-                    .unwrap_or_default();
-                println!(
-                    "{:<30} {:>10.0} {:>8.2} {:>8} {:>11} {:>11} {:>8.2}",
-                    format!("{} ports", ours.label),
-                    ours.per_sec,
-                    ours.per_sec / raw.per_sec,
-                    vs_yarp,
-                    us(ours.p50),
-                    us(ours.p99),
-                    ours.p50.as_secs_f64() / raw.p50.as_secs_f64()
-                );
-                println!(
-                    "{:<30} {:>10} {:>8} {:>8} {:>11} {:>11} {:>8.2}",
-                    format!("{} {carrier} rpc inline", case.label),
-                    "",
-                    "",
-                    "",
-                    us(rpc50),
-                    us(rpc99),
-                    rpc50.as_secs_f64() / raw.p50.as_secs_f64()
-                );
-                if let Some((per_s, p50, p99)) = real {
-                    println!(
-                        "{:<30} {:>10.0} {:>8.2} {:>8} {:>11.1} {:>11.1} {:>8.2}",
-                        format!("{} {carrier} YARP 3.5", case.label),
-                        per_s,
-                        per_s / raw.per_sec,
-                        "1.0×",
-                        p50,
-                        p99,
-                        p50 * 1e-6 / raw.p50.as_secs_f64()
-                    );
-                }
-            }
-        }
-
-        // The same Bottle round trips run from a spawned task instead of `block_on`'s thread:
-        // the port's own tasks (the writer of each output, the reader of each connection) are
-        // then woken from a worker, into its LIFO slot, rather than from a thread outside the
-        // runtime, which costs a cross-thread unpark (futex) per hop.
-        let case = cases[0].clone();
-        let wire = wire_len(&case.payload);
-        let (label, messages, pings) = (case.label, case.messages, case.pings);
-        let raw = tokio::spawn(async move { raw_case(label, wire, messages, pings).await })
-            .await
-            .unwrap();
-        print_rtt_table(
-            "round trips from a spawned task, multi-thread runtime (Bottle 60×f64):",
-            &raw,
-        );
-        for (j, carrier) in [Carrier::Tcp, Carrier::FastTcp].into_iter().enumerate() {
-            let (names, case) = (names.clone(), case.clone());
-            let row =
-                tokio::spawn(
-                    async move { ports_case(&names, &case, carrier, &format!("sp{j}")).await },
-                )
-                .await
-                .unwrap();
-            print_rtt_row(
-                &format!("{carrier} ports ping-pong"),
-                row.p50,
-                row.p99,
-                &raw,
-            );
-        }
+        tcp_table(&names, &cases, yarp.as_ref()).await;
+        spawned_task_section(&names, &cases[0]).await;
         ns.shutdown().await;
     });
 

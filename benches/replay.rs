@@ -188,6 +188,122 @@ async fn record_throughput(client: &NameClient, session: &Path, out: &Path) -> (
     (written, secs)
 }
 
+/// Replay at the clock's pace into readers: message lateness for each speed, spin and lookahead.
+async fn paced_table(client: &NameClient, session: &Path) {
+    println!(
+        "| replay                     | messages | wall s | lateness p50 | p99      | max      |"
+    );
+    println!(
+        "|----------------------------|---------:|-------:|-------------:|---------:|---------:|"
+    );
+    let runs = [
+        ("1x, sleep + 1.5 ms spin", 1.0, 1500, 32),
+        ("1x, sleep only", 1.0, 0, 32),
+        ("10x, spin, lookahead 8", 10.0, 1500, 8),
+        ("10x, spin, lookahead 32", 10.0, 1500, 32),
+    ];
+    for (k, (label, speed, spin_us, lookahead)) in runs.into_iter().enumerate() {
+        let pace = Pace::Clock { speed };
+        let spin = Duration::from_micros(spin_us);
+        let r = replay_into_readers(client, session, pace, spin, lookahead, &format!("t{k}")).await;
+        let mut l = r.lateness.clone();
+        l.sort();
+        println!(
+            "| {label:<26} | {:>8} | {:>6.2} | {:>9.3} ms | {:>5.3} ms | {:>5.3} ms |",
+            r.total(),
+            r.elapsed.as_secs_f64(),
+            pct(&l, 0.5).as_secs_f64() * 1e3,
+            pct(&l, 0.99).as_secs_f64() * 1e3,
+            r.max_late.as_secs_f64() * 1e3
+        );
+    }
+}
+
+/// Replay as fast as the readers take it: messages per second of Bottles and of frames.
+async fn fast_table(client: &NameClient, bottles: &Path, frames: &Path) {
+    println!("| as fast as possible        | messages | wall s | messages/s |");
+    println!("|----------------------------|---------:|-------:|-----------:|");
+    for (k, (label, dir)) in [
+        ("Bottles (60 floats)", bottles),
+        ("320x240 RGB frames", frames),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let r = replay_into_readers(
+            client,
+            dir,
+            Pace::Readers,
+            Duration::ZERO,
+            8,
+            &format!("f{k}"),
+        )
+        .await;
+        let s = r.elapsed.as_secs_f64();
+        println!(
+            "| {label:<26} | {:>8} | {s:>6.2} | {:>10.0} |",
+            r.total(),
+            r.total() as f64 / s
+        );
+    }
+}
+
+/// Record a fast replay to disk (messages/s, MB/s), then the disk side alone.
+async fn record_table(client: &NameClient, bottles: &Path, frames: &Path) {
+    println!("| record (replay AFAP -> disk) | messages | wall s | messages/s | MB/s   |");
+    println!("|------------------------------|---------:|-------:|-----------:|-------:|");
+    for (label, dir, bytes_per) in [
+        ("Bottles (60 floats)", bottles, 60.0 * 22.0),
+        ("320x240 RGB frames", frames, 230_415.0),
+    ] {
+        let out = tempfile::tempdir().unwrap();
+        let (n, s) = record_throughput(client, dir, out.path()).await;
+        println!(
+            "| {label:<28} | {n:>8} | {s:>6.2} | {:>10.0} | {:>6.1} |",
+            n as f64 / s,
+            n as f64 * bytes_per / s / 1e6
+        );
+    }
+    // The disk side alone (no ports): what the writer thread can do.
+    for (label, n) in [
+        ("DumpWriter only, Bottles", 20_000usize),
+        ("DumpWriter only, frames", 300),
+    ] {
+        dump_writer_row(label, n);
+    }
+}
+
+/// One row of the disk side: `n` Bottles or frames (as `label` ends) through a `DumpWriter`.
+fn dump_writer_row(label: &str, n: usize) {
+    let out = tempfile::tempdir().unwrap();
+    let image = label.ends_with("frames");
+    let msgs: Vec<Bottle> = (0..100).map(mocap_bottle).collect();
+    let img = frame(0);
+    let start = Instant::now();
+    let opts = if image {
+        DumpOptions::images()
+    } else {
+        DumpOptions::bottles()
+    };
+    let mut w = DumpWriter::create_at(&out.path().join("d"), opts).unwrap();
+    for i in 0..n {
+        let st = Some(Stamp::new(i as i32, T0 + i as f64));
+        if image {
+            w.write_image(st, T0, &img).unwrap();
+        } else {
+            w.write_bottle(st, T0, &msgs[i % msgs.len()]).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    let s = start.elapsed().as_secs_f64();
+    let bytes_per = if image { 230_415.0 } else { 60.0 * 22.0 };
+    println!(
+        "| {label:<28} | {n:>8} | {s:>6.2} | {:>10.0} | {:>6.1} |",
+        n as f64 / s,
+        n as f64 * bytes_per / s / 1e6
+    );
+}
+
 fn main() {
     let secs: f64 = std::env::var("REPLAY_BENCH_SECONDS")
         .ok()
@@ -209,89 +325,15 @@ fn main() {
             "session: {bottles} Bottles (60 floats) at 100 Hz + {frames} 320x240 RGB frames at 30 Hz ({secs} s)"
         );
         println!();
-        println!("| replay                     | messages | wall s | lateness p50 | p99      | max      |");
-        println!("|----------------------------|---------:|-------:|-------------:|---------:|---------:|");
-        let runs = [
-            ("1x, sleep + 1.5 ms spin", 1.0, 1500, 32),
-            ("1x, sleep only", 1.0, 0, 32),
-            ("10x, spin, lookahead 8", 10.0, 1500, 8),
-            ("10x, spin, lookahead 32", 10.0, 1500, 32),
-        ];
-        for (k, (label, speed, spin_us, lookahead)) in runs.into_iter().enumerate() {
-            let pace = Pace::Clock { speed };
-            let spin = Duration::from_micros(spin_us);
-            let r = replay_into_readers(&client, timed.path(), pace, spin, lookahead, &format!("t{k}")).await;
-            let mut l = r.lateness.clone();
-            l.sort();
-            println!(
-                "| {label:<26} | {:>8} | {:>6.2} | {:>9.3} ms | {:>5.3} ms | {:>5.3} ms |",
-                r.total(),
-                r.elapsed.as_secs_f64(),
-                pct(&l, 0.5).as_secs_f64() * 1e3,
-                pct(&l, 0.99).as_secs_f64() * 1e3,
-                r.max_late.as_secs_f64() * 1e3
-            );
-        }
+        paced_table(&client, timed.path()).await;
         println!();
-        println!("| as fast as possible        | messages | wall s | messages/s |");
-        println!("|----------------------------|---------:|-------:|-----------:|");
         let fast_b = tempfile::tempdir().unwrap();
         write_session(fast_b.path(), 20_000, 0);
         let fast_i = tempfile::tempdir().unwrap();
         write_session(fast_i.path(), 0, 300);
-        for (k, (label, dir)) in [("Bottles (60 floats)", fast_b.path()), ("320x240 RGB frames", fast_i.path())]
-            .into_iter()
-            .enumerate()
-        {
-            let r = replay_into_readers(&client, dir, Pace::Readers, Duration::ZERO, 8, &format!("f{k}")).await;
-            let s = r.elapsed.as_secs_f64();
-            println!(
-                "| {label:<26} | {:>8} | {s:>6.2} | {:>10.0} |",
-                r.total(),
-                r.total() as f64 / s
-            );
-        }
+        fast_table(&client, fast_b.path(), fast_i.path()).await;
         println!();
-        println!("| record (replay AFAP -> disk) | messages | wall s | messages/s | MB/s   |");
-        println!("|------------------------------|---------:|-------:|-----------:|-------:|");
-        for (label, dir, bytes_per) in [
-            ("Bottles (60 floats)", fast_b.path(), 60.0 * 22.0),
-            ("320x240 RGB frames", fast_i.path(), 230_415.0),
-        ] {
-            let out = tempfile::tempdir().unwrap();
-            let (n, s) = record_throughput(&client, dir, out.path()).await;
-            println!(
-                "| {label:<28} | {n:>8} | {s:>6.2} | {:>10.0} | {:>6.1} |",
-                n as f64 / s,
-                n as f64 * bytes_per / s / 1e6
-            );
-        }
-        // The disk side alone (no ports): what the writer thread can do.
-        for (label, n) in [("DumpWriter only, Bottles", 20_000usize), ("DumpWriter only, frames", 300)] {
-            let out = tempfile::tempdir().unwrap();
-            let image = label.ends_with("frames");
-            let msgs: Vec<Bottle> = (0..100).map(mocap_bottle).collect();
-            let img = frame(0);
-            let start = Instant::now();
-            let opts = if image { DumpOptions::images() } else { DumpOptions::bottles() };
-            let mut w = DumpWriter::create_at(&out.path().join("d"), opts).unwrap();
-            for i in 0..n {
-                let st = Some(Stamp::new(i as i32, T0 + i as f64));
-                if image {
-                    w.write_image(st, T0, &img).unwrap();
-                } else {
-                    w.write_bottle(st, T0, &msgs[i % msgs.len()]).unwrap();
-                }
-            }
-            w.finish().unwrap();
-            let s = start.elapsed().as_secs_f64();
-            let bytes_per = if image { 230_415.0 } else { 60.0 * 22.0 };
-            println!(
-                "| {label:<28} | {n:>8} | {s:>6.2} | {:>10.0} | {:>6.1} |",
-                n as f64 / s,
-                n as f64 * bytes_per / s / 1e6
-            );
-        }
+        record_table(&client, fast_b.path(), fast_i.path()).await;
         ns.shutdown().await;
     });
 }

@@ -212,34 +212,46 @@ fn main() {
         assert!(all_entries(file, old) == reference, "{file:?} old={old}");
     }
 
+    let rows = time_readers(&old_file, &new_file, reps, values);
+    print_rows(&rows);
+    if let Some(k) = keep {
+        println!("files kept in {}", k.display());
+    }
+}
+
+/// Each reader over each file (those `SESSION_READ_ONLY` names, the others NaN): the best and
+/// the median of `reps` runs, ns per value of `values`.
+fn time_readers(
+    old_file: &Path,
+    new_file: &Path,
+    reps: usize,
+    values: usize,
+) -> Vec<(String, f64, f64)> {
     let ns = |d: Duration| d.as_nanos() as f64 / values as f64;
     let mut rows: Vec<(String, f64, f64)> = Vec::new();
     let only = std::env::var("SESSION_READ_ONLY").ok();
     for (name, f) in [
         (
             "old reader, %.21g file (before)",
-            Box::new(|| read_old(&old_file)) as Box<dyn Fn() -> usize>,
+            Box::new(|| read_old(old_file)) as Box<dyn Fn() -> usize>,
         ),
-        (
-            "old reader, shortest file",
-            Box::new(|| read_old(&new_file)),
-        ),
-        ("new reader, %.21g file", Box::new(|| read_new(&old_file))),
+        ("old reader, shortest file", Box::new(|| read_old(new_file))),
+        ("new reader, %.21g file", Box::new(|| read_new(old_file))),
         (
             "new reader, shortest file (after)",
-            Box::new(|| read_new(&new_file)),
+            Box::new(|| read_new(new_file)),
         ),
         (
             "literal tokenizer, %.21g (issue 10)",
-            Box::new(|| read_literal(&old_file)),
+            Box::new(|| read_literal(old_file)),
         ),
         (
             "whole file, generic, %.21g (before)",
-            Box::new(|| read_whole(&old_file, BottleParse::Generic)),
+            Box::new(|| read_whole(old_file, BottleParse::Generic)),
         ),
         (
             "whole file, fast, shortest (after)",
-            Box::new(|| read_whole(&new_file, BottleParse::FastNumbers)),
+            Box::new(|| read_whole(new_file, BottleParse::FastNumbers)),
         ),
     ] {
         if !only.as_deref().is_none_or(|o| name.contains(o)) {
@@ -251,6 +263,11 @@ fn main() {
         });
         rows.push((name.to_string(), ns(best), ns(med)));
     }
+    rows
+}
+
+/// The table of [`time_readers`]' rows, each against its "before".
+fn print_rows(rows: &[(String, f64, f64)]) {
     println!(
         "{:<40} {:>10} {:>12} {:>12} {:>12}",
         "path (CPU time)", "best ns/val", "vs before", "median ns/val", "vs before"
@@ -263,8 +280,5 @@ fn main() {
             before.1 / best,
             before.2 / med
         );
-    }
-    if let Some(k) = keep {
-        println!("files kept in {}", k.display());
     }
 }

@@ -928,6 +928,22 @@ impl DebugOut {
         }
     }
 
+    /// What the view learns from one step of the camera thread: its events and, when one was
+    /// `shown`, the image it took with its envelope.
+    fn after_step(
+        &mut self,
+        path: &mut CameraPath,
+        events: &[PathEvent],
+        shown: Option<(yarp_proto::image::Image, Option<String>)>,
+    ) {
+        for ev in events {
+            self.view.on_event(ev);
+        }
+        if let Some((img, envelope)) = shown {
+            self.image_taken(path, &img, envelope);
+        }
+    }
+
     /// Draws and writes the image the flow just took, if it is `delivered` (the image that
     /// arrived in this step: an older one released now would carry the wrong envelope).
     fn image_taken(
@@ -961,6 +977,60 @@ impl DebugOut {
     }
 }
 
+/// What the camera thread waits for, one at a time.
+enum CameraIn {
+    Key(KeyIn),
+    Image(Delivery),
+    Changed,
+    Tick,
+    Closed,
+}
+
+/// What the camera thread has told about its input, so that each thing is told once: a sender's
+/// undecodable messages, a Bayer connection's images, each kind of mismatch with the models'
+/// camera (naming the newest sender).
+#[derive(Default)]
+struct CameraTold {
+    undecodable: OncePerPeer,
+    bayer: BayerTold,
+    mismatches: Vec<Mismatch>,
+    last_sender: Option<String>,
+}
+
+impl CameraTold {
+    /// The image `d` carries (debayered if its connection asks), noting its sender and warning
+    /// once per sender when it does not decode.
+    fn decode(&mut self, port: &str, d: &Delivery) -> Result<yarp_proto::image::Image, ()> {
+        let decoded = d.image().map_err(|_| ()).and_then(|img| match d.debayer {
+            None => Ok(img),
+            Some(how) => debayer(&img, &how, port, &d.source, &mut self.bayer),
+        });
+        if self.last_sender.as_deref() != Some(d.source.as_str()) {
+            self.last_sender = Some(d.source.to_string());
+        }
+        // (A Bayer connection's refusal is told by `debayer`.)
+        if decoded.is_err() && d.debayer.is_none() {
+            self.undecodable.warn(port, &d.source, "an image");
+        }
+        decoded
+    }
+
+    /// Each kind of mismatch once in the service's life, naming the port and the sender.
+    fn mismatches(&mut self, port: &str, found: &[Mismatch]) {
+        let same_kind =
+            |a: &Mismatch, b: &Mismatch| std::mem::discriminant(a) == std::mem::discriminant(b);
+        for m in found {
+            if !self.mismatches.iter().any(|w| same_kind(w, m)) {
+                tracing::warn!(
+                    "camera {port} (from {}): {m}",
+                    self.last_sender.as_deref().unwrap_or("an unknown sender")
+                );
+                self.mismatches.push(*m);
+            }
+        }
+    }
+}
+
 /// The camera path's thread: images from the port, key presses from the keys task, the run
 /// watch's changes and timers; its events to the answer thread, its images with what it made
 /// of them to `debug/image:o` while someone reads it.
@@ -972,13 +1042,6 @@ fn camera_loop(
     status: Arc<Mutex<Status>>,
     stop: Arc<std::sync::atomic::AtomicBool>,
 ) {
-    enum In {
-        Key(KeyIn),
-        Image(Delivery),
-        Changed,
-        Tick,
-        Closed,
-    }
     let CameraInputs {
         port: camera_in,
         mut keys,
@@ -988,64 +1051,37 @@ fn camera_loop(
         tracing::warn!("OpenCV keeps its thread pool ({e}); the flow may compete with the answers");
     }
     let mut out = Vec::new();
-    let mut warned = OncePerPeer::default();
+    let mut told = CameraTold::default();
     let (mut keys_open, mut changes_open) = (true, true);
     let mut changed = runs.subscribe();
     let mut port_dropped = camera_in.dropped();
-    let mut camera_warned: Vec<Mismatch> = Vec::new();
-    let mut bayer_told = BayerTold::default();
-    let same_kind =
-        |a: &Mismatch, b: &Mismatch| std::mem::discriminant(a) == std::mem::discriminant(b);
-    let mut last_sender: Option<String> = None;
     let Some(rt) = own_timer() else { return };
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let wait = wait_for(path.next_deadline(), runs.next_deadline());
-        let next = rt.block_on(async {
-            tokio::select! {
-                k = keys.recv(), if keys_open => k.map_or(In::Tick, In::Key),
-                i = camera_in.read() => i.map_or(In::Closed, In::Image),
-                c = changed.changed(), if changes_open => match c {
-                    Ok(()) => In::Changed,
-                    Err(_) => In::Tick,
-                },
-                _ = tokio::time::sleep(wait) => In::Tick,
-            }
-        });
+        let next = rt.block_on(next_camera_in(
+            (&mut keys, keys_open),
+            &camera_in,
+            (&mut changed, changes_open),
+            wait,
+        ));
         let mut envelope_time = f64::NAN;
         // An image's arrival, and whether it did not decode.
         let mut image: Option<(f64, bool)> = None;
         // The image and its envelope, while `debug/image:o` has a reader.
         let mut shown: Option<(yarp_proto::image::Image, Option<String>)> = None;
         match next {
-            In::Key(k) => {
-                envelope_time = key_in(&mut path, &k, &mut out);
-            }
-            In::Image(d) => {
+            CameraIn::Key(k) => envelope_time = key_in(&mut path, &k, &mut out),
+            CameraIn::Image(d) => {
                 let arrival = secs(d.arrival);
-                let decoded = d.image().map_err(|_| ()).and_then(|img| match d.debayer {
-                    None => Ok(img),
-                    Some(how) => debayer(&img, &how, camera_in.name(), &d.source, &mut bayer_told),
-                });
+                let decoded = told.decode(camera_in.name(), &d);
                 image = Some((arrival, decoded.is_err()));
-                if last_sender.as_deref() != Some(d.source.as_str()) {
-                    last_sender = Some(d.source.to_string());
-                }
                 if let Ok(img) = decoded {
-                    let envelope = d.stamp.map(|s| s.time);
-                    envelope_time = envelope.unwrap_or(arrival);
-                    let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
-                    path.sync(&state, arrival, &mut out);
-                    let looking = debug.port.has_readers();
-                    path.path_mut().keep_seen(looking);
-                    // A clone shares the message's bytes.
-                    shown = looking.then(|| (img.clone(), d.envelope.clone()));
-                    path.sample_as(verdict, arrival, img, &mut out);
-                } else if d.debayer.is_none() {
-                    warned.warn(camera_in.name(), &d.source, "an image");
+                    (envelope_time, shown) =
+                        image_in(&mut path, &runs, &debug, &d, arrival, img, &mut out);
                 }
             }
-            In::Changed => path.sync(&runs.state(), now(), &mut out),
-            In::Tick => {
+            CameraIn::Changed => path.sync(&runs.state(), now(), &mut out),
+            CameraIn::Tick => {
                 if keys.is_closed() {
                     keys_open = false;
                 }
@@ -1054,42 +1090,17 @@ fn camera_loop(
                 }
                 tick(&mut path, &runs, &mut out);
             }
-            In::Closed => break,
+            CameraIn::Closed => break,
         }
-        for ev in &out {
-            debug.view.on_event(ev);
-        }
-        if let Some((img, envelope)) = shown {
-            debug.image_taken(path.path_mut(), &img, envelope);
-        }
-        {
-            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
-            if let Some((arrival, undecodable)) = image {
-                let dropped = camera_in.dropped();
-                let s = &mut st.streams[2];
-                s.arrived(arrival);
-                s.undecodable += u64::from(undecodable);
-                s.dropped += dropped.saturating_sub(port_dropped);
-                port_dropped = dropped;
-            }
-            st.note_path(2, &path, false);
-            let camera = path.path();
-            let s = &mut st.streams[2];
-            s.image_size = camera.image_size();
-            s.thinned = camera.thinned();
-            st.debug_images = debug.count;
-        }
-        // Each kind of mismatch once in the service's life, naming the port and the sender.
-        for m in path.path().mismatches() {
-            if !camera_warned.iter().any(|w| same_kind(w, m)) {
-                tracing::warn!(
-                    "camera {} (from {}): {m}",
-                    camera_in.name(),
-                    last_sender.as_deref().unwrap_or("an unknown sender")
-                );
-                camera_warned.push(*m);
-            }
-        }
+        debug.after_step(path.path_mut(), &out, shown);
+        note_camera_status(
+            &status,
+            image,
+            (&camera_in, &mut port_dropped),
+            &path,
+            debug.count,
+        );
+        told.mismatches(camera_in.name(), path.path().mismatches());
         for ev in out.drain(..) {
             if events
                 .send(AnswerInput::Event(Source::Flow, ev, envelope_time))
@@ -1100,6 +1111,75 @@ fn camera_loop(
         }
     }
     finish(&mut path, Source::Flow, &mut out, &events);
+}
+
+/// The camera thread's next input: a key press (while the keys task runs), an image, a change
+/// of the run watch (while it runs), or a tick after `wait`.
+async fn next_camera_in(
+    (keys, keys_open): (&mut mpsc::UnboundedReceiver<KeyIn>, bool),
+    port: &InputPort,
+    (changed, changes_open): (&mut tokio::sync::watch::Receiver<u64>, bool),
+    wait: Duration,
+) -> CameraIn {
+    tokio::select! {
+        k = keys.recv(), if keys_open => k.map_or(CameraIn::Tick, CameraIn::Key),
+        i = port.read() => i.map_or(CameraIn::Closed, CameraIn::Image),
+        c = changed.changed(), if changes_open => match c {
+            Ok(()) => CameraIn::Changed,
+            Err(_) => CameraIn::Tick,
+        },
+        _ = tokio::time::sleep(wait) => CameraIn::Tick,
+    }
+}
+
+/// A decoded image into the camera path: the run watch's verdict on its envelope, then the
+/// sample. Returns its envelope time (the arrival when it has none) and, while
+/// `debug/image:o` has a reader, the image with its envelope to draw.
+fn image_in(
+    path: &mut AlignedPath<CameraPath>,
+    runs: &Runs,
+    debug: &DebugOut,
+    d: &Delivery,
+    arrival: f64,
+    img: yarp_proto::image::Image,
+    out: &mut Vec<PathEvent>,
+) -> (f64, Option<(yarp_proto::image::Image, Option<String>)>) {
+    let envelope = d.stamp.map(|s| s.time);
+    let (verdict, state) = runs.observe(CAMERA, envelope, arrival, &d.source);
+    path.sync(&state, arrival, out);
+    let looking = debug.port.has_readers();
+    path.path_mut().keep_seen(looking);
+    // A clone shares the message's bytes.
+    let shown = looking.then(|| (img.clone(), d.envelope.clone()));
+    path.sample_as(verdict, arrival, img, out);
+    (envelope.unwrap_or(arrival), shown)
+}
+
+/// The camera's line of `status` after a step: the image that arrived in it (whether it did not
+/// decode, and the images the port dropped since the last one, its count then kept in
+/// `port_dropped`), the path's state, the debug images written.
+fn note_camera_status(
+    status: &Mutex<Status>,
+    image: Option<(f64, bool)>,
+    (port, port_dropped): (&InputPort, &mut u64),
+    path: &AlignedPath<CameraPath>,
+    debug_images: u64,
+) {
+    let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((arrival, undecodable)) = image {
+        let dropped = port.dropped();
+        let s = &mut st.streams[2];
+        s.arrived(arrival);
+        s.undecodable += u64::from(undecodable);
+        s.dropped += dropped.saturating_sub(*port_dropped);
+        *port_dropped = dropped;
+    }
+    st.note_path(2, path, false);
+    let camera = path.path();
+    let s = &mut st.streams[2];
+    s.image_size = camera.image_size();
+    s.thinned = camera.thinned();
+    st.debug_images = debug_images;
 }
 
 /// What the answer thread takes in, in arrival order.

@@ -302,9 +302,15 @@ impl Service {
         encode: Encoder,
         rpc: Option<RpcHook>,
     ) -> Result<Service, ServeError> {
-        let prefix = config.prefix.clone();
-        let pname = |p: ServicePort| p.name(&prefix);
-        check_names(&names, &prefix, config.take_over).await?;
+        let models = engine.describe();
+        let Opened {
+            ports,
+            status,
+            runs,
+            clock_warnings,
+            control: (control_tx, control_rx),
+            rpc_port,
+        } = Opened::open(&config, &names, models, rpc).await?;
         let Ports {
             keys: keys_in,
             mocap: mocap_in,
@@ -312,26 +318,7 @@ impl Service {
             out,
             scope,
             debug,
-        } = open_ports(&names, &prefix, config.mocap_queue).await?;
-
-        let inputs = [keys_in.name(), mocap_in.name(), camera_in.name()];
-        let mut at_start = Status::at_start(engine.describe(), inputs, now());
-        // The live page's camera: the debug image port's MJPEG (a browser on it is a reader,
-        // so the debug image is drawn while the page is open).
-        super::jpeg::install(&debug);
-        at_start.live.camera_url = Some(format!("http://{}/?action=stream", debug.addr()));
-        let status = Arc::new(Mutex::new(at_start));
-        let (clocks, clock_warnings) =
-            Clocks::new(inputs, &config.clock, status.clone(), names.clone())?;
-        let clock_warnings = tokio::spawn(clock_warnings);
-        let runs = Arc::new(Runs::new(inputs, &config.align, status.clone())?.with_clocks(clocks));
-        let (control_tx, control_rx) = mpsc::unbounded_channel::<Control>();
-        let rpc_port = match rpc {
-            Some(hook) => {
-                Some(open_rpc(hook, pname(ServicePort::Rpc), &names, &status, &control_tx).await?)
-            }
-            None => None,
-        };
+        } = ports;
 
         // Events of both paths and `quit`, in arrival order, to the answer thread; `reset` to
         // the run watch, which the paths follow.
@@ -339,16 +326,8 @@ impl Service {
         let control_forward =
             tokio::spawn(forward_control(control_rx, events_tx.clone(), runs.clone()));
 
-        // Keys to both paths, each with the run watch's verdict.
-        let (mkey_tx, mkey_rx) = mpsc::unbounded_channel::<KeyIn>();
-        let (ckey_tx, ckey_rx) = mpsc::unbounded_channel::<KeyIn>();
         let keys_in = Arc::new(keys_in);
-        let keys_task = tokio::spawn(keys_loop(
-            keys_in.clone(),
-            [mkey_tx, ckey_tx],
-            status.clone(),
-            runs.clone(),
-        ));
+        let (keys_task, [mkey_rx, ckey_rx]) = spawn_keys(&keys_in, &status, &runs);
 
         // The MoCap path.
         let mocap_in = Arc::new(mocap_in);
@@ -399,19 +378,13 @@ impl Service {
             status.clone(),
         )?;
 
-        let addrs: Vec<(String, SocketAddr)> = [&keys_in, &mocap_in, &camera_in]
-            .iter()
-            .map(|p| (p.name().to_string(), p.addr()))
-            .chain(
-                [&out, &scope, &debug]
-                    .iter()
-                    .map(|p| (p.name().to_string(), p.addr())),
-            )
-            .chain(rpc_port.as_ref().map(|r| (r.name().to_string(), r.addr())))
-            .collect();
-        let names_list: Vec<String> = addrs.iter().map(|(n, _)| n.clone()).collect();
-        let watchdog = watch_registration(names.clone(), addrs, config.check_registration);
-        let watchdog = tokio::spawn(watchdog);
+        let (watchdog, names_list) = spawn_watchdog(
+            &names,
+            [&keys_in, &mocap_in, &camera_in],
+            [&out, &scope, &debug],
+            rpc_port.as_ref(),
+            config.check_registration,
+        );
 
         let done = tokio::spawn(
             Running {
@@ -444,6 +417,84 @@ impl Service {
             names: names_list,
         })
     }
+}
+
+/// What [`Service::start`] opens before anything runs: the ports, `status`, the run watch
+/// (with the clocks, whose warnings `clock_warnings` logs), the control channel and the RPC
+/// port.
+struct Opened {
+    ports: Ports,
+    status: Arc<Mutex<Status>>,
+    runs: Arc<Runs>,
+    clock_warnings: tokio::task::JoinHandle<()>,
+    control: (
+        mpsc::UnboundedSender<Control>,
+        mpsc::UnboundedReceiver<Control>,
+    ),
+    rpc_port: Option<yarp::rpc::RpcServer>,
+}
+
+impl Opened {
+    /// Unless [`ServeConfig::take_over`], refuses when a port name is held by a port that still
+    /// answers; then opens the ports, `status` (naming `models`), the clocks and the run watch,
+    /// and the RPC port when there is a hook.
+    async fn open(
+        config: &ServeConfig,
+        names: &NameClient,
+        models: Vec<String>,
+        rpc: Option<RpcHook>,
+    ) -> Result<Opened, ServeError> {
+        let prefix = &config.prefix;
+        check_names(names, prefix, config.take_over).await?;
+        let ports = open_ports(names, prefix, config.mocap_queue).await?;
+        let inputs = [ports.keys.name(), ports.mocap.name(), ports.camera.name()];
+        let mut at_start = Status::at_start(models, inputs, now());
+        // The live page's camera: the debug image port's MJPEG (a browser on it is a reader,
+        // so the debug image is drawn while the page is open).
+        super::jpeg::install(&ports.debug);
+        at_start.live.camera_url = Some(format!("http://{}/?action=stream", ports.debug.addr()));
+        let status = Arc::new(Mutex::new(at_start));
+        let (clocks, clock_warnings) =
+            Clocks::new(inputs, &config.clock, status.clone(), names.clone())?;
+        let clock_warnings = tokio::spawn(clock_warnings);
+        let runs = Arc::new(Runs::new(inputs, &config.align, status.clone())?.with_clocks(clocks));
+        let (control_tx, control_rx) = mpsc::unbounded_channel::<Control>();
+        let rpc_port = match rpc {
+            Some(hook) => {
+                let name = ServicePort::Rpc.name(prefix);
+                Some(open_rpc(hook, name, names, &status, &control_tx).await?)
+            }
+            None => None,
+        };
+        Ok(Opened {
+            ports,
+            status,
+            runs,
+            clock_warnings,
+            control: (control_tx, control_rx),
+            rpc_port,
+        })
+    }
+}
+
+/// The registration watchdog over every port of the service, checking `every` so long; returns
+/// its task and the ports' names.
+fn spawn_watchdog(
+    names: &NameClient,
+    inputs: [&InputPort; 3],
+    outputs: [&OutputPort; 3],
+    rpc_port: Option<&yarp::rpc::RpcServer>,
+    every: Duration,
+) -> (tokio::task::JoinHandle<()>, Vec<String>) {
+    let addrs: Vec<(String, SocketAddr)> = inputs
+        .iter()
+        .map(|p| (p.name().to_string(), p.addr()))
+        .chain(outputs.iter().map(|p| (p.name().to_string(), p.addr())))
+        .chain(rpc_port.map(|r| (r.name().to_string(), r.addr())))
+        .collect();
+    let names_list: Vec<String> = addrs.iter().map(|(n, _)| n.clone()).collect();
+    let watchdog = watch_registration(names.clone(), addrs, every);
+    (tokio::spawn(watchdog), names_list)
 }
 
 /// The service's six data ports, opened and registered.
@@ -684,6 +735,27 @@ struct KeyIn {
     state: RunState,
     envelope: Option<f64>,
     arrival: f64,
+}
+
+/// The keys task: key presses to both paths (MoCap, then camera), each with the run watch's
+/// verdict; returns it and the paths' ends.
+fn spawn_keys(
+    keys_in: &Arc<InputPort>,
+    status: &Arc<Mutex<Status>>,
+    runs: &Arc<Runs>,
+) -> (
+    tokio::task::JoinHandle<()>,
+    [mpsc::UnboundedReceiver<KeyIn>; 2],
+) {
+    let (mkey_tx, mkey_rx) = mpsc::unbounded_channel::<KeyIn>();
+    let (ckey_tx, ckey_rx) = mpsc::unbounded_channel::<KeyIn>();
+    let task = tokio::spawn(keys_loop(
+        keys_in.clone(),
+        [mkey_tx, ckey_tx],
+        status.clone(),
+        runs.clone(),
+    ));
+    (task, [mkey_rx, ckey_rx])
 }
 
 /// Reads the key presses, asks the run watch about each, and hands them to both paths.

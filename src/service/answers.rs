@@ -38,7 +38,9 @@
 
 use crate::features::{InputLayout, ModelInput};
 use crate::infer::EarlyRule;
-use crate::pipeline::{Event, FeatureFrame, PathEvent, SkipReason, Source, TrialOutcome};
+use crate::pipeline::{
+    Event, FeatureFrame, PathEvent, SkipReason, Source, Transport, TrialOutcome,
+};
 use std::collections::{BTreeMap, VecDeque};
 use std::fmt;
 
@@ -422,7 +424,7 @@ impl Answers {
         answers: &mut Vec<Answer>,
     ) {
         let s = k(source);
-        let (run, arrival) = (ev.run, ev.arrival);
+        let run = ev.run;
         match &ev.event {
             Event::TrialStarted { trial, key_press } => {
                 self.trial(run, *trial).key_press = *key_press;
@@ -432,134 +434,176 @@ impl Answers {
                 st.transport_start = Some(*start);
                 st.frames.clear();
             }
-            Event::Frame { trial, frame } => {
-                let partial = self.plan.partial[s];
-                let st = &mut self.trial(run, *trial).sources[s];
-                if st.final_requested || st.closed {
-                    return;
-                }
-                st.frames.push(*frame);
-                if !partial.iter().any(|&p| p) {
-                    return;
-                }
-                let Ok(input) = ModelInput::variable(&st.frames) else {
-                    return;
-                };
-                let inputs = [0, 1].map(|t| partial[t].then(|| input.clone()));
-                let pending = Pending {
-                    run,
-                    trial: *trial,
-                    source,
-                    purpose: Purpose::Partial,
-                    frames: 0,
-                    last_sample: frame.t,
-                    arrival,
-                };
-                self.request(pending, inputs, requests);
-            }
+            Event::Frame { trial, frame } => self.on_frame(source, ev, *trial, frame, requests),
             Event::TransportEnded { trial, transport } => {
-                let final_layout = self.plan.final_layout[s];
-                let key_press = self.trial(run, *trial).key_press;
-                let st = &mut self.trial(run, *trial).sources[s];
-                st.final_requested = true;
-                st.transport_start = Some(transport.start);
-                st.transport_end = transport.end;
-                let skip = |cause: SkipCause| Answer {
-                    run,
-                    trial: *trial,
-                    source: source.into(),
-                    stage: Stage::Skipped,
-                    task: None,
-                    p: [None, None],
-                    key_press,
-                    transport_start: transport.start,
-                    transport_end: transport.end,
-                    last_sample: transport.end,
-                    frames: transport.frames.len(),
-                    arrival,
-                    inference_ms: 0.0,
-                    skip: Some(cause),
-                };
-                if transport.missing_frames > 0 {
-                    st.closed = true;
-                    answers.push(skip(SkipCause::Input(format!(
-                        "{} frames inside the transport have no data (the hand or the image was lost)",
-                        transport.missing_frames
-                    ))));
-                    return;
-                }
-                if final_layout.iter().all(Option::is_none) {
-                    st.closed = true;
-                    answers.push(skip(SkipCause::NoModel));
-                    return;
-                }
-                let mut inputs: [Option<ModelInput>; 2] = [None, None];
-                for (input, layout) in inputs.iter_mut().zip(final_layout) {
-                    let Some(layout) = layout else { continue };
-                    match ModelInput::for_layout(layout, &transport.frames) {
-                        Ok(i) => *input = Some(i),
-                        Err(e) => {
-                            st.closed = true;
-                            answers.push(skip(SkipCause::Input(e.to_string())));
-                            return;
-                        }
-                    }
-                }
-                let pending = Pending {
-                    run,
-                    trial: *trial,
-                    source,
-                    purpose: Purpose::Final,
-                    frames: 0,
-                    last_sample: transport.frames.last().map_or(transport.end, |f| f.t),
-                    arrival,
-                };
-                self.request(pending, inputs, requests);
+                self.on_transport_ended(source, ev, *trial, transport, requests, answers);
             }
             Event::TrialEnded {
                 trial,
                 key_press,
                 outcome,
                 ..
-            } => {
-                if outcome_saw_samples(outcome) {
-                    // The stream delivered, but no transport showed (a slow camera's first
-                    // trial): the source is in use, and the trial is answered skipped.
-                    self.source_seen(source, run);
-                }
-                let in_use = self.in_use(source, run);
-                let st = &mut self.trial(run, *trial).sources[s];
-                if st.final_requested || st.closed {
+            } => self.on_trial_ended(source, ev, (*trial, *key_press), outcome, answers),
+        }
+    }
+
+    /// A feature frame of `source`'s ongoing transport (event `ev`): kept for the final and,
+    /// when the source has partial models, a partial request on the frames so far.
+    fn on_frame(
+        &mut self,
+        source: Source,
+        ev: &PathEvent,
+        trial: u32,
+        frame: &FeatureFrame,
+        requests: &mut Vec<InferRequest>,
+    ) {
+        let s = k(source);
+        let partial = self.plan.partial[s];
+        let st = &mut self.trial(ev.run, trial).sources[s];
+        if st.final_requested || st.closed {
+            return;
+        }
+        st.frames.push(*frame);
+        if !partial.iter().any(|&p| p) {
+            return;
+        }
+        let Ok(input) = ModelInput::variable(&st.frames) else {
+            return;
+        };
+        let inputs = [0, 1].map(|t| partial[t].then(|| input.clone()));
+        let pending = Pending {
+            run: ev.run,
+            trial,
+            source,
+            purpose: Purpose::Partial,
+            frames: 0,
+            last_sample: frame.t,
+            arrival: ev.arrival,
+        };
+        self.request(pending, inputs, requests);
+    }
+
+    /// The end of `source`'s transport (event `ev`): the final request on its frames, or the
+    /// trial skipped when frames are missing, no final model is loaded or the frames do not
+    /// fit one.
+    fn on_transport_ended(
+        &mut self,
+        source: Source,
+        ev: &PathEvent,
+        trial: u32,
+        transport: &Transport,
+        requests: &mut Vec<InferRequest>,
+        answers: &mut Vec<Answer>,
+    ) {
+        let s = k(source);
+        let (run, arrival) = (ev.run, ev.arrival);
+        let final_layout = self.plan.final_layout[s];
+        let key_press = self.trial(run, trial).key_press;
+        let st = &mut self.trial(run, trial).sources[s];
+        st.final_requested = true;
+        st.transport_start = Some(transport.start);
+        st.transport_end = transport.end;
+        let skip = |cause: SkipCause| Answer {
+            run,
+            trial,
+            source: source.into(),
+            stage: Stage::Skipped,
+            task: None,
+            p: [None, None],
+            key_press,
+            transport_start: transport.start,
+            transport_end: transport.end,
+            last_sample: transport.end,
+            frames: transport.frames.len(),
+            arrival,
+            inference_ms: 0.0,
+            skip: Some(cause),
+        };
+        if transport.missing_frames > 0 {
+            st.closed = true;
+            answers.push(skip(SkipCause::Input(format!(
+                "{} frames inside the transport have no data (the hand or the image was lost)",
+                transport.missing_frames
+            ))));
+            return;
+        }
+        if final_layout.iter().all(Option::is_none) {
+            st.closed = true;
+            answers.push(skip(SkipCause::NoModel));
+            return;
+        }
+        let mut inputs: [Option<ModelInput>; 2] = [None, None];
+        for (input, layout) in inputs.iter_mut().zip(final_layout) {
+            let Some(layout) = layout else { continue };
+            match ModelInput::for_layout(layout, &transport.frames) {
+                Ok(i) => *input = Some(i),
+                Err(e) => {
+                    st.closed = true;
+                    answers.push(skip(SkipCause::Input(e.to_string())));
                     return;
                 }
-                st.closed = true;
-                let reason = match outcome {
-                    TrialOutcome::Skipped(r) => r.clone(),
-                    // A transport the path found but never announced as ended cannot happen
-                    // (the end is what makes it a transport); treat it as not ended.
-                    TrialOutcome::Transport(_) => SkipReason::TransportNotEnded,
-                };
-                if !in_use {
-                    return;
-                }
-                answers.push(Answer {
-                    run,
-                    trial: *trial,
-                    source: source.into(),
-                    stage: Stage::Skipped,
-                    task: None,
-                    p: [None, None],
-                    key_press: *key_press,
-                    transport_start: st.transport_start.unwrap_or(f64::NAN),
-                    transport_end: f64::NAN,
-                    last_sample: f64::NAN,
-                    frames: 0,
-                    arrival,
-                    inference_ms: 0.0,
-                    skip: Some(SkipCause::Pipeline(reason)),
-                });
             }
         }
+        let pending = Pending {
+            run,
+            trial,
+            source,
+            purpose: Purpose::Final,
+            frames: 0,
+            last_sample: transport.frames.last().map_or(transport.end, |f| f.t),
+            arrival,
+        };
+        self.request(pending, inputs, requests);
+    }
+
+    /// The end of a trial (started by the key press `key_press`) that got no final request from
+    /// `source` (event `ev`): it is closed, and answered skipped with the pipeline's reason when
+    /// the source is in use.
+    fn on_trial_ended(
+        &mut self,
+        source: Source,
+        ev: &PathEvent,
+        (trial, key_press): (u32, f64),
+        outcome: &TrialOutcome,
+        answers: &mut Vec<Answer>,
+    ) {
+        let (run, arrival) = (ev.run, ev.arrival);
+        if outcome_saw_samples(outcome) {
+            // The stream delivered, but no transport showed (a slow camera's first
+            // trial): the source is in use, and the trial is answered skipped.
+            self.source_seen(source, run);
+        }
+        let in_use = self.in_use(source, run);
+        let st = &mut self.trial(run, trial).sources[k(source)];
+        if st.final_requested || st.closed {
+            return;
+        }
+        st.closed = true;
+        let reason = match outcome {
+            TrialOutcome::Skipped(r) => r.clone(),
+            // A transport the path found but never announced as ended cannot happen
+            // (the end is what makes it a transport); treat it as not ended.
+            TrialOutcome::Transport(_) => SkipReason::TransportNotEnded,
+        };
+        if !in_use {
+            return;
+        }
+        answers.push(Answer {
+            run,
+            trial,
+            source: source.into(),
+            stage: Stage::Skipped,
+            task: None,
+            p: [None, None],
+            key_press,
+            transport_start: st.transport_start.unwrap_or(f64::NAN),
+            transport_end: f64::NAN,
+            last_sample: f64::NAN,
+            frames: 0,
+            arrival,
+            inference_ms: 0.0,
+            skip: Some(SkipCause::Pipeline(reason)),
+        });
     }
 
     /// A result of the inference worker; appends the answers it makes.

@@ -302,6 +302,40 @@ struct Pending {
     arrival: f64,
 }
 
+impl Pending {
+    /// The answer of `stage` this request makes with the probabilities `p` of `st`'s trial
+    /// (started by `key_press`): the transport's end only for a final.
+    fn answer(
+        &self,
+        stage: Stage,
+        st: &SourceTrial,
+        p: Probabilities,
+        key_press: f64,
+        inference_ms: f64,
+    ) -> Answer {
+        Answer {
+            run: self.run,
+            trial: self.trial,
+            source: self.source.into(),
+            stage,
+            task: None,
+            p,
+            key_press,
+            transport_start: st.transport_start.unwrap_or(f64::NAN),
+            transport_end: if stage == Stage::Final {
+                st.transport_end
+            } else {
+                f64::NAN
+            },
+            last_sample: self.last_sample,
+            frames: self.frames,
+            arrival: self.arrival,
+            inference_ms,
+            skip: None,
+        }
+    }
+}
+
 /// Most trials whose state is kept (older ones are done and forgotten).
 pub const KEPT_TRIALS: usize = 8;
 
@@ -629,26 +663,8 @@ impl Answers {
                 .collect();
         let p: Probabilities =
             [0, 1].map(|t| r.p[t].as_ref().and_then(|p| p.as_ref().ok().copied()));
-        let answer = |stage, st: &SourceTrial| Answer {
-            run: pending.run,
-            trial: pending.trial,
-            source: pending.source.into(),
-            stage,
-            task: None,
-            p,
-            key_press,
-            transport_start: st.transport_start.unwrap_or(f64::NAN),
-            transport_end: if stage == Stage::Final {
-                st.transport_end
-            } else {
-                f64::NAN
-            },
-            last_sample: pending.last_sample,
-            frames: pending.frames,
-            arrival: pending.arrival,
-            inference_ms: r.inference_ms,
-            skip: None,
-        };
+        let answer =
+            |stage, st: &SourceTrial| pending.answer(stage, st, p, key_press, r.inference_ms);
         match pending.purpose {
             Purpose::Partial => {
                 if st.final_requested || st.closed || !failed.is_empty() {
@@ -690,39 +706,46 @@ impl Answers {
                 let both = trial.sources.iter().all(|x| x.final_p.is_some());
                 if both && !trial.fused_done {
                     trial.fused_done = true;
-                    let [m, f] = &trial.sources;
-                    let (pm, pf) = (m.final_p.unwrap_or_default(), f.final_p.unwrap_or_default());
-                    let mean = [0, 1].map(|t| match (pm[t], pf[t]) {
-                        (Some(a), Some(b)) => Some(0.5 * (a + b)),
-                        (a, b) => a.or(b),
-                    });
-                    let newest = if m.final_arrival >= f.final_arrival {
-                        m
-                    } else {
-                        f
-                    };
-                    answers.push(Answer {
-                        run: pending.run,
-                        trial: pending.trial,
-                        source: AnswerSource::Fused,
-                        stage: Stage::Final,
-                        task: None,
-                        p: mean,
-                        key_press,
-                        transport_start: m
-                            .transport_start
-                            .unwrap_or(f64::NAN)
-                            .min(f.transport_start.unwrap_or(f64::NAN)),
-                        transport_end: m.transport_end.max(f.transport_end),
-                        last_sample: m.final_last_sample.max(f.final_last_sample),
-                        frames: m.final_frames.max(f.final_frames),
-                        arrival: newest.final_arrival,
-                        inference_ms: m.final_inference_ms + f.final_inference_ms,
-                        skip: None,
-                    });
+                    answers.push(fused_final(trial, &pending, key_press));
                 }
             }
         }
+    }
+}
+
+/// The fused final of a trial both sources have a final of: their probabilities averaged (one
+/// alone where the other has none), over the union of their transports, arriving with the
+/// newer final and costing both inferences.
+fn fused_final(trial: &TrialState, pending: &Pending, key_press: f64) -> Answer {
+    let [m, f] = &trial.sources;
+    let (pm, pf) = (m.final_p.unwrap_or_default(), f.final_p.unwrap_or_default());
+    let mean = [0, 1].map(|t| match (pm[t], pf[t]) {
+        (Some(a), Some(b)) => Some(0.5 * (a + b)),
+        (a, b) => a.or(b),
+    });
+    let newest = if m.final_arrival >= f.final_arrival {
+        m
+    } else {
+        f
+    };
+    Answer {
+        run: pending.run,
+        trial: pending.trial,
+        source: AnswerSource::Fused,
+        stage: Stage::Final,
+        task: None,
+        p: mean,
+        key_press,
+        transport_start: m
+            .transport_start
+            .unwrap_or(f64::NAN)
+            .min(f.transport_start.unwrap_or(f64::NAN)),
+        transport_end: m.transport_end.max(f.transport_end),
+        last_sample: m.final_last_sample.max(f.final_last_sample),
+        frames: m.final_frames.max(f.final_frames),
+        arrival: newest.final_arrival,
+        inference_ms: m.final_inference_ms + f.final_inference_ms,
+        skip: None,
     }
 }
 

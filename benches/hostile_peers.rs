@@ -7,7 +7,7 @@
 //! `cargo bench --bench hostile_peers`; `CAREFUL_ATTACK_BIN=/path/to/careful` measures another
 //! build (the numbers before the hardening were taken that way).
 
-#[path = "../tests/common/attack.rs"]
+#[path = "../tests/it/common/attack.rs"]
 mod attack;
 
 use attack::*;

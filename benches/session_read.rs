@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
-#[path = "../crates/yarp-proto/tests/oracle/mod.rs"]
+#[path = "../crates/yarp-proto/tests/it/oracle/mod.rs"]
 mod oracle;
 
 /// CPU time this thread has run, from `/proc/thread-self/schedstat` (ns on the CPU): on a
@@ -87,7 +87,7 @@ fn read_old(path: &Path) -> usize {
 }
 
 /// The reader as it was when issue 10 was filed: the same lines, each payload through YARP's
-/// tokenizer transcribed literally (the test oracle `crates/yarp-proto/tests/oracle/`, what
+/// tokenizer transcribed literally (the test oracle `crates/yarp-proto/tests/it/oracle/`, what
 /// `Bottle::parse_text` was then).
 fn read_literal(path: &Path) -> usize {
     let f = std::io::BufReader::with_capacity(64 << 10, std::fs::File::open(path).unwrap());

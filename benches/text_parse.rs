@@ -1,6 +1,6 @@
 //! Reading a recorded session: the text Bottle parser per value, and a whole MoCap `data.log`
 //! read through the dumper's reader, against the old path (YARP's tokenizer transcribed
-//! literally, as `Bottle::parse_text` was: now the test oracle `crates/yarp-proto/tests/oracle/`,
+//! literally, as `Bottle::parse_text` was: now the test oracle `crates/yarp-proto/tests/it/oracle/`,
 //! whose per-token rule is a specification rather than YARP's loop) and against bare `f64` parsing of
 //! the same numbers, in the same run.
 //!
@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use yarp_proto::bottle::Bottle;
 use yarp_proto::stamp::Stamp;
 
-#[path = "../crates/yarp-proto/tests/oracle/mod.rs"]
+#[path = "../crates/yarp-proto/tests/it/oracle/mod.rs"]
 mod oracle;
 
 const VALUES: usize = 60;

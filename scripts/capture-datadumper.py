@@ -1,4 +1,4 @@
-"""Records extra yarpdatadumper folders with real YARP 3.5 (golden data for tests/sessions.rs).
+"""Records extra yarpdatadumper folders with real YARP 3.5 (golden data for tests/it/sessions.rs).
 
 Run with the YARP python (`$CAREFUL_YARP_BIN/python scripts/capture-datadumper.py OUT_DIR`).
 It starts an isolated yarpserver on loopback, one yarpdatadumper per case, sends a few

@@ -12,7 +12,7 @@
 # Installs cargo-fuzz from crates.io when missing (idempotent). Seeds come from proto/vectors/
 # and tests/data/ (fuzz/seeds.py); the growing corpus is kept in fuzz/corpus/<target>/, crashes
 # in <package>/artifacts/<target>/ (each one found becomes a regression test, as in
-# crates/yarp-proto/tests/fuzz_found.rs).
+# crates/yarp-proto/tests/it/fuzz_found.rs).
 # Prints, per target: executions, libFuzzer's coverage counters, and whether it found anything.
 #
 # The protocol's targets build against yarp-proto alone (safe Rust, nothing else linked) and run

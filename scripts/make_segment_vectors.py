@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reference vectors for the offline transport segmentation (tests/segment.rs).
+"""Reference vectors for the offline transport segmentation (tests/it/segment.rs).
 
 Builds speed profiles from minimum-jerk bumps (reach, transport, depart) with and without
 noise, at the MoCap rate (100 Hz) and the camera rate (22 Hz), plus broken trials, and applies

@@ -5,7 +5,7 @@ Feeds lines to `yarp.Bottle.fromString` (the YARP 3.5 Python bindings that
 `scripts/setup.sh --yarp` builds) and writes what YARP made of each: the value tree, one
 `[tag, value]` pair per element, to `proto/vectors/text-parse.json`. The lines are hand-picked
 oddities (octal, hex, lone signs, overflow, escapes, blobs, nesting) and a seeded random sample
-over the alphabets the property tests use. `crates/yarp-proto/tests/text_vectors.rs` checks
+over the alphabets the property tests use. `crates/yarp-proto/tests/it/text_vectors.rs` checks
 `Bottle::parse_text` against the file; nothing of ours is run here.
 
     ~/.cache/careful/yarp-venv/bin/python scripts/make_text_vectors.py [OUT.json]

@@ -7,7 +7,7 @@ Starts `yarpserver --read --socket PORT` (default 21500) on loopback in a fresh,
 YARP_CONFIG_HOME, sends every request below on its own connection over three transports
 (raw `NAME_SERVER` line; `CONNACK` text carrier with a `d` message; `tcp` carrier with a `d`
 message holding a binary Bottle), writes the exact request and reply bytes as hex to OUT.json,
-and stops the server (its own process group) again. tests/nameserver.rs replays the requests
+and stops the server (its own process group) again. tests/it/nameserver.rs replays the requests
 against our server and compares the replies.
 """
 import json

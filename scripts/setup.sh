@@ -33,7 +33,7 @@ mkdir -p "$CACHE"
 
 # --- Debian packages -------------------------------------------------------
 # fonts-dejavu-core: the font `careful plot` measures and draws its text with (src/plot/figure.rs).
-# chromium: the headless browser tests/http_page.rs loads the rpc port's live page in (~290 MB).
+# chromium: the headless browser tests/it/http_page.rs loads the rpc port's live page in (~290 MB).
 APT_PKGS=(clang libclang-dev pkg-config cmake libopencv-video-dev libopencv-dnn-dev
           libopencv-imgcodecs-dev libace-dev swig unzip fonts-dejavu-core chromium)
 missing=()

@@ -45,7 +45,7 @@ pub struct CameraFormat {
 
 impl CameraFormat {
     /// The synthetic iCub camera of the paper every flow model so far was trained on: 320×240
-    /// (`synth::camera`'s size, which `tests/camera_match.rs` renders at), about 22 images a
+    /// (`synth::camera`'s size, which `tests/it/camera_match.rs` renders at), about 22 images a
     /// second delivered (`models/README.md`).
     pub const ICUB_PAPER: CameraFormat = CameraFormat {
         width: 320,

@@ -4,7 +4,7 @@
 //!
 //! Data flows one way: [`yarp`] ports → [`align`] → [`pipeline`] → [`features`] → [`infer`] →
 //! [`service`] → ports; every module imports only the layers below it (`docs/design.md` "Layers",
-//! kept true by `tests/layering.rs`). The protocol is two crates of the workspace below this one
+//! kept true by `tests/it/layering.rs`). The protocol is two crates of the workspace below this one
 //! (`docs/yarp-protocol.md`): [`yarp_proto`], sans-IO codecs, and [`yarp`], the tokio ports on
 //! top.
 #![forbid(unsafe_code)]

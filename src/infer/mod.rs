@@ -407,7 +407,7 @@ impl Model {
     /// When the graph carries the LSTM's state and `input` extends the input of the previous
     /// call (the same values, then more frames), only the new frames are fed, from the state
     /// that call left; otherwise the whole input, from a zero state. The answer is the same
-    /// either way (to rounding; `tests/infer_parity.rs` holds them together).
+    /// either way (to rounding; `tests/it/infer_parity.rs` holds them together).
     pub fn predict_partial(&mut self, input: &ModelInput) -> Result<f64, InferError> {
         let Some(units) = self.state_units else {
             return self.predict(input);

@@ -630,7 +630,7 @@ mod tests {
             "{texts:?}"
         );
         // MoCap's two bounds are solid vertical lines, in order, 1.06 s apart on a 4.99 s axis
-        // about 910 px wide (the axis scale itself is checked in tests/plot.rs).
+        // about 910 px wide (the axis scale itself is checked in tests/it/plot.rs).
         let x = vertical_lines(&svg, MOCAP);
         assert_eq!(x.len(), 2, "{x:?}");
         let px_per_s = (x[1] - x[0]) / (m.transport.end - m.transport.start);

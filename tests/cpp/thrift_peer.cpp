@@ -1,5 +1,5 @@
 // A YARP 3.5 C++ peer built from the code `yarpidl_thrift` generates for proto/careful.thrift
-// (tests/thrift_cpp.rs compiles it against the pip YARP headers and static libraries).
+// (tests/it/thrift_cpp.rs compiles it against the pip YARP headers and static libraries).
 //
 //   thrift_peer read PORT N      open PORT, print "ready", then read N Predictions (one line each)
 //   thrift_peer call TARGET      call every CarefulService method on TARGET with the generated client

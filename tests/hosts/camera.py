@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The camera PC of the test bed (tests/hosts.rs), run with the YARP 3.5 venv's python.
+"""The camera PC of the test bed (tests/it/hosts.rs), run with the YARP 3.5 venv's python.
 
   camera.py --name /cfl/cam/left --folder SESSION/camera --t0 T0 --go-at EPOCH
 

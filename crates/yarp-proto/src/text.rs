@@ -3,8 +3,8 @@
 //!
 //! The parser follows YARP's tokenizer rule for rule, including its oddities (a lone `-` is the
 //! integer 0, a leading `0` means octal), so a line typed at `yarp write` becomes the same values
-//! here: `tests/text_vectors.rs` holds it to what real YARP 3.5 made of 1,516 lines, and
-//! `tests/text_oracle.rs` to an independent oracle on random text. As in YARP, anything that is
+//! here: `tests/it/text_vectors.rs` holds it to what real YARP 3.5 made of 1,516 lines, and
+//! `tests/it/text_oracle.rs` to an independent oracle on random text. As in YARP, anything that is
 //! not a number, list, vocab or blob is a string.
 //!
 //! Unlike YARP's, this parser is safe on hostile text: it works on byte slices of the input (no

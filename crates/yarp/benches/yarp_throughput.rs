@@ -37,9 +37,9 @@ use yarp_proto::carrier::Carrier;
 use yarp_proto::image::{Image, PixelCode};
 use yarp_proto::stamp::Stamp;
 
-#[path = "../tests/common/cpp_peer.rs"]
+#[path = "../tests/it/common/cpp_peer.rs"]
 mod cpp_peer;
-#[path = "../tests/common/real_yarp.rs"]
+#[path = "../tests/it/common/real_yarp.rs"]
 mod real_yarp;
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};

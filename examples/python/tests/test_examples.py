@@ -3,7 +3,7 @@ from their text). Run with the YARP venv's python:
 
   $CAREFUL_YARP_BIN/python -m unittest discover -s examples/python/tests
 
-(`tests/python_clients.rs` runs them, and the examples themselves against `careful serve`.)
+(`tests/it/python_clients.rs` runs them, and the examples themselves against `careful serve`.)
 """
 
 import io

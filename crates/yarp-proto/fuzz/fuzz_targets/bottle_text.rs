@@ -1,12 +1,12 @@
 //! Text Bottles (`Bottle::from_text`, `Bottle::parse_text`): never panic or overflow the stack;
-//! on short input the fast parser equals the test oracle (`tests/oracle/`: YARP's tokenizer
+//! on short input the fast parser equals the test oracle (`tests/it/oracle/`: YARP's tokenizer
 //! transcribed, token values by a specification); values whose text form is unambiguous survive
 //! print → parse.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use yarp_proto::bottle::{Bottle, BottleLimits, Value, Vocab};
 
-#[path = "../../tests/oracle/mod.rs"]
+#[path = "../../tests/it/oracle/mod.rs"]
 mod oracle;
 
 /// Whether every vocab in `b` is plain letters and digits with no NUL between them (a vocab

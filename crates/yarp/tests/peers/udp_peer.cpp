@@ -1,6 +1,6 @@
 // A real YARP 3.5 C++ image peer, linked against the pip build's static libraries, for the udp
-// interop tests (tests/interop_udp.rs) and the C++ column of the throughput bench
-// (benches/yarp_throughput.rs). Both build it with tests/common/cpp_peer.rs, as:
+// interop tests (tests/it/interop_udp.rs) and the C++ column of the throughput bench
+// (benches/yarp_throughput.rs). Both build it with tests/it/common/cpp_peer.rs, as:
 //
 //   g++ -std=c++17 -O2 udp_peer.cpp -I $YARP/include -o udp_peer -Wl,--start-group
 //       $YARP/lib/libYARP_os.a $YARP/lib/libYARP_init.a $YARP/lib/libYARP_sig.a

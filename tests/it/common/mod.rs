@@ -1,0 +1,9 @@
+pub mod alone;
+pub mod attack;
+#[path = "../../../crates/yarp/tests/it/common/netns.rs"]
+pub mod netns;
+#[path = "../../../crates/yarp/tests/it/common/real_yarp.rs"]
+pub mod real_yarp;
+pub mod svg;
+#[path = "../../../crates/yarp/tests/it/common/wire.rs"]
+pub mod wire;

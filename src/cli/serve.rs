@@ -360,11 +360,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     rt.block_on(async move {
         // Watched from the start: a SIGTERM while the ports open (a lab script that gives up
         // early) must close and unregister them too, not kill the process by default.
-        use tokio::signal::unix::{signal, SignalKind};
-        let signals = (
-            signal(SignalKind::terminate()),
-            signal(SignalKind::interrupt()),
-        );
+        let signals = Signals::watch();
         let names = NameClient::locate().context(
             "finding the YARP name server (start one with `yarpserver` or `careful yarp server`, \
              or say where it is with `careful yarp name conf HOST PORT`)",
@@ -396,19 +392,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
             .map(|(src, p)| (src, p.name(&config.prefix)));
             tokio::spawn(connect_sources(names.clone(), pairs.to_vec()))
         });
-        tokio::spawn(async move {
-            let (Ok(mut term), Ok(mut int)) = signals else {
-                tracing::warn!(
-                    "cannot watch SIGINT/SIGTERM; stop the service with `quit` on its rpc port"
-                );
-                return;
-            };
-            tokio::select! {
-                _ = term.recv() => tracing::info!("SIGTERM: closing the ports"),
-                _ = int.recv() => tracing::info!("SIGINT: closing the ports"),
-            }
-            let _ = control.send(Control::Quit);
-        });
+        tokio::spawn(signals.quit_on_signal(control));
         service.wait().await;
         if let Some(c) = connector {
             c.abort();
@@ -416,6 +400,35 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
         tracing::info!("stopped");
         Ok(ExitCode::SUCCESS)
     })
+}
+
+/// SIGTERM and SIGINT, watched from when [`Signals::watch`] is called: one that comes earlier
+/// than the task waiting for it is kept for it.
+struct Signals(std::io::Result<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>);
+
+impl Signals {
+    fn watch() -> Signals {
+        use tokio::signal::unix::{signal, SignalKind};
+        Signals(
+            signal(SignalKind::terminate())
+                .and_then(|term| Ok((term, signal(SignalKind::interrupt())?))),
+        )
+    }
+
+    /// Sends `quit` to the service at the first signal.
+    async fn quit_on_signal(self, control: tokio::sync::mpsc::UnboundedSender<Control>) {
+        let Ok((mut term, mut int)) = self.0 else {
+            tracing::warn!(
+                "cannot watch SIGINT/SIGTERM; stop the service with `quit` on its rpc port"
+            );
+            return;
+        };
+        tokio::select! {
+            _ = term.recv() => tracing::info!("SIGTERM: closing the ports"),
+            _ = int.recv() => tracing::info!("SIGINT: closing the ports"),
+        }
+        let _ = control.send(Control::Quit);
+    }
 }
 
 /// What `--ip ADDRESS` asks the ports to register at, checked to be an address of this host

@@ -238,24 +238,12 @@ async fn server(args: ServerArgs) -> anyhow::Result<ExitCode> {
 /// (`YARP_IP` honoured; no loopback, no docker, veth or VPN interface unless the prefix names
 /// one), loopback when there is no other. Says so when other hosts cannot reach it.
 fn own_ip(env: &yarp_proto::conf::ConfEnv) -> anyhow::Result<String> {
-    use yarp::addr::OwnAddressError;
-    match yarp::addr::own_address(&yarp::conf::address_wanted(env)) {
-        Ok(own) => {
-            if let Some(w) = own.warning() {
-                eprintln!("{w} (pass --ip with the address other hosts should use)");
-            }
-            Ok(own.ip.to_string())
-        }
-        Err(OwnAddressError::Interfaces(e)) => {
-            eprintln!(
-                "cannot list this host's interfaces ({e}): listening on {}, which other hosts \
-                 cannot reach (pass --ip with the address they should use)",
-                conf::DEFAULT_SERVER_IP
-            );
-            Ok(conf::DEFAULT_SERVER_IP.to_string())
-        }
-        Err(e) => Err(anyhow::anyhow!("{e} (or pass --ip)")),
+    let (own, warning) = yarp::addr::own_address_or_loopback(&yarp::conf::address_wanted(env))
+        .map_err(|e| anyhow::anyhow!("{e} (or pass --ip)"))?;
+    if let Some(w) = warning {
+        eprintln!("{w} (pass --ip with the address other hosts should use)");
     }
+    Ok(own.ip.to_string())
 }
 
 /// Whether `host` names an address of this machine: one a socket can be bound to (what

@@ -35,6 +35,36 @@ pub fn own_address(wanted: &AddressWanted) -> Result<OwnAddress, OwnAddressError
     Ok(choose_own_address(&seen, wanted)?)
 }
 
+/// The address a server registers when nobody names one: [`own_address`], or loopback when the
+/// interfaces cannot be listed; with the line to tell the user when other hosts cannot reach it
+/// (`None` when they can). Only a choice that fits nothing (a `YARP_IP` no address starts with)
+/// is an error.
+pub fn own_address_or_loopback(
+    wanted: &AddressWanted,
+) -> Result<(OwnAddress, Option<String>), AddressError> {
+    match own_address(wanted) {
+        Ok(own) => {
+            let warning = own.warning();
+            Ok((own, warning))
+        }
+        Err(OwnAddressError::Interfaces(e)) => {
+            let own = OwnAddress {
+                ip: IpAddr::V4(std::net::Ipv4Addr::LOCALHOST),
+                interface: "lo".into(),
+                reason: yarp_proto::address::Reason::LoopbackOnly {
+                    skipped: Vec::new(),
+                },
+            };
+            let warning = format!(
+                "cannot list this host's network interfaces ({e}): registering 127.0.0.1, so only \
+                 this host can connect"
+            );
+            Ok((own, Some(warning)))
+        }
+        Err(OwnAddressError::Choice(e)) => Err(e),
+    }
+}
+
 /// Every address of this host as text, each once, in the order the system lists them: a
 /// port's `ips` property (`set NAME ips …`), which `query /net=PREFIX/NAME` chooses from. As
 /// YARP writes them: IPv6 link-local addresses with their `%` scope (`fe80::fc:ff:fe00:1%4`,

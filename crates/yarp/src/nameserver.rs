@@ -193,28 +193,19 @@ impl NameServer {
 /// prefix names it).
 fn own_host(local_addr: SocketAddr, config: &NameServerConfig) -> io::Result<String> {
     let wanted = AddressWanted::new(None, config.ip_prefix.clone());
-    match crate::addr::own_address(&wanted) {
-        Ok(own) => {
-            match own.warning() {
-                Some(w) => warn!("name server bound to {local_addr}: {w} (give --ip the address other hosts should use)"),
-                None => info!(
-                    "name server bound to {local_addr}: registering itself at {} ({}), which \
-                     other hosts can reach",
-                    own.ip, own.interface
-                ),
-            }
-            Ok(own.ip.to_string())
-        }
-        Err(crate::addr::OwnAddressError::Interfaces(e)) => {
-            warn!(
-                "name server bound to {local_addr}: cannot list this host's interfaces ({e}); \
-                 registering itself as 127.0.0.1, which other machines cannot reach (give --ip \
-                 the address they should use)"
-            );
-            Ok("127.0.0.1".to_string())
-        }
-        Err(e) => Err(io::Error::new(io::ErrorKind::InvalidInput, e.to_string())),
+    let (own, warning) = crate::addr::own_address_or_loopback(&wanted)
+        .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
+    match warning {
+        Some(w) => warn!(
+            "name server bound to {local_addr}: {w} (give --ip the address other hosts should use)"
+        ),
+        None => info!(
+            "name server bound to {local_addr}: registering itself at {} ({}), which other hosts \
+             can reach",
+            own.ip, own.interface
+        ),
     }
+    Ok(own.ip.to_string())
 }
 
 /// A running embedded name server. Dropping the handle stops it (like [`NameServerHandle::shutdown`]
